@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# One entry point for a fresh clone: makes .venv, installs, and runs.
+#   ./dev.sh demo    the main job: `gcs plan` on configs/sarasota.yaml with the embedded simulators
+#   ./dev.sh test    the whole test suite (what CI runs)
+#   ./dev.sh bench   the benchmarks in bench/
+#   ./dev.sh lint    ruff
+set -euo pipefail
+cd "$(dirname "$0")"
+
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null 2>&1 || PY=python3
+VENV=.venv
+STAMP=$VENV/.installed
+
+if [ ! -x "$VENV/bin/python" ] || [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
+  echo "setting up $VENV (first run installs the dependencies, about a minute)" >&2
+  "$PY" -m venv "$VENV"
+  "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
+  "$VENV/bin/python" -m pip install -q -e '.[dev]'
+  # MAVProxy is a test peer only; installed lean (its GUI dependencies are not needed).
+  "$VENV/bin/python" -m pip install -q --no-deps 'MAVProxy>=1.8,<2'
+  touch "$STAMP"
+fi
+
+export MAVLINK20=1
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"
+export MPLBACKEND=Agg
+
+cmd=${1:-demo}
+shift || true
+case "$cmd" in
+  demo)  exec "$VENV/bin/gcs" plan --scenario configs/sarasota.yaml --speedup 20 --yes "$@" ;;
+  test)  exec "$VENV/bin/python" -m pytest -q -n 2 "$@" ;;
+  bench) for b in bench/bench_*.py; do echo "== $b"; "$VENV/bin/python" "$b" "$@"; done ;;
+  lint)  exec "$VENV/bin/ruff" check . ;;
+  *)     echo "usage: ./dev.sh demo|test|bench|lint [args]" >&2; exit 2 ;;
+esac

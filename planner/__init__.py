@@ -1,0 +1,1 @@
+"""Two-layer Voronoi coverage planning for hybrid aerial-ground teams (pure computation)."""

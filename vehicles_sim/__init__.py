@@ -1,0 +1,1 @@
+"""SITL-style simulated vehicles: MAVLink drones (ArduCopter dialect) and Zenoh ground robots."""
