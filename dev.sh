@@ -15,10 +15,14 @@ STAMP=$VENV/.installed
 if [ ! -x "$VENV/bin/python" ] || [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   echo "setting up $VENV (first run installs the dependencies, about a minute)" >&2
   "$PY" -m venv "$VENV"
-  "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
-  "$VENV/bin/python" -m pip install -q -e '.[dev]'
-  # MAVProxy is a test peer only; installed lean (its GUI dependencies are not needed).
-  "$VENV/bin/python" -m pip install -q --no-deps 'MAVProxy>=1.8,<2'
+  log=$VENV/install.log
+  if ! { "$VENV/bin/python" -m pip install -q -e '.[dev]' &&
+         # MAVProxy is a test peer only; installed lean (its GUI dependencies are not needed).
+         "$VENV/bin/python" -m pip install -q --no-deps 'MAVProxy>=1.8,<2'; } >"$log" 2>&1; then
+    grep -v '^WARNING: Location' "$log" | tail -20 >&2
+    echo "installing the dependencies failed; full log in $log" >&2
+    exit 1
+  fi
   touch "$STAMP"
 fi
 
