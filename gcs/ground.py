@@ -1,0 +1,197 @@
+"""The GCS's bridge to the ground robots on Zenoh: goals out, poses and liveliness in.
+
+Nothing Zenoh-typed leaves this module: robots are ids (str), poses are `RobotPose`
+dataclasses, appear/disappear are `RobotChange` items on `changes` (a queue.Queue) and, if
+given, calls of `on_change(robot_id, alive)` from a Zenoh thread (keep it short).
+
+Robots are discovered by their liveliness tokens (`hazmat/{incident}/ground/{robot}`),
+including those alive before the bridge joined. Goal `seq` starts from the wall clock in
+milliseconds, so a restarted GCS keeps numbering above what running robots have taken.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from gcs import ground_protocol as proto
+from gcs.zenoh_config import ZenohSettings, open_session
+from planner.geo import enu2_to_latlon
+from planner.scenario import Origin
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RobotPose:
+    robot_id: str
+    enu: tuple[float, float]
+    lat: float
+    lon: float
+    speed_mps: float | None
+    t: float  # the robot's clock, simulated seconds
+    received_wall: float  # time.time() when the GCS received it
+
+
+@dataclass(frozen=True)
+class RobotChange:
+    robot_id: str
+    alive: bool
+    wall: float  # time.time() when the GCS learned it
+
+
+class GroundBridge:
+    def __init__(
+        self,
+        incident: str,
+        origin: Origin,
+        zenoh_config: ZenohSettings,
+        *,
+        on_change: Callable[[str, bool], None] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        """Join Zenoh and start watching `incident`'s robots.
+
+        `clock` gives the `t` of goals (seconds of the GCS's run clock); by default seconds
+        since the bridge opened.
+        """
+        self.incident = proto.validate_id(incident, "incident")
+        self.origin = origin
+        self.changes: queue.Queue[RobotChange] = queue.Queue()
+        self._on_change = on_change
+        start = time.monotonic()
+        self._clock = clock if clock is not None else (lambda: time.monotonic() - start)
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._poses: dict[str, RobotPose] = {}
+        self._seq_base = time.time_ns() // 1_000_000
+        self._seq: dict[str, int] = {}
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._closed = False
+        self._session = open_session(zenoh_config)
+        try:
+            self._events_pub = self._session.declare_publisher(
+                proto.events_key(self.incident), encoding="application/json"
+            )
+            self._pose_sub = self._session.declare_subscriber(
+                proto.all_poses_key(self.incident), self._on_pose
+            )
+            self._token_sub = self._session.liveliness().declare_subscriber(
+                proto.all_tokens_key(self.incident), self._on_token, history=True
+            )
+        except Exception:
+            self._session.close()
+            raise
+
+    # Inbound -------------------------------------------------------------------------
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            robot = proto.robot_of_key(key, self.incident)
+        except proto.ProtocolError as exc:
+            log.warning("ignored liveliness token %s: %s", key, exc)
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            if alive == (robot in self._alive):
+                return
+            if alive:
+                self._alive.add(robot)
+            else:
+                self._alive.discard(robot)
+        change = RobotChange(robot, alive, time.time())
+        self.changes.put(change)
+        if self._on_change is not None:
+            self._on_change(robot, alive)
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        received = time.time()
+        key = str(sample.key_expr)
+        try:
+            robot = proto.robot_of_key(key, self.incident, "/pose")
+            pose = proto.decode_pose(sample.payload.to_bytes(), self.origin)
+        except proto.ProtocolError as exc:
+            log.warning("dropped pose on %s: %s", key, exc)
+            return
+        with self._lock:
+            last = self._poses.get(robot)
+            if last is not None and pose.t < last.t:
+                log.warning("dropped pose on %s: t %g is older than %g", key, pose.t, last.t)
+                return
+            self._poses[robot] = RobotPose(
+                robot, pose.enu, pose.lat, pose.lon, pose.speed_mps, pose.t, received
+            )
+
+    # Queries -------------------------------------------------------------------------
+    def alive(self) -> set[str]:
+        with self._lock:
+            return set(self._alive)
+
+    def poses(self) -> dict[str, RobotPose]:
+        """Latest pose of every robot that has sent one (also of robots since lost)."""
+        with self._lock:
+            return dict(self._poses)
+
+    def wait_alive(self, robots: set[str] | list[str], timeout: float) -> bool:
+        """Block until all `robots` are alive (True) or `timeout` seconds pass (False)."""
+        wanted = set(robots)
+        deadline = time.monotonic() + timeout
+        while not wanted <= self.alive():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    # Outbound ------------------------------------------------------------------------
+    def set_goals(
+        self, goals: dict[str, tuple[float, float]], speeds: dict[str, float] | None = None
+    ) -> dict[str, int]:
+        """Send each robot its goal ([east, north] m); returns the seq used per robot."""
+        if self._closed:
+            raise RuntimeError("GroundBridge is closed")
+        t = float(self._clock())
+        sent: dict[str, int] = {}
+        for robot, enu in goals.items():
+            key = proto.goal_key(self.incident, robot)  # validates the id
+            point = (float(enu[0]), float(enu[1]))
+            speed = None if speeds is None or robot not in speeds else float(speeds[robot])
+            if speed is not None and not 0.0 <= speed <= proto.MAX_SPEED_MPS:
+                raise ValueError(f"speed of {robot} = {speed}: expected 0-{proto.MAX_SPEED_MPS}")
+            lat, lon = enu2_to_latlon(point, self.origin)
+            with self._lock:
+                seq = self._seq.get(robot, self._seq_base) + 1
+                self._seq[robot] = seq
+                publisher = self._publishers.get(robot)
+                if publisher is None:
+                    publisher = self._session.declare_publisher(
+                        key, encoding="application/json", express=True
+                    )
+                    self._publishers[robot] = publisher
+            publisher.put(proto.encode_goal(point, lat, lon, speed, seq, t))
+            sent[robot] = seq
+        return sent
+
+    def publish_event(self, event: dict[str, Any]) -> None:
+        """Republish a GCS event object on `hazmat/{incident}/events`."""
+        if self._closed:
+            raise RuntimeError("GroundBridge is closed")
+        self._events_pub.put(proto.encode_event(event))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._session.close()
+
+    def __enter__(self) -> GroundBridge:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

@@ -1,0 +1,223 @@
+"""The ground-robot protocol on Zenoh: keys, payloads and their validation.
+
+Shared by the robots (vehicles_sim.ground_robot) and the GCS (gcs.ground), so both sides agree
+on what is well formed. Keys:
+
+- `hazmat/{incident}/ground/{robot}/goal`  GCS -> robot
+- `hazmat/{incident}/ground/{robot}/pose`  robot -> GCS
+- `hazmat/{incident}/ground/{robot}`       liveliness token, held while the robot runs
+- `hazmat/{incident}/events`               GCS -> anyone, the `--events` objects
+
+Payloads are UTF-8 JSON objects. A position is `enu` ([east, north] metres in the scenario
+frame) and/or `lat`/`lon` (WGS84 degrees); either alone is enough, the receiver fills in the
+other around the scenario origin. `t` is the sender's clock in simulated seconds (the vehicle
+time of the run: a simulated robot's SimClock, the GCS's run clock); it orders samples from
+one sender and is never compared across senders. `seq` of goals grows by one per goal and
+robot; a robot drops a goal whose seq is not above the last one it took.
+
+Decoding never raises on bad input except ProtocolError, whose message is one line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from planner.geo import enu2_to_latlon, latlon_to_enu2
+from planner.scenario import Origin
+
+ROOT = "hazmat"
+# Ids become one key chunk: no '/', and none of Zenoh's wildcard or verbatim characters.
+_ID_RE = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}$")
+MAX_PAYLOAD_BYTES = 4096
+# Ground speeds above this are not a robot or a person on foot; they are a bad value.
+MAX_SPEED_MPS = 100.0
+# ENU coordinates beyond this are not on an incident site (and would break geodesy).
+MAX_ENU_M = 1.0e6
+
+
+class ProtocolError(ValueError):
+    """A key or payload that breaks the ground protocol; the message is one line."""
+
+
+def validate_id(value: str, what: str = "robot id") -> str:
+    if not isinstance(value, str) or not _ID_RE.match(value):
+        raise ProtocolError(
+            f"{what} {value!r}: use 1-64 letters, digits, '_', '-' or '.' "
+            "(no '/', '*', '$', '?', '#')"
+        )
+    return value
+
+
+# Keys ----------------------------------------------------------------------------------
+
+def robot_token_key(incident: str, robot: str) -> str:
+    return f"{ROOT}/{validate_id(incident, 'incident')}/ground/{validate_id(robot)}"
+
+
+def goal_key(incident: str, robot: str) -> str:
+    return robot_token_key(incident, robot) + "/goal"
+
+
+def pose_key(incident: str, robot: str) -> str:
+    return robot_token_key(incident, robot) + "/pose"
+
+
+def events_key(incident: str) -> str:
+    return f"{ROOT}/{validate_id(incident, 'incident')}/events"
+
+
+def all_tokens_key(incident: str) -> str:
+    return f"{ROOT}/{validate_id(incident, 'incident')}/ground/*"
+
+
+def all_poses_key(incident: str) -> str:
+    return all_tokens_key(incident) + "/pose"
+
+
+def robot_of_key(key: str, incident: str, suffix: str = "") -> str:
+    """The robot id in `hazmat/{incident}/ground/{robot}{suffix}`; ProtocolError otherwise."""
+    prefix = f"{ROOT}/{incident}/ground/"
+    if not key.startswith(prefix) or not key.endswith(suffix):
+        raise ProtocolError(f"key {key!r} is not under {prefix}*{suffix}")
+    robot = key[len(prefix) : len(key) - len(suffix)]
+    return validate_id(robot)
+
+
+# Payloads ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Goal:
+    enu: tuple[float, float]
+    lat: float
+    lon: float
+    speed_mps: float | None
+    seq: int
+    t: float | None
+
+
+@dataclass(frozen=True)
+class Pose:
+    enu: tuple[float, float]
+    lat: float
+    lon: float
+    speed_mps: float | None
+    t: float
+
+
+def _finite(obj: dict[str, Any], name: str, lo: float, hi: float) -> float:
+    value = obj[name]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ProtocolError(f"{name} = {json.dumps(value)[:40]}: expected a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ProtocolError(f"{name} = {value}: not a finite number")
+    if not lo <= value <= hi:
+        raise ProtocolError(f"{name} = {value}: outside [{lo:g}, {hi:g}]")
+    return value
+
+
+def _position(obj: dict[str, Any], origin: Origin) -> tuple[tuple[float, float], float, float]:
+    has_enu = "enu" in obj and obj["enu"] is not None
+    has_lat, has_lon = "lat" in obj, "lon" in obj
+    if has_lat != has_lon:
+        raise ProtocolError("lat and lon must come together")
+    enu: tuple[float, float] | None = None
+    if has_enu:
+        raw = obj["enu"]
+        if not isinstance(raw, list) or len(raw) != 2:
+            raise ProtocolError(f"enu = {json.dumps(raw)[:40]}: expected [east, north]")
+        pair = {"enu[0]": raw[0], "enu[1]": raw[1]}
+        enu = (
+            _finite(pair, "enu[0]", -MAX_ENU_M, MAX_ENU_M),
+            _finite(pair, "enu[1]", -MAX_ENU_M, MAX_ENU_M),
+        )
+    if has_lat:
+        lat = _finite(obj, "lat", -90.0, 90.0)
+        lon = _finite(obj, "lon", -180.0, 180.0)
+        if enu is None:
+            enu = latlon_to_enu2(lat, lon, origin)
+            if not all(abs(c) <= MAX_ENU_M for c in enu):
+                raise ProtocolError(f"lat/lon ({lat}, {lon}) is too far from the scenario origin")
+        return enu, lat, lon
+    if enu is None:
+        raise ProtocolError("no position: expected enu or lat/lon")
+    lat, lon = enu2_to_latlon(enu, origin)
+    return enu, lat, lon
+
+
+def _object(payload: bytes) -> dict[str, Any]:
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        obj = json.loads(payload.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ProtocolError(f"not UTF-8 (byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ProtocolError(f"not JSON: {exc.msg} at char {exc.pos}") from None
+    except RecursionError:
+        raise ProtocolError("not JSON: nested too deeply") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def _optional_speed(obj: dict[str, Any]) -> float | None:
+    if obj.get("speed_mps") is None:
+        return None
+    return _finite(obj, "speed_mps", 0.0, MAX_SPEED_MPS)
+
+
+def decode_goal(payload: bytes, origin: Origin) -> Goal:
+    """Validate a goal payload. `seq` is required; `speed_mps` and `t` are optional."""
+    obj = _object(payload)
+    if "seq" not in obj:
+        raise ProtocolError("seq: missing")
+    seq = obj["seq"]
+    if isinstance(seq, bool) or not isinstance(seq, int):
+        raise ProtocolError(f"seq = {json.dumps(seq)[:40]}: expected an integer")
+    if not 0 <= seq < 2**63:
+        raise ProtocolError(f"seq = {seq}: outside [0, 2^63)")
+    enu, lat, lon = _position(obj, origin)
+    speed = _optional_speed(obj)
+    t = None if obj.get("t") is None else _finite(obj, "t", -1e12, 1e12)
+    return Goal(enu, lat, lon, speed, seq, t)
+
+
+def decode_pose(payload: bytes, origin: Origin) -> Pose:
+    """Validate a pose payload. `t` is required; `speed_mps` is optional."""
+    obj = _object(payload)
+    if "t" not in obj:
+        raise ProtocolError("t: missing")
+    t = _finite(obj, "t", -1e12, 1e12)
+    enu, lat, lon = _position(obj, origin)
+    return Pose(enu, lat, lon, _optional_speed(obj), t)
+
+
+def encode_goal(
+    enu: tuple[float, float], lat: float, lon: float, speed_mps: float | None, seq: int, t: float
+) -> bytes:
+    body: dict[str, Any] = {"lat": lat, "lon": lon, "enu": [enu[0], enu[1]], "seq": seq, "t": t}
+    if speed_mps is not None:
+        body["speed_mps"] = speed_mps
+    return json.dumps(body, separators=(",", ":")).encode()
+
+
+def encode_pose(
+    enu: tuple[float, float], lat: float, lon: float, speed_mps: float, t: float
+) -> bytes:
+    body = {"lat": lat, "lon": lon, "enu": [enu[0], enu[1]], "speed_mps": speed_mps, "t": t}
+    return json.dumps(body, separators=(",", ":")).encode()
+
+
+def encode_event(event: dict[str, Any]) -> bytes:
+    """An event object as UTF-8 JSON; ProtocolError if it is not JSON-serialisable."""
+    if not isinstance(event, dict):
+        raise ProtocolError(f"an event must be a JSON object, got {type(event).__name__}")
+    try:
+        return json.dumps(event, separators=(",", ":"), allow_nan=False).encode()
+    except (TypeError, ValueError) as exc:
+        raise ProtocolError(f"event is not JSON-serialisable: {exc}") from None

@@ -1,0 +1,282 @@
+"""All simulated ground robots of one process: one Zenoh session, one stepping thread.
+
+`GroundFleet(scenario, clock=..., zenoh_config=...)` starts every scenario ground agent at
+its start point; `spawn` adds a dropped sensor where a drone released it; `kill` makes a
+robot vanish (its liveliness token goes, as when a robot dies). Poses go out at
+`scenario.ground.pose_rate_hz` of simulated time.
+
+Run robots in their own process (tests, benchmarks, a fleet on another machine):
+
+    python -m vehicles_sim.ground_fleet --scenario FILE [--zenoh ENDPOINT | --listen ENDPOINT]
+        [--zenoh-config FILE.json5] [--speedup N] [--trace FILE.jsonl]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+import zenoh
+
+from gcs import ground_protocol as proto
+from gcs.zenoh_config import (
+    LOCAL_ENDPOINT,
+    ZenohConfigError,
+    ZenohSettings,
+    config_from_args,
+    loopback_config,
+    open_session,
+)
+from planner.geo import enu_to_geodetic
+from planner.scenario import GROUND_TYPES, Scenario, ScenarioError, load
+from vehicles_sim.clock import SimClock
+from vehicles_sim.ground_robot import GoalListener, RobotSpec, SimGroundRobot
+
+log = logging.getLogger(__name__)
+
+PoseListener = Callable[[str, float, float], None]  # robot id, pose t, wall time sent
+
+
+class GroundFleet:
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        clock: SimClock,
+        zenoh_config: ZenohSettings,
+        pose_rate_hz: float | None = None,
+        goal_listener: GoalListener | None = None,
+        pose_listener: PoseListener | None = None,
+    ) -> None:
+        rate = pose_rate_hz if pose_rate_hz is not None else scenario.ground.pose_rate_hz
+        if not rate > 0:
+            raise ValueError(f"pose_rate_hz must be > 0, got {rate}")
+        self.scenario = scenario
+        self.incident = scenario.incident
+        self.clock = clock
+        self.zenoh_config = zenoh_config
+        self.pose_period_s = 1.0 / rate
+        self._goal_listener = goal_listener
+        self._pose_listener = pose_listener
+        self._lock = threading.Lock()
+        self._robots: dict[str, SimGroundRobot] = {}
+        self._session: zenoh.Session | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._specs = [
+            RobotSpec(a.id, a.type, scenario.start_of(a), a.speed_mps, scenario.gain_of(a))
+            for a in scenario.ground_agents
+        ]
+
+    # Lifecycle -----------------------------------------------------------------------
+    def start(self) -> GroundFleet:
+        if self._session is not None:
+            raise RuntimeError("GroundFleet already started")
+        self._session = open_session(self.zenoh_config)
+        try:
+            for spec in self._specs:
+                self._add(spec)
+        except Exception:
+            self.stop()
+            raise
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="ground-fleet", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        with self._lock:
+            robots = list(self._robots.values())
+            self._robots.clear()
+        for robot in robots:
+            robot.detach()
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> GroundFleet:
+        return self.start()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    # Robots --------------------------------------------------------------------------
+    def spawn(
+        self, robot_id: str, robot_type: str, enu: tuple[float, float], speed_mps: float,
+        gain: float | None = None,
+    ) -> None:
+        """Add a robot (a dropped sensor where it landed); ValueError if the id is taken."""
+        if robot_type not in GROUND_TYPES:
+            raise ValueError(f"robot type {robot_type!r}: expected one of {GROUND_TYPES}")
+        g = gain if gain is not None else self.scenario.control.gain
+        self._add(RobotSpec(robot_id, robot_type, (float(enu[0]), float(enu[1])), speed_mps, g))
+
+    def kill(self, robot_id: str) -> None:
+        """Remove a robot at once: its token is dropped, it stops publishing and listening."""
+        with self._lock:
+            robot = self._robots.pop(robot_id, None)
+        if robot is None:
+            raise KeyError(f"no robot {robot_id!r} in this fleet")
+        robot.detach()
+
+    def _add(self, spec: RobotSpec) -> None:
+        if self._session is None:
+            raise RuntimeError("GroundFleet is not started")
+        robot = SimGroundRobot(
+            spec, self.incident, self.scenario.origin, self.scenario.control.deadband_m,
+            self._goal_listener,
+        )
+        with self._lock:
+            if spec.robot_id in self._robots:
+                raise ValueError(f"robot id {spec.robot_id!r} is already in the fleet")
+            self._robots[spec.robot_id] = robot
+        robot.attach(self._session)
+
+    def robot_ids(self) -> list[str]:
+        with self._lock:
+            return list(self._robots)
+
+    def positions(self) -> dict[str, tuple[float, float]]:
+        with self._lock:
+            robots = list(self._robots.values())
+        return {r.robot_id: r.state()[0] for r in robots}
+
+    def goals(self) -> dict[str, tuple[float, float] | None]:
+        with self._lock:
+            robots = list(self._robots.values())
+        return {r.robot_id: (g.enu if (g := r.goal) is not None else None) for r in robots}
+
+    # Stepping ------------------------------------------------------------------------
+    def _run(self) -> None:
+        last_t = self.clock.now()
+        next_t = last_t
+        while not self._stop.is_set():
+            now = self.clock.now()
+            if now < next_t:
+                self._stop.wait(self.clock.wall_seconds(next_t - now))
+                continue
+            self._tick(now - last_t, now)
+            last_t = now
+            next_t += self.pose_period_s
+            if next_t <= now:  # fell behind (a loaded machine): skip, do not burst
+                next_t = now + self.pose_period_s
+
+    def _tick(self, dt: float, t: float) -> None:
+        with self._lock:
+            robots = list(self._robots.values())
+        if not robots:
+            return
+        for robot in robots:
+            robot.step(dt)
+        enu = np.array([r.state()[0] for r in robots], dtype=float)
+        origin = self.scenario.origin
+        lat, lon, _ = enu_to_geodetic(enu[:, 0], enu[:, 1], np.zeros(len(robots)), origin)
+        for robot, la, lo in zip(robots, lat.tolist(), lon.tolist(), strict=True):
+            robot.publish_pose(la, lo, t)
+            if self._pose_listener is not None:
+                self._pose_listener(robot.robot_id, t, time.time())
+
+
+# Running in its own process ---------------------------------------------------------
+
+class _Trace:
+    """Wall-clock trace of goals taken and poses sent (for latency benchmarks)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.rows: list[str] = []
+
+    def goal(self, robot: str, goal: proto.Goal, wall: float) -> None:
+        row = json.dumps({"kind": "goal", "robot": robot, "seq": goal.seq, "wall": wall})
+        with self._lock:
+            self.rows.append(row)
+
+    def pose(self, robot: str, t: float, wall: float) -> None:
+        row = json.dumps({"kind": "pose", "robot": robot, "t": t, "wall": wall})
+        with self._lock:
+            self.rows.append(row)
+
+    def write(self, path: Path) -> None:
+        with self._lock:
+            path.write_text("".join(r + "\n" for r in self.rows), encoding="utf-8")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m vehicles_sim.ground_fleet",
+        description="Run a scenario's ground robots on Zenoh until interrupted.",
+    )
+    p.add_argument("--scenario", required=True, help="scenario file (YAML or JSON)")
+    p.add_argument("--zenoh", metavar="ENDPOINT", help="connect to this Zenoh peer or router")
+    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
+    p.add_argument(
+        "--listen", metavar="ENDPOINT", action="append",
+        help=f"loopback endpoint to listen on (default {LOCAL_ENDPOINT}; repeatable)",
+    )
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated-clock rate")
+    p.add_argument("--pose-rate", type=float, default=None, help="pose rate, Hz of sim time")
+    p.add_argument("--trace", metavar="FILE", help="write goal/pose wall times here at exit")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    try:
+        scenario = load(args.scenario)
+        if args.listen and (args.zenoh or args.zenoh_config):
+            raise ZenohConfigError("--listen is for the loopback default; not with --zenoh")
+        if args.listen:
+            settings = loopback_config(listen=args.listen)
+        else:
+            settings = config_from_args(args.zenoh, args.zenoh_config)
+        clock = SimClock(args.speedup)
+        if args.pose_rate is not None and not 0 < args.pose_rate <= 1000:
+            raise ValueError(f"--pose-rate {args.pose_rate}: expected 0 < Hz <= 1000")
+    except (ScenarioError, ZenohConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    trace = _Trace() if args.trace else None
+    fleet = GroundFleet(
+        scenario, clock=clock, zenoh_config=settings, pose_rate_hz=args.pose_rate,
+        goal_listener=trace.goal if trace else None, pose_listener=trace.pose if trace else None,
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        fleet.start()
+    except ZenohConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        ids = ", ".join(fleet.robot_ids())
+        print(f"ground robots of {scenario.incident} on zenoh ({settings.describe()}): {ids}")
+        print("READY", flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        fleet.stop()
+        if trace is not None:
+            trace.write(Path(args.trace))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""One simulated ground robot on Zenoh: takes goals, drives to them, reports its pose.
+
+The robot is a single integrator driven by the paper's velocity-limited centroid-seeking law
+
+    u = min(|K (g - p)|, S) (g - p) / |g - p|,   u = 0 within the deadband |g - p| <= delta,
+
+with K its gain and S the lower of its own speed limit and the goal's `speed_mps`. The motion
+is a straight line toward g, so `step` integrates it exactly (saturated at S while
+K d > S, then exponential decay of d at rate K) and any step length is accurate.
+
+Each robot is its own participant on the keys (its goal subscriber, its pose publisher, its
+liveliness token), but robots share the session and stepping thread of their GroundFleet.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import zenoh
+
+from gcs import ground_protocol as proto
+from planner.scenario import Origin
+
+log = logging.getLogger(__name__)
+
+GoalListener = Callable[[str, proto.Goal, float], None]
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    robot_id: str
+    robot_type: str  # ground_robot | firefighter | dropped_sensor
+    start: tuple[float, float]
+    speed_mps: float
+    gain: float
+
+
+def advance(
+    p: tuple[float, float], g: tuple[float, float], gain: float, speed: float,
+    deadband: float, dt: float,
+) -> tuple[tuple[float, float], float]:
+    """Exact solution of the velocity-limited law over dt: (new position, speed at the end)."""
+    ex, ey = g[0] - p[0], g[1] - p[1]
+    d = math.hypot(ex, ey)
+    if d <= deadband or speed <= 0.0 or dt <= 0.0:
+        return p, 0.0
+    d_sat = max(speed / gain, deadband)  # below d_sat the law is linear, |u| = K d
+    t_sat = (d - d_sat) / speed if d > d_sat else 0.0
+    if dt <= t_sat:
+        d_new = d - speed * dt
+    else:
+        d0 = min(d, d_sat)
+        d_new = d0 * math.exp(-gain * (dt - t_sat))
+        d_new = max(d_new, deadband)
+    scale = d_new / d
+    p_new = (g[0] - ex * scale, g[1] - ey * scale)
+    u = 0.0 if d_new <= deadband else min(gain * d_new, speed)
+    return p_new, u
+
+
+class SimGroundRobot:
+    """State and Zenoh entities of one robot; stepped and published by its fleet."""
+
+    def __init__(
+        self, spec: RobotSpec, incident: str, origin: Origin, deadband_m: float,
+        goal_listener: GoalListener | None = None,
+    ) -> None:
+        proto.validate_id(spec.robot_id)
+        if not spec.speed_mps > 0 or not spec.gain > 0:
+            raise ValueError(f"robot {spec.robot_id}: speed_mps and gain must be > 0")
+        self.spec = spec
+        self.robot_id = spec.robot_id
+        self.origin = origin
+        self.deadband_m = deadband_m
+        self.goal_key = proto.goal_key(incident, spec.robot_id)
+        self.pose_key = proto.pose_key(incident, spec.robot_id)
+        self.token_key = proto.robot_token_key(incident, spec.robot_id)
+        self._goal_listener = goal_listener
+        self._lock = threading.Lock()
+        self._position = spec.start
+        self._speed = 0.0
+        self._goal: proto.Goal | None = None
+        self._subscriber: zenoh.Subscriber | None = None
+        self._publisher: zenoh.Publisher | None = None
+        self._token: zenoh.LivelinessToken | None = None
+
+    # Zenoh ---------------------------------------------------------------------------
+    def attach(self, session: zenoh.Session) -> None:
+        """Declare this robot's publisher, goal subscriber and liveliness token."""
+        self._publisher = session.declare_publisher(
+            self.pose_key, encoding="application/json", express=True
+        )
+        self._subscriber = session.declare_subscriber(self.goal_key, self._on_sample)
+        self._token = session.liveliness().declare_token(self.token_key)
+
+    def detach(self) -> None:
+        """Drop the token first (others see the robot leave), then the rest."""
+        for entity in (self._token, self._subscriber, self._publisher):
+            if entity is not None:
+                # A closed session has undeclared everything already.
+                with contextlib.suppress(zenoh.ZError):
+                    entity.undeclare()
+        self._token = self._subscriber = self._publisher = None
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        received = time.time()
+        try:
+            goal = proto.decode_goal(sample.payload.to_bytes(), self.origin)
+        except proto.ProtocolError as exc:
+            log.warning("dropped goal on %s: %s", self.goal_key, exc)
+            return
+        self.accept_goal(goal, received)
+
+    def accept_goal(self, goal: proto.Goal, received_wall: float) -> bool:
+        """Take a validated goal unless its seq is old; False (and one warning) if dropped."""
+        with self._lock:
+            last = self._goal
+            if last is not None and goal.seq <= last.seq:
+                log.warning(
+                    "dropped goal on %s: old seq %d (last taken %d)",
+                    self.goal_key, goal.seq, last.seq,
+                )
+                return False
+            self._goal = goal
+        if self._goal_listener is not None:
+            self._goal_listener(self.robot_id, goal, received_wall)
+        return True
+
+    # Motion --------------------------------------------------------------------------
+    def step(self, dt: float) -> None:
+        with self._lock:
+            goal = self._goal
+            if goal is None:
+                self._speed = 0.0
+                return
+            limit = self.spec.speed_mps
+            if goal.speed_mps is not None:
+                limit = min(limit, goal.speed_mps)
+            self._position, self._speed = advance(
+                self._position, goal.enu, self.spec.gain, limit, self.deadband_m, dt
+            )
+
+    def state(self) -> tuple[tuple[float, float], float]:
+        with self._lock:
+            return self._position, self._speed
+
+    @property
+    def goal(self) -> proto.Goal | None:
+        with self._lock:
+            return self._goal
+
+    def publish_pose(self, lat: float, lon: float, t: float) -> None:
+        position, speed = self.state()
+        if self._publisher is None:
+            return
+        payload = proto.encode_pose(position, lat, lon, speed, t)
+        try:
+            self._publisher.put(payload)
+        except zenoh.ZError as exc:
+            log.warning("pose of %s not sent: %s", self.robot_id, exc)
