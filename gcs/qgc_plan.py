@@ -1,0 +1,130 @@
+"""QGroundControl `.plan` files: a drone's mission as QGC saves and loads it.
+
+Format (QGroundControl's "Plan" JSON, file version 1, mission version 2): `mission.items`
+are `SimpleItem`s with the MAVLink `command`, `frame`, seven `params` (lat/lon in degrees,
+altitude in metres; NaN written as null), `autoContinue` and `doJumpId`;
+`plannedHomePosition` is [lat, lon, alt AMSL] and is not one of the items (QGC adds home
+itself when it uploads to an ArduPilot).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_TYPE_QUADROTOR = 2
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_MISSION = 2
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+
+# QGC's AltitudeMode for items that carry an altitude in GLOBAL_RELATIVE_ALT.
+_QGC_ALTITUDE_MODE_RELATIVE = 1
+_QGC_ALTITUDE_MODE_ABSOLUTE = 2
+
+
+@dataclass(frozen=True)
+class PlanItem:
+    """One mission item as QGC sees it: params are p1..p4, lat, lon, alt (None = unused)."""
+
+    command: int
+    frame: int
+    params: tuple[float | None, ...]
+    autocontinue: bool = True
+
+    def __post_init__(self) -> None:
+        if len(self.params) != 7:
+            raise ValueError(f"a mission item has 7 params, got {len(self.params)}")
+
+
+def _param(value: float | None) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def qgc_item(item: PlanItem, jump_id: int) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "autoContinue": bool(item.autocontinue),
+        "command": int(item.command),
+        "doJumpId": jump_id,
+        "frame": int(item.frame),
+        "params": [_param(p) for p in item.params],
+        "type": "SimpleItem",
+    }
+    alt = _param(item.params[6])
+    if item.frame in (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL) and alt is not None:
+        relative = item.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT
+        out["Altitude"] = alt
+        out["AltitudeMode"] = (
+            _QGC_ALTITUDE_MODE_RELATIVE if relative else _QGC_ALTITUDE_MODE_ABSOLUTE
+        )
+        out["AMSLAltAboveTerrain"] = None
+    return out
+
+
+def plan_document(
+    items: Sequence[PlanItem],
+    home: tuple[float, float, float],
+    *,
+    firmware_type: int = MAV_AUTOPILOT_ARDUPILOTMEGA,
+    vehicle_type: int = MAV_TYPE_QUADROTOR,
+    cruise_speed: float = 15.0,
+    hover_speed: float = 5.0,
+) -> dict[str, Any]:
+    """The whole `.plan` object for one vehicle's mission."""
+    return {
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": "QGroundControl",
+        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "rallyPoints": {"points": [], "version": 2},
+        "mission": {
+            "version": 2,
+            "firmwareType": int(firmware_type),
+            "vehicleType": int(vehicle_type),
+            "cruiseSpeed": float(cruise_speed),
+            "hoverSpeed": float(hover_speed),
+            "globalPlanAltitudeMode": _QGC_ALTITUDE_MODE_RELATIVE,
+            "plannedHomePosition": [float(home[0]), float(home[1]), float(home[2])],
+            "items": [qgc_item(it, jump_id=i + 1) for i, it in enumerate(items)],
+        },
+    }
+
+
+def write_plan(path: Path, document: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(document, indent=4) + "\n", encoding="utf-8")
+
+
+def plan_paths(path: Path, vehicle_ids: Sequence[str]) -> dict[str, Path]:
+    """Where each vehicle's `.plan` goes: PATH itself for one drone, PATH-stem.<id>.plan else.
+
+    A QGC plan holds one vehicle's mission, so a fleet gets one file per drone.
+    """
+    if len(vehicle_ids) == 1:
+        return {vehicle_ids[0]: path}
+    suffix = path.suffix or ".plan"
+    return {vid: path.with_name(f"{path.stem}.{vid}{suffix}") for vid in vehicle_ids}
+
+
+def read_plan_items(document: dict[str, Any]) -> list[PlanItem]:
+    """Parse the items back (tests, and a user's own QGC plans); ValueError if malformed."""
+    if document.get("fileType") != "Plan":
+        raise ValueError("fileType: expected 'Plan'")
+    mission = document.get("mission")
+    if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
+        raise ValueError("mission.items: missing")
+    items: list[PlanItem] = []
+    for i, raw in enumerate(mission["items"]):
+        if raw.get("type") != "SimpleItem":
+            raise ValueError(f"mission.items[{i}].type: only SimpleItem is supported")
+        params = tuple(None if p is None else float(p) for p in raw["params"])
+        items.append(PlanItem(int(raw["command"]), int(raw["frame"]), params, raw["autoContinue"]))
+    return items

@@ -1,0 +1,122 @@
+"""Events JSONL, the report JSON and the loss plot, written from real data structures."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from gcs.events import EventLog, GoalThrottle, make_event, read_events
+from gcs.loss_plot import write_loss_plot
+from gcs.report import STAGES, RunReport
+
+
+def test_event_fields_follow_the_contract():
+    ev = make_event(12.34567, "drop", "drone-1", lat=27.3, lon=-82.5, alt=30.0,
+                    enu=np.array([1.23456, 2.0]), error_m=0.5)
+    assert list(ev)[:3] == ["t", "type", "vehicle"]
+    assert ev["t"] == 12.346
+    assert ev["enu"] == [1.235, 2.0]
+    assert ev["lat"] == 27.3 and ev["alt"] == 30.0 and ev["error_m"] == 0.5
+    bare = make_event(1.0, "done")
+    assert bare == {"t": 1.0, "type": "done", "vehicle": None}
+    assert make_event(0, "x", extra=float("nan"))["extra"] is None
+
+
+def test_event_log_writes_publishes_and_notifies(tmp_path):
+    published, heard = [], []
+    log = EventLog(tmp_path / "sub" / "events.jsonl", publish=published.append)
+    log.add_listener(heard.append)
+    log.emit(0.1, "vehicle_found", "drone-1", sysid=1)
+    log.emit(2.0, "drop", "drone-1", enu=(1.0, 2.0))
+    # The file is flushed per event: readable while the run goes on.
+    assert [e["type"] for e in read_events(log.path)] == ["vehicle_found", "drop"]
+    log.close()
+    assert published == heard == log.events
+    assert log.of_type("drop")[0]["enu"] == [1.0, 2.0]
+
+
+def test_failing_publisher_does_not_stop_the_file(tmp_path, capsys):
+    def broken(_ev):
+        raise RuntimeError("session closed")
+
+    log = EventLog(tmp_path / "e.jsonl", publish=broken)
+    log.emit(0.0, "a")
+    log.emit(1.0, "b")
+    log.close()
+    assert len(read_events(tmp_path / "e.jsonl")) == 2
+    assert capsys.readouterr().err.count("cannot publish") == 1
+
+
+def test_event_log_is_thread_safe(tmp_path):
+    log = EventLog(tmp_path / "e.jsonl")
+
+    def burst(name: str) -> None:
+        for i in range(200):
+            log.emit(float(i), "ground_goal", name)
+
+    threads = [threading.Thread(target=burst, args=(f"r{k}",)) for k in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    log.close()
+    lines = (tmp_path / "e.jsonl").read_text().splitlines()
+    assert len(lines) == 800
+    assert all(json.loads(line)["type"] == "ground_goal" for line in lines)
+
+
+def test_goal_throttle_first_goal_then_moves_over_one_metre():
+    th = GoalThrottle()
+    assert th.should_emit("r", (0.0, 0.0))
+    assert not th.should_emit("r", (0.6, 0.6))  # 0.85 m
+    assert th.should_emit("r", (1.0, 0.6))  # 1.17 m from the last emitted
+    assert not th.should_emit("r", (1.5, 0.6))
+    th.forget("r")
+    assert th.should_emit("r", (1.5, 0.6))
+
+
+def test_report_contract_fields_and_drop_error(tmp_path):
+    rep = RunReport(scenario="s.yaml", mode="embedded")
+    rep.add_planned_drop("drone-1", "sensor-1", 27.3, -82.5, (100.0, 20.0), 30.0)
+    rep.add_vehicle("drone-1", "drone", 1, {"lat": 27.1, "lon": -82.6, "alt": 5.0})
+    entry = rep.record_actual_drop("drone-1", 27.30001, -82.5, (100.3, 20.4), 29.9, 41.25)
+    assert entry["error_m"] == pytest.approx(0.5)
+    rep.time_to_loss_s["0.5"] = 30.0
+    rep.final_loss = 0.08
+    rep.fail("vehicle drone-2 refused the mission")
+    rep.fail("vehicle drone-2 refused the mission")  # once
+    rep.stage("planned")
+    with pytest.raises(KeyError):
+        rep.stage("nonsense")
+    path = tmp_path / "r" / "report.json"
+    rep.write(path)
+    data = json.loads(path.read_text())
+    for key in ("drops", "time_to_loss_s", "final_loss", "vehicles", "completed", "failures"):
+        assert key in data
+    assert set(data["time_to_loss_s"]) == {"0.5", "0.185"}
+    drop = data["drops"][0]
+    assert drop["planned"]["enu"] == [100.0, 20.0] and drop["actual"]["lat"] == 27.30001
+    assert drop["t"] == 41.25
+    assert data["vehicles"][0]["home"] == {"lat": 27.1, "lon": -82.6, "alt": 5.0}
+    assert data["failures"] == ["vehicle drone-2 refused the mission"]
+    assert list(data["stages"]) == list(STAGES) and data["stages"]["planned"] is True
+    assert not (tmp_path / "r" / "report.json.tmp").exists()
+
+
+def test_unplanned_drop_is_still_reported():
+    rep = RunReport(scenario="s", mode="connect")
+    entry = rep.record_actual_drop("stray", 1.0, 2.0, (3.0, 4.0), None, 5.0)
+    assert entry["planned"] is None and entry["error_m"] is None
+    assert math.isclose(rep.to_dict()["drops"][0]["actual"]["enu"][0], 3.0)
+
+
+def test_loss_plot_is_a_png(tmp_path):
+    t = np.linspace(0, 100, 200)
+    path = write_loss_plot(tmp_path / "loss.png", t, np.exp(-t / 30), t, np.exp(-t / 25),
+                           live_drops=[20.0], offline_drop=18.0, title="test")
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
