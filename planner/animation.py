@@ -1,0 +1,144 @@
+"""Animation of a recorded run: cells, goals and trajectories over the importance map.
+
+Frames are drawn from the RunRecord's samples (never re-simulated). A GIF is always
+written (Pillow); an MP4 as well when matplotlib finds an ffmpeg encoder. A progress bar
+(rich, on stderr) shows while frames render.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib import animation as mpl_animation  # noqa: E402
+
+from planner import figures  # noqa: E402
+from planner.record import RunRecord  # noqa: E402
+from planner.scenario import Scenario  # noqa: E402
+
+DEFAULT_FRAMES = 90
+DEFAULT_FPS = 12
+
+
+def frame_samples(record: RunRecord, max_frames: int = DEFAULT_FRAMES) -> np.ndarray:
+    """Sample indices to draw: evenly spaced in time, always holding the drop and the end.
+
+    Even spacing in time (not in sample index) keeps the playback speed constant when the
+    record samples some intervals more finely than others.
+    """
+    t = record.t
+    n = len(t)
+    if n <= max_frames:
+        return np.arange(n)
+    wanted = np.linspace(t[0], t[-1], max_frames)
+    idx = np.searchsorted(t, wanted, side="left").clip(0, n - 1)
+    extra = [n - 1]
+    if record.drop_time_s is not None:
+        k = int(np.searchsorted(t, record.drop_time_s, side="right"))
+        extra += [max(k - 1, 0), min(k, n - 1)]
+    return np.unique(np.concatenate([idx, extra]))
+
+
+def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
+                    max_frames: int = DEFAULT_FRAMES, fps: int = DEFAULT_FPS,
+                    cache: figures.CellCache | None = None, progress: bool = True,
+                    mp4: bool = True) -> list[Path]:
+    """Write `<out_stem>.gif` (and `<out_stem>.mp4` if ffmpeg exists); returns the paths."""
+    stem = Path(out_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    cache = cache or figures.CellCache(record, scenario)
+    grid = figures.importance_grid(scenario, record.bounds, resolution=160)
+    samples = frame_samples(record, max_frames)
+    colors = figures.agent_colors(record)
+
+    fig, ax = plt.subplots(figsize=figures._bounds_figsize(record.bounds, width=7.0))
+    figures._heatmap(ax, grid, alpha=0.85)
+    title = ax.set_title("")
+    dynamic: list = []
+
+    def draw(frame: int) -> list:
+        for artist in dynamic:
+            artist.remove()
+        dynamic.clear()
+        k = int(samples[frame])
+        for layer, members in figures.layers_at(record, k).items():
+            _, cells = cache.cells(k, layer)
+            ls = "--" if layer == "air" else "-"
+            for i, cell in zip(members, cells, strict=True):
+                closed = np.vstack([cell, cell[:1]])
+                dynamic.extend(ax.plot(closed[:, 0], closed[:, 1], color=colors[i], lw=1.3,
+                                       ls=ls))
+        for i in range(len(record.agent_ids)):
+            alive = np.flatnonzero(record.active[: k + 1, i])
+            if alive.size == 0 or not record.active[k, i]:
+                continue
+            path = record.positions[alive, i]
+            drone = record.agent_types[i] == "drone"
+            dynamic.extend(ax.plot(path[:, 0], path[:, 1], color=colors[i], lw=1.2,
+                                   alpha=0.9, ls="--" if drone else "-"))
+            p = record.positions[k, i]
+            dynamic.append(ax.scatter(
+                [p[0]], [p[1]], s=70, marker=figures.TYPE_MARKER.get(record.agent_types[i], "o"),
+                color=colors[i], edgecolors="white", linewidths=1.1, zorder=5))
+            goal = record.goals[k, i]
+            if np.all(np.isfinite(goal)):
+                dynamic.append(ax.scatter([goal[0]], [goal[1]], marker="+", s=60,
+                                          color=colors[i], zorder=6))
+        for d in record.drops:
+            if d.t <= record.t[k]:
+                dynamic.append(ax.scatter(*d.position, marker="X", s=110, color="crimson",
+                                          edgecolors="white", zorder=6))
+        title.set_text(f"{scenario.name} ({record.strategy}): t = {record.t[k]:6.1f} s, "
+                       f"loss {record.loss[k]:.1%} of H(0)")
+        return dynamic
+
+    handles = [*figures._agent_legend(record, colors),
+               plt.Line2D([], [], marker="+", color="grey", ls="none", label="goal (centroid)")]
+    ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
+    fig.tight_layout()
+    anim = mpl_animation.FuncAnimation(fig, draw, frames=len(samples), blit=False)
+    written = []
+    writers: list[tuple[str, object]] = [(".gif", mpl_animation.PillowWriter(fps=fps))]
+    if mp4 and mpl_animation.writers.is_available("ffmpeg"):
+        writers.append((".mp4", mpl_animation.FFMpegWriter(fps=fps, bitrate=1800)))
+    try:
+        for suffix, writer in writers:
+            path = stem.with_suffix(suffix)
+            with _Progress(len(samples), f"rendering {path.name}", progress) as tick:
+                anim.save(path, writer=writer, dpi=90,
+                          progress_callback=lambda i, n, tick=tick: tick(i + 1))
+            written.append(path)
+    finally:
+        plt.close(fig)
+    return written
+
+
+class _Progress:
+    """rich progress bar on stderr (silent when disabled or stderr is not a terminal)."""
+
+    def __init__(self, total: int, description: str, enabled: bool) -> None:
+        self.total, self.description, self.enabled = total, description, enabled
+        self._bar = None
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda done: None
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+        console = Console(file=sys.stderr)
+        self._bar = Progress("{task.description}", BarColumn(), MofNCompleteColumn(),
+                             TimeRemainingColumn(), console=console, transient=True)
+        self._bar.start()
+        task = self._bar.add_task(self.description, total=self.total)
+        return lambda done: self._bar.update(task, completed=done)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()

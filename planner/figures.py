@@ -1,0 +1,578 @@
+"""The paper's figures, drawn from recorded runs (headless matplotlib, Agg).
+
+Every figure reads a `RunRecord` (and the scenario for the importance map); none re-runs a
+simulation. Voronoi cells at a recorded instant come from `planner.integrals.partition` on
+the positions recorded then, layer by layer, exactly as the planner partitions Q.
+
+Entry points used by `planner simulate|compare --out DIR` and `planner sweep`:
+  write_run_figures(record, scenario, out_dir)        -> list of written paths
+  write_comparison_figures(records, scenario, out_dir)
+  write_sweep_figures(rows, axes, out_dir)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+from planner.record import RunRecord  # noqa: E402
+from planner.scenario import Scenario  # noqa: E402
+
+LOSS_LEVELS = (0.5, 0.185)
+DPI = 130
+HEATMAP_CMAP = "viridis"
+STRATEGY_STYLE = {
+    "ground-only": {"color": "tab:blue", "label": "ground-only"},
+    "standard": {"color": "tab:orange", "label": "standard (one layer)"},
+    "two-layer": {"color": "tab:green", "label": "two-layer"},
+}
+TYPE_MARKER = {"drone": "^", "ground_robot": "o", "firefighter": "D", "dropped_sensor": "s"}
+TYPE_LABEL = {
+    "drone": "drone (air)",
+    "ground_robot": "ground robot",
+    "firefighter": "firefighter",
+    "dropped_sensor": "dropped sensor",
+}
+
+
+# Data drawn from a record --------------------------------------------------------------
+
+
+def agent_colors(record: RunRecord) -> list[Any]:
+    cmap = plt.get_cmap("tab10")
+    return [cmap(i % 10) for i in range(len(record.agent_ids))]
+
+
+@dataclass(frozen=True)
+class ImportanceGrid:
+    x: np.ndarray  # (nx,)
+    y: np.ndarray  # (ny,)
+    phi: np.ndarray  # (ny, nx), normalised importance, 1/m^2
+    bounds: tuple[float, float, float, float]
+
+
+def importance_grid(scenario: Scenario, bounds=None, resolution: int = 220) -> ImportanceGrid:
+    """phi on a regular grid over Q (cell centres), from planner.importance."""
+    from planner import importance
+
+    xmin, xmax, ymin, ymax = bounds if bounds is not None else scenario.region.bounds
+    aspect = (ymax - ymin) / (xmax - xmin)
+    nx = resolution
+    ny = max(20, int(round(resolution * aspect)))
+    x = xmin + (np.arange(nx) + 0.5) * (xmax - xmin) / nx
+    y = ymin + (np.arange(ny) + 0.5) * (ymax - ymin) / ny
+    xx, yy = np.meshgrid(x, y)
+    phi = np.asarray(importance.from_scenario(scenario).evaluate(xx, yy), dtype=float)
+    return ImportanceGrid(x, y, phi.reshape(xx.shape), (xmin, xmax, ymin, ymax))
+
+
+def layers_at(record: RunRecord, k: int) -> dict[str, list[int]]:
+    """Active agent indices at sample k, grouped by the layer they plan in."""
+    out: dict[str, list[int]] = {}
+    for i, layer in enumerate(record.agent_layers):
+        if record.active[k, i] and np.all(np.isfinite(record.positions[k, i])):
+            out.setdefault(layer, []).append(i)
+    return out
+
+
+class CellCache:
+    """Voronoi cells of each layer at recorded samples, computed once per (sample, layer)."""
+
+    def __init__(self, record: RunRecord, scenario: Scenario) -> None:
+        from planner import importance
+
+        self.record = record
+        self.importance = importance.from_scenario(scenario)
+        self._cells: dict[tuple[int, str], list[np.ndarray]] = {}
+
+    def cells(self, k: int, layer: str) -> tuple[list[int], list[np.ndarray]]:
+        members = layers_at(self.record, k).get(layer, [])
+        if not members:
+            return [], []
+        key = (k, layer)
+        if key not in self._cells:
+            from planner.integrals import partition
+
+            pts = np.ascontiguousarray(self.record.positions[k, members], dtype=float)
+            part = partition(pts, tuple(self.record.bounds), self.importance)
+            self._cells[key] = [np.asarray(c, dtype=float) for c in part.cells]
+        return members, self._cells[key]
+
+
+def sample_index(record: RunRecord, t: float) -> int:
+    """Index of the last sample at or before time t (the first sample for t <= t[0])."""
+    k = int(np.searchsorted(record.t, t, side="right")) - 1
+    return min(max(k, 0), len(record.t) - 1)
+
+
+def snapshot_times(record: RunRecord) -> list[tuple[str, int]]:
+    """(label, sample index): start, before drop, after drop, end (thirds without a drop)."""
+    t = record.t
+    last = len(t) - 1
+    if record.drop_time_s is None:
+        picks = [("start", 0), ("t = 1/3", last // 3), ("t = 2/3", 2 * last // 3), ("end", last)]
+    else:
+        td = record.drop_time_s
+        before = max(int(np.searchsorted(t, td, side="left")) - 1, 0)
+        # After the drop: first sample past it that already holds the dropped sensors.
+        after = min(int(np.searchsorted(t, td, side="right")), last)
+        picks = [("start", 0), ("before drop", before), ("after drop", after), ("end", last)]
+    return [(f"{label} (t = {t[k]:.1f} s)", k) for label, k in picks]
+
+
+def final_sample(record: RunRecord) -> int:
+    return len(record.t) - 1
+
+
+# Drawing primitives --------------------------------------------------------------------
+
+
+def _phi_scale(grid: ImportanceGrid) -> tuple[float, str]:
+    """A power of ten (a multiple of 3) that brings phi's peak into 1..1000, and its unit."""
+    peak = float(np.nanmax(grid.phi))
+    exponent = 3 * int(np.floor(np.log10(peak) / 3)) if peak > 0 else 0
+    unit = "1/m²" if exponent == 0 else f"10^{exponent} /m²"
+    return 10.0**exponent, unit
+
+
+def _heatmap(ax: Axes, grid: ImportanceGrid, with_colorbar: bool = True, alpha: float = 1.0):
+    xmin, xmax, ymin, ymax = grid.bounds
+    scale, unit = _phi_scale(grid)
+    im = ax.imshow(
+        grid.phi / scale,
+        extent=(xmin, xmax, ymin, ymax),
+        origin="lower",
+        cmap=HEATMAP_CMAP,
+        alpha=alpha,
+        interpolation="bilinear",
+        aspect="equal",
+    )
+    if with_colorbar:
+        cb = ax.figure.colorbar(im, ax=ax, fraction=0.046, pad=0.02)
+        cb.set_label(f"importance φ ({unit}), ∫_Q φ = 1")
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_xlabel("east x (m)")
+    ax.set_ylabel("north y (m)")
+    return im
+
+
+def _cells(ax: Axes, cells: Sequence[np.ndarray], colors: Sequence[Any], lw: float = 1.4):
+    """Each cell tinted in its agent's colour, edges in white (shared edges drawn once)."""
+    for cell, color in zip(cells, colors, strict=True):
+        if len(cell) < 3:
+            continue
+        ax.fill(cell[:, 0], cell[:, 1], color=color, alpha=0.22, lw=0)
+        closed = np.vstack([cell, cell[:1]])
+        ax.plot(closed[:, 0], closed[:, 1], color="white", lw=lw)
+
+
+def _agent_marker(ax: Axes, record: RunRecord, i: int, p: np.ndarray, color: Any, size=80):
+    ax.scatter(
+        [p[0]], [p[1]], s=size, marker=TYPE_MARKER.get(record.agent_types[i], "o"),
+        color=color, edgecolors="white", linewidths=1.2, zorder=5,
+    )
+
+
+def _type_legend(record: RunRecord) -> list[Line2D]:
+    present = list(dict.fromkeys(record.agent_types))
+    return [
+        Line2D([], [], marker=TYPE_MARKER.get(t, "o"), color="grey", ls="none",
+               markeredgecolor="white", markersize=8, label=TYPE_LABEL.get(t, t))
+        for t in present
+    ]
+
+
+def _agent_legend(record: RunRecord, colors: Sequence[Any]) -> list[Line2D]:
+    out = []
+    for i, agent_id in enumerate(record.agent_ids):
+        kind = record.agent_types[i]
+        out.append(Line2D([], [], color=colors[i], marker=TYPE_MARKER.get(kind, "o"),
+                          ls="--" if kind == "drone" else "-", label=agent_id))
+    return out
+
+
+def _mark_drops(ax: Axes, record: RunRecord, label: bool = True) -> None:
+    if record.drop_time_s is None:
+        return
+    times = sorted({d.t for d in record.drops}) or [record.drop_time_s]
+    for n, td in enumerate(times):
+        ax.axvline(td, color="crimson", ls=":", lw=1.5,
+                   label=f"drop (t = {td:.1f} s)" if label and n == 0 else None)
+
+
+def _title(record: RunRecord, scenario: Scenario, what: str) -> str:
+    return f"{scenario.name} ({record.strategy})\n{what}"
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _bounds_figsize(bounds, width: float = 8.0) -> tuple[float, float]:
+    xmin, xmax, ymin, ymax = bounds
+    return width, max(3.5, width * (ymax - ymin) / (xmax - xmin) * 0.9 + 0.8)
+
+
+# Figures -------------------------------------------------------------------------------
+
+
+def plot_importance(record: RunRecord, scenario: Scenario, cache: CellCache | None = None,
+                    grid: ImportanceGrid | None = None) -> Figure:
+    """Importance heatmap over Q, final agent positions and final Voronoi cells."""
+    grid = grid or importance_grid(scenario, record.bounds)
+    cache = cache or CellCache(record, scenario)
+    colors = agent_colors(record)
+    fig, ax = plt.subplots(figsize=_bounds_figsize(record.bounds))
+    _heatmap(ax, grid)
+    k = final_sample(record)
+    for layer in layers_at(record, k):
+        members, cells = cache.cells(k, layer)
+        _cells(ax, cells, [colors[i] for i in members])
+        for i in members:
+            _agent_marker(ax, record, i, record.positions[k, i], colors[i])
+            ax.annotate(record.agent_ids[i], record.positions[k, i], xytext=(6, 6),
+                        textcoords="offset points", color="white", fontsize=8)
+    ax.scatter(*scenario.importance.spill, marker="*", s=140, color="red", edgecolors="white",
+               zorder=6, label="spill")
+    ax.scatter(*scenario.staging, marker="P", s=110, color="white", edgecolors="black",
+               zorder=6, label="staging")
+    ax.legend(handles=[*ax.get_legend_handles_labels()[0], *_type_legend(record)],
+              loc="upper left", fontsize=8, framealpha=0.85)
+    ax.set_title(_title(record, scenario, f"importance and final cells, t = {record.t[k]:.0f} s"))
+    return fig
+
+
+def plot_three_panel(record: RunRecord, scenario: Scenario) -> Figure:
+    """The paper's figure: area share per agent, normalised loss, speed per agent vs time."""
+    colors = agent_colors(record)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    share, loss, speed = axes
+    for i, agent_id in enumerate(record.agent_ids):
+        ls = "--" if record.agent_types[i] == "drone" else "-"
+        layer = record.agent_layers[i]
+        share.plot(record.t, record.area_share[:, i], color=colors[i], ls=ls,
+                   label=f"{agent_id} ({layer})")
+        speed.plot(record.t, record.speeds[:, i], color=colors[i], ls=ls, label=agent_id)
+    share.set_ylabel("importance-weighted\narea share of its layer")
+    share.set_ylim(-0.02, 1.02)
+    share.legend(fontsize=8, ncol=2, loc="upper right")
+    loss.plot(record.t, record.loss, color="black", lw=2, label="H(t) / H(0)")
+    for level in LOSS_LEVELS:
+        loss.axhline(level, color="grey", ls="--", lw=1)
+        loss.text(record.t[-1], level, f" {level:.1%}", va="bottom", ha="right", fontsize=8,
+                  color="grey")
+    loss.set_ylabel("normalised sensor loss\nH(t) / H(0)")
+    loss.set_ylim(0, max(1.05, float(np.nanmax(record.loss)) * 1.05))
+    speed.set_ylabel("speed |u_i| (m/s)")
+    speed.set_xlabel("time t (s)")
+    top = float(np.nanmax(record.speeds)) if np.any(np.isfinite(record.speeds)) else 0.0
+    if top > 4.0 * float(np.nanmin(record.speed_limits)):
+        # Drones fly ~10x faster than ground agents move: linear up to 1 m/s, log above,
+        # keeps both readable on one axis.
+        speed.set_yscale("symlog", linthresh=1.0, linscale=1.0)
+        ticks = [t for t in (0, 0.5, 1, 2, 5, 10, 20, 50, 100) if t <= top * 1.2]
+        speed.set_yticks(ticks, [f"{t:g}" for t in ticks])
+    speed.set_ylim(0, max(top * 1.25, 0.1))
+    for ax in axes:
+        _mark_drops(ax, record, label=ax is loss)
+        ax.grid(alpha=0.3)
+    loss.legend(fontsize=8, loc="upper right")
+    axes[0].set_title(_title(record, scenario, "coverage over time"))
+    fig.tight_layout()
+    return fig
+
+
+def plot_trajectories(record: RunRecord, scenario: Scenario,
+                      grid: ImportanceGrid | None = None) -> Figure:
+    """Every agent's path over the importance heatmap; drones dashed, ground agents solid."""
+    grid = grid or importance_grid(scenario, record.bounds)
+    colors = agent_colors(record)
+    fig, ax = plt.subplots(figsize=_bounds_figsize(record.bounds))
+    _heatmap(ax, grid, alpha=0.85)
+    for i in range(len(record.agent_ids)):
+        alive = np.flatnonzero(record.active[:, i])
+        if alive.size == 0:
+            continue
+        path = record.positions[alive, i]
+        drone = record.agent_types[i] == "drone"
+        ax.plot(path[:, 0], path[:, 1], color="white", lw=3.2 if drone else 2.8, alpha=0.6)
+        ax.plot(path[:, 0], path[:, 1], color=colors[i], lw=1.8, ls="--" if drone else "-")
+        ax.scatter(*path[0], color=colors[i], marker="o", s=25, edgecolors="white", zorder=5)
+        _agent_marker(ax, record, i, path[-1], colors[i])
+    for d in record.drops:
+        ax.scatter(*d.position, marker="X", s=140, color="crimson", edgecolors="white",
+                   zorder=6)
+        ax.annotate(f"drop {d.t:.1f} s", d.position, xytext=(8, -12), textcoords="offset points",
+                    color="white", fontsize=8)
+    handles = _agent_legend(record, colors)
+    if record.drops:
+        handles.append(Line2D([], [], marker="X", color="crimson", ls="none", label="drop"))
+    ax.legend(handles=handles, fontsize=8, loc="upper left", framealpha=0.85)
+    ax.set_title(_title(record, scenario, "trajectories (drones dashed)"))
+    return fig
+
+
+def plot_voronoi_evolution(record: RunRecord, scenario: Scenario, cache: CellCache | None = None,
+                           grid: ImportanceGrid | None = None,
+                           times: Sequence[tuple[str, int]] | None = None) -> Figure:
+    """Cells of each layer at start, before drop, after drop and end (rows = layers)."""
+    grid = grid or importance_grid(scenario, record.bounds, resolution=140)
+    cache = cache or CellCache(record, scenario)
+    picks = list(times) if times is not None else snapshot_times(record)
+    layer_names = [n for n in ("air", "ground") if n in record.agent_layers]
+    layer_names += [n for n in dict.fromkeys(record.agent_layers) if n not in layer_names]
+    colors = agent_colors(record)
+    w, h = _bounds_figsize(record.bounds, width=3.6)
+    fig, axes = plt.subplots(len(layer_names), len(picks), figsize=(w * len(picks), h * len(
+        layer_names)), squeeze=False, sharex=True, sharey=True)
+    for r, layer in enumerate(layer_names):
+        for c, (label, k) in enumerate(picks):
+            ax = axes[r, c]
+            _heatmap(ax, grid, with_colorbar=False, alpha=0.8)
+            members, cells = cache.cells(k, layer)
+            if members:
+                _cells(ax, cells, [colors[i] for i in members], lw=1.2)
+                for i in members:
+                    _agent_marker(ax, record, i, record.positions[k, i], colors[i], size=45)
+                    goal = record.goals[k, i]
+                    if np.all(np.isfinite(goal)):
+                        ax.scatter(*goal, marker="+", color=colors[i], s=50, zorder=6)
+            else:
+                ax.text(0.5, 0.5, "no active agents", transform=ax.transAxes, ha="center",
+                        va="center", color="white", fontsize=10)
+            ax.set_title(f"{layer} layer, {label}", fontsize=9)
+            if r < len(layer_names) - 1:
+                ax.set_xlabel("")
+            if c > 0:
+                ax.set_ylabel("")
+    fig.legend(handles=[*_agent_legend(record, colors),
+                        Line2D([], [], marker="+", color="grey", ls="none", label="goal")],
+               loc="lower center", ncol=min(8, len(record.agent_ids) + 1), fontsize=8)
+    fig.suptitle(_title(record, scenario, "Voronoi cells per layer over time"))
+    fig.tight_layout(rect=(0, 0.06, 1, 0.95), h_pad=2.0)
+    return fig
+
+
+def plot_two_layer_3d(record: RunRecord, scenario: Scenario, cache: CellCache | None = None,
+                      grid: ImportanceGrid | None = None) -> Figure:
+    """Air layer drawn above the ground layer (mplot3d), cells just before the drop."""
+    grid = grid or importance_grid(scenario, record.bounds, resolution=120)
+    cache = cache or CellCache(record, scenario)
+    colors = agent_colors(record)
+    drones = [i for i, t in enumerate(record.agent_types) if t == "drone"]
+    altitudes = [a.altitude_m for a in scenario.drones] or [30.0]
+    # Draw the air layer well above the ground so the two tessellations read apart; the
+    # z axis is the layer, labelled with the drones' real flight altitude.
+    z_air = max(60.0, 0.25 * (record.bounds[1] - record.bounds[0]))
+    if record.drop_time_s is not None:
+        k = max(int(np.searchsorted(record.t, record.drop_time_s, side="left")) - 1, 0)
+    else:
+        k = len(record.t) // 2
+    fig = plt.figure(figsize=(10, 7.5))
+    ax = fig.add_subplot(projection="3d")
+    xx, yy = np.meshgrid(grid.x, grid.y)
+    # Filled contours (not a surface) so that the cell outlines drawn on them stay visible.
+    levels = np.linspace(float(grid.phi.min()), float(grid.phi.max()), 14)
+    ax.contourf(xx, yy, grid.phi, levels=levels, zdir="z", offset=0.0, cmap=HEATMAP_CMAP,
+                alpha=0.9)
+    ax.contourf(xx, yy, grid.phi, levels=levels, zdir="z", offset=z_air, cmap=HEATMAP_CMAP,
+                alpha=0.25)
+    lift = 0.01 * z_air  # lines a hair above their layer's contours so they draw on top
+    layer_z = {"ground": 0.0, "air": z_air}
+    for layer, z in layer_z.items():
+        members, cells = cache.cells(k, layer)
+        for i, cell in zip(members, cells, strict=True):
+            closed = np.vstack([cell, cell[:1]])
+            ax.plot(closed[:, 0], closed[:, 1], z + lift, color="white", lw=2.6)
+            ax.plot(closed[:, 0], closed[:, 1], z + lift, color=colors[i], lw=1.4)
+            p = record.positions[k, i]
+            ax.scatter([p[0]], [p[1]], [z], color=colors[i], s=50, depthshade=False,
+                       marker=TYPE_MARKER.get(record.agent_types[i], "o"), edgecolors="black")
+        if layer == "air":
+            xmin, xmax, ymin, ymax = record.bounds
+            frame = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax],
+                              [xmin, ymin]])
+            ax.plot(frame[:, 0], frame[:, 1], z, color="grey", lw=0.8)
+    for i in range(len(record.agent_ids)):
+        alive = np.flatnonzero(record.active[:, i])
+        if alive.size == 0:
+            continue
+        path = record.positions[alive, i]
+        z = (z_air if record.agent_layers[i] == "air" else 0.0) + lift
+        ax.plot(path[:, 0], path[:, 1], np.full(len(path), z), color=colors[i], lw=1.2,
+                ls="--" if i in drones else "-", alpha=0.9)
+    for d in record.drops:
+        ax.plot([d.position[0]] * 2, [d.position[1]] * 2, [z_air, 0.0], color="crimson",
+                lw=2, ls=":")
+        ax.scatter([d.position[0]], [d.position[1]], [0.0], color="crimson", marker="X", s=70)
+    ax.set_xlabel("east x (m)")
+    ax.set_ylabel("north y (m)")
+    ax.set_zlim(0.0, z_air * 1.05)
+    ax.set_zticks([0.0, z_air])
+    ax.set_zticklabels(["ground\nlayer", f"air layer\n({altitudes[0]:.0f} m AGL)"])
+    xmin, xmax, ymin, ymax = record.bounds
+    ax.set_box_aspect((xmax - xmin, ymax - ymin, 0.6 * max(xmax - xmin, ymax - ymin)))
+    ax.view_init(elev=24, azim=-62)
+    ax.legend(handles=[*_agent_legend(record, colors),
+                       Line2D([], [], color="crimson", ls=":", label="airdrop")],
+              loc="upper left", fontsize=8)
+    ax.set_title(_title(record, scenario, f"two layers at t = {record.t[k]:.1f} s"))
+    return fig
+
+
+def plot_comparison(records: Sequence[RunRecord], scenario: Scenario) -> Figure:
+    """Normalised loss of each strategy on one plot, the 50 % and 18.5 % levels marked."""
+    from planner import metrics
+
+    fig, ax = plt.subplots(figsize=(9, 5.2))
+    for rec in records:
+        style = STRATEGY_STYLE.get(rec.strategy, {"color": None, "label": rec.strategy})
+        t185 = metrics.time_to_loss(rec.t, rec.loss, 0.185)
+        tag = f"18.5 % at {t185:.0f} s" if t185 is not None else "18.5 % not reached"
+        ax.plot(rec.t, rec.loss, color=style["color"], lw=2, label=f"{style['label']}: {tag}")
+        for level in LOSS_LEVELS:
+            tl = metrics.time_to_loss(rec.t, rec.loss, level)
+            if tl is not None:
+                ax.plot([tl], [level], "o", color=style["color"], ms=6, zorder=5)
+        if rec.drop_time_s is not None:
+            ax.axvline(rec.drop_time_s, color=style["color"], ls=":", lw=1)
+    for level in LOSS_LEVELS:
+        ax.axhline(level, color="grey", ls="--", lw=1)
+        ax.text(1.0, level, f" {level:.1%}", transform=ax.get_yaxis_transform(), va="center",
+                fontsize=9, color="grey")
+    t_end = max(float(r.t[-1]) for r in records)
+    ax.set_xlim(0, t_end)
+    ax.set_ylim(0, 1.05)
+    ax.set_xlabel("time t (s)")
+    ax.set_ylabel("normalised sensor loss H(t) / H(0)")
+    ax.set_title(f"{scenario.name}: strategies compared (dotted: drop)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right")
+    return fig
+
+
+# Sweep summary ---------------------------------------------------------------------------
+
+
+def plot_sweep_parameter(rows: Sequence[dict[str, Any]], param: str, labels: Sequence[str],
+                         title: str = "") -> Figure:
+    """Time to 18.5 % loss against one parameter, one line per strategy.
+
+    With several varied parameters the line is the median over the others and the band
+    their min..max. Runs that never reached 18.5 % are drawn as open markers at the top.
+    """
+    numeric = all(_is_number(v) for v in labels)
+    xs = [float(v) for v in labels] if numeric else list(range(len(labels)))
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    t_cap = 0.0
+    for r in rows:
+        if r.get("time_to_18_5_s") is not None:
+            t_cap = max(t_cap, float(r["time_to_18_5_s"]))
+    strategies = [s for s in STRATEGY_STYLE if any(r["strategy"] == s for r in rows)]
+    for s in strategies:
+        style = STRATEGY_STYLE[s]
+        med, lo, hi, missing = [], [], [], []
+        for x, label in zip(xs, labels, strict=True):
+            vals = [r.get("time_to_18_5_s") for r in rows
+                    if r["strategy"] == s and str(r.get(param)) == str(label)
+                    and not r.get("error")]
+            reached = [float(v) for v in vals if v is not None]
+            if vals and len(reached) < len(vals):
+                missing.append(x)
+            med.append(float(np.median(reached)) if reached else math.nan)
+            lo.append(min(reached) if reached else math.nan)
+            hi.append(max(reached) if reached else math.nan)
+        ax.plot(xs, med, "o-", color=style["color"], label=style["label"], lw=2)
+        if any(a != b for a, b in zip(lo, hi, strict=True) if not math.isnan(a)):
+            ax.fill_between(xs, lo, hi, color=style["color"], alpha=0.15)
+        if missing:
+            ax.plot(missing, [t_cap * 1.05 or 1.0] * len(missing), "o", mfc="none",
+                    color=style["color"], ms=9)
+    if not numeric:
+        ax.set_xticks(xs, labels)
+    ax.set_xlabel(PARAM_AXIS_LABEL.get(param, param))
+    ax.set_ylabel("time to 18.5 % sensor loss (s)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title or f"sensitivity to {param}")
+    return fig
+
+
+PARAM_AXIS_LABEL = {
+    "drone.speed": "drone speed S_aerial (m/s)",
+    "team.drones": "number of drones",
+    "team.ground": "number of ground agents",
+    "staging_distance": "staging distance from the spill (m)",
+    "plume.sigma": "plume σx x σy (m)",
+}
+
+
+def _is_number(text: Any) -> bool:
+    try:
+        float(text)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out_dir) -> list:
+    """One `sweep_<param>.png` per varied parameter (axes: planner.sweep.Axis)."""
+    out = Path(out_dir)
+    written = []
+    for axis in axes:
+        fig = plot_sweep_parameter(rows, axis.name, axis.labels())
+        written.append(_save(fig, out / f"sweep_{axis.name.replace('.', '_')}.png"))
+    return written
+
+
+# Writers ---------------------------------------------------------------------------------
+
+
+def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
+                      animation: bool = True, prefix: str | None = None) -> list[Path]:
+    """Every single-run figure (and the animation) of one record into out_dir."""
+    out = Path(out_dir)
+    stem = prefix if prefix is not None else record.strategy
+    cache = CellCache(record, scenario)
+    grid = importance_grid(scenario, record.bounds)
+    written = [
+        _save(plot_importance(record, scenario, cache, grid), out / f"{stem}_importance.png"),
+        _save(plot_three_panel(record, scenario), out / f"{stem}_three_panel.png"),
+        _save(plot_trajectories(record, scenario, grid), out / f"{stem}_trajectories.png"),
+        _save(plot_voronoi_evolution(record, scenario, cache), out / f"{stem}_voronoi.png"),
+    ]
+    if "air" in record.agent_layers:
+        written.append(_save(plot_two_layer_3d(record, scenario, cache), out / f"{stem}_3d.png"))
+    if animation:
+        from planner.animation import write_animation
+
+        written += write_animation(record, scenario, out / f"{stem}_run", cache=cache)
+    return written
+
+
+def write_comparison_figures(records: Sequence[RunRecord], scenario: Scenario, out_dir, *,
+                             animation: bool = False) -> list[Path]:
+    """The comparison figure, then every record's own figures (animations on request)."""
+    out = Path(out_dir)
+    written = [_save(plot_comparison(records, scenario), out / "comparison.png")]
+    for rec in records:
+        written += write_run_figures(rec, scenario, out, animation=animation)
+    return written

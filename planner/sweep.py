@@ -1,0 +1,633 @@
+"""Sensitivity sweeps: parameter grammar, scenario variation, parallel runs, resumable results.
+
+A sweep is a grid of parameter assignments (one `--vary NAME=VALUES` per axis) times a list
+of strategies. Each run varies the base scenario, simulates it, and becomes one result row
+holding its parameters and every metric. Rows are appended to `results.jsonl` and
+`results.csv` the moment a run finishes, so an interrupted sweep keeps what it computed and
+a resumed one skips every run whose key (parameter values + strategy) is already there.
+
+Grammar of VALUES (per parameter):
+  drone.speed, staging_distance   numbers `2,5,10` or `start:stop:count` (evenly spaced)
+  team.drones, team.ground        integers `1,2` or `lo:hi` (inclusive range)
+  plume.sigma                     `SXxSY` pairs in metres, e.g. `5x60,10x120,20x240`
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner import scenario as scenario_mod
+from planner.scenario import Scenario
+
+STRATEGIES: tuple[str, ...] = ("ground-only", "standard", "two-layer")
+THRESHOLDS: tuple[float, ...] = (0.5, 0.185)
+
+# Metric columns of a result row, in CSV order (flattened from the simulate --json object).
+METRIC_COLUMNS: tuple[str, ...] = (
+    "time_to_50_s",
+    "time_to_18_5_s",
+    "final_loss",
+    "drop_time_s",
+    "max_speed_mps",
+    "max_speed_by_agent",
+    "trapping_events",
+    "sim_wall_time_s",
+    "run_wall_time_s",
+)
+RESULT_FILES = ("results.jsonl", "results.csv")
+
+
+class SweepError(ValueError):
+    """A sweep that cannot run as asked; the message is one line meant for the user."""
+
+
+# Parameter grammar ---------------------------------------------------------------------
+
+Value = float | int | tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One varied parameter and the values it takes."""
+
+    name: str
+    values: tuple[Value, ...]
+
+    def labels(self) -> list[str]:
+        return [format_value(v) for v in self.values]
+
+
+def format_value(value: Value) -> str:
+    if isinstance(value, tuple):
+        return "x".join(format_value(v) for v in value)
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
+
+
+def _number(name: str, item: str) -> float:
+    try:
+        v = float(item)
+    except ValueError:
+        raise SweepError(f"--vary {name}: {item!r} is not a number") from None
+    if not math.isfinite(v):
+        raise SweepError(f"--vary {name}: {item!r} is not a finite number")
+    return v
+
+
+def _integer(name: str, item: str) -> int:
+    try:
+        return int(item)
+    except ValueError:
+        raise SweepError(f"--vary {name}: {item!r} is not an integer") from None
+
+
+def _floats(name: str, text: str) -> list[float]:
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise SweepError(f"--vary {name}: range {text!r} must be start:stop:count")
+        start, stop = _number(name, parts[0]), _number(name, parts[1])
+        count = _integer(name, parts[2])
+        if count < 1:
+            raise SweepError(f"--vary {name}: count in {text!r} must be at least 1")
+        return [float(v) for v in np.linspace(start, stop, count)]
+    return [_number(name, item) for item in text.split(",")]
+
+
+def _ints(name: str, text: str) -> list[int]:
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 2:
+            raise SweepError(f"--vary {name}: range {text!r} must be lo:hi (inclusive)")
+        lo, hi = _integer(name, parts[0]), _integer(name, parts[1])
+        if hi < lo:
+            raise SweepError(f"--vary {name}: range {text!r} is empty (hi below lo)")
+        return list(range(lo, hi + 1))
+    return [_integer(name, item) for item in text.split(",")]
+
+
+def _sigmas(name: str, text: str) -> list[tuple[float, float]]:
+    out = []
+    for item in text.split(","):
+        parts = item.lower().split("x")
+        if len(parts) != 2:
+            raise SweepError(f"--vary {name}: {item!r} must be SIGMA_XxSIGMA_Y, e.g. 10x120")
+        out.append((_number(name, parts[0]), _number(name, parts[1])))
+    return out
+
+
+def _positive(name: str, values: Sequence[Value], minimum: float = 0.0, strict: bool = True):
+    for v in values:
+        for x in v if isinstance(v, tuple) else (v,):
+            if (strict and not x > minimum) or (not strict and not x >= minimum):
+                rel = ">" if strict else ">="
+                raise SweepError(
+                    f"--vary {name}: value {format_value(v)} must be {rel} {format_value(minimum)}"
+                )
+
+
+def _parse_drone_speed(name: str, text: str) -> list[Value]:
+    values = _floats(name, text)
+    _positive(name, values)
+    return values
+
+
+def _parse_staging(name: str, text: str) -> list[Value]:
+    values = _floats(name, text)
+    _positive(name, values)
+    return values
+
+
+def _parse_drones(name: str, text: str) -> list[Value]:
+    values = _ints(name, text)
+    _positive(name, values, 0, strict=False)
+    return values
+
+
+def _parse_ground(name: str, text: str) -> list[Value]:
+    values = _ints(name, text)
+    _positive(name, values, 0, strict=False)
+    return values
+
+
+def _parse_sigma(name: str, text: str) -> list[Value]:
+    values = _sigmas(name, text)
+    _positive(name, values)
+    return values
+
+
+_PARSERS: dict[str, Callable[[str, str], list[Value]]] = {
+    "drone.speed": _parse_drone_speed,
+    "team.drones": _parse_drones,
+    "team.ground": _parse_ground,
+    "staging_distance": _parse_staging,
+    "plume.sigma": _parse_sigma,
+}
+PARAMETERS: tuple[str, ...] = tuple(_PARSERS)
+
+
+def parse_vary(text: str) -> Axis:
+    """`NAME=VALUES` -> Axis; SweepError (one line, naming the parameter) on a bad string."""
+    name, sep, values = text.partition("=")
+    name = name.strip()
+    if not sep:
+        raise SweepError(f"--vary {text!r}: expected NAME=VALUES, e.g. drone.speed=2,5,10")
+    if name not in _PARSERS:
+        known = ", ".join(PARAMETERS)
+        raise SweepError(f"--vary {name}: unknown parameter (known: {known})")
+    values = values.strip()
+    if not values or any(not item.strip() for item in values.split(",")):
+        raise SweepError(f"--vary {name}: empty value in {values!r}")
+    parsed = _PARSERS[name](name, values.replace(" ", ""))
+    if len(set(parsed)) != len(parsed):
+        raise SweepError(f"--vary {name}: repeated value in {values!r}")
+    return Axis(name, tuple(parsed))
+
+
+def parse_axes(texts: Iterable[str]) -> list[Axis]:
+    axes = [parse_vary(t) for t in texts]
+    names = [a.name for a in axes]
+    for n in names:
+        if names.count(n) > 1:
+            raise SweepError(f"--vary {n}: given more than once")
+    return axes
+
+
+# Scenario variation --------------------------------------------------------------------
+
+# When the staging point moves beyond Q, Q grows to hold it with this margin, so the
+# agents start inside the region that the Voronoi cells partition.
+STAGING_MARGIN_M = 5.0
+
+
+def _fresh_id(prefix: str, taken: set[str]) -> str:
+    k = 1
+    while f"{prefix}-{k}" in taken:
+        k += 1
+    taken.add(f"{prefix}-{k}")
+    return f"{prefix}-{k}"
+
+
+def _set_drone_count(data: dict[str, Any], count: int) -> None:
+    agents = data["agents"]
+    drones = [a for a in agents if a["type"] == "drone"]
+    if count > 0 and not drones:
+        raise SweepError("--vary team.drones: the scenario has no drone to copy")
+    if count < len(drones):
+        drop = {id(a) for a in drones[count:]}
+        data["agents"] = [a for a in agents if id(a) not in drop]
+        return
+    taken = {a["id"] for a in agents}
+    payload_ids = {(a.get("payload") or {}).get("id") for a in drones}
+    sysids = {a.get("sysid") for a in drones}
+    template = drones[-1]
+    new = []
+    for _ in range(count - len(drones)):
+        clone = json.loads(json.dumps(template))
+        clone["id"] = _fresh_id("drone", taken)
+        if clone.get("sysid") is not None:
+            sysid = 1
+            while sysid in sysids:
+                sysid += 1
+            sysids.add(sysid)
+            clone["sysid"] = sysid
+        if clone.get("payload") is not None and clone["payload"].get("id") is not None:
+            clone["payload"]["id"] = _fresh_id("sensor", taken | payload_ids)
+            payload_ids.add(clone["payload"]["id"])
+        new.append(clone)
+    last = max(i for i, a in enumerate(agents) if a["type"] == "drone")
+    data["agents"] = agents[: last + 1] + new + agents[last + 1 :]
+
+
+def _set_ground_count(data: dict[str, Any], count: int) -> None:
+    agents = data["agents"]
+    ground = [a for a in agents if a["type"] in scenario_mod.GROUND_TYPES]
+    if count > 0 and not ground:
+        raise SweepError("--vary team.ground: the scenario has no ground agent to copy")
+    if count < len(ground):
+        drop = {id(a) for a in ground[count:]}
+        data["agents"] = [a for a in agents if id(a) not in drop]
+        return
+    taken = {a["id"] for a in agents}
+    template = ground[-1]
+    prefix = "ugv" if template["type"] == "ground_robot" else template["type"]
+    for _ in range(count - len(ground)):
+        clone = json.loads(json.dumps(template))
+        clone["id"] = _fresh_id(prefix, taken)
+        agents.append(clone)
+
+
+def _set_staging_distance(data: dict[str, Any], distance: float) -> None:
+    """Move staging along the ray spill -> current staging to `distance` from the spill.
+
+    Agents that start at the staging point follow it; agents with their own start move by
+    the same offset. Q is enlarged (never shrunk) to hold every start, with a small margin.
+    """
+    spill = np.asarray(data["importance"]["spill"], dtype=float)
+    staging = np.asarray(data["staging"], dtype=float)
+    ray = staging - spill
+    norm = float(np.hypot(*ray))
+    if norm == 0.0:
+        raise SweepError("--vary staging_distance: staging coincides with the spill")
+    new_staging = spill + ray / norm * distance
+    offset = new_staging - staging
+    data["staging"] = [float(new_staging[0]), float(new_staging[1])]
+    points = [new_staging]
+    for a in data["agents"]:
+        if a.get("start") is not None:
+            moved = np.asarray(a["start"], dtype=float) + offset
+            a["start"] = [float(moved[0]), float(moved[1])]
+            points.append(moved)
+    region = data["region"]
+    for p in points:
+        if p[0] < region["xmin"]:
+            region["xmin"] = float(p[0] - STAGING_MARGIN_M)
+        if p[0] > region["xmax"]:
+            region["xmax"] = float(p[0] + STAGING_MARGIN_M)
+        if p[1] < region["ymin"]:
+            region["ymin"] = float(p[1] - STAGING_MARGIN_M)
+        if p[1] > region["ymax"]:
+            region["ymax"] = float(p[1] + STAGING_MARGIN_M)
+
+
+def vary_scenario(base: Scenario, assignment: dict[str, Value], t_final_s: float | None = None):
+    """A new validated Scenario: `base` with each parameter of `assignment` applied.
+
+    Team sizes: `team.drones` alone keeps the team size (drones replace ground agents from
+    the end, or ground agents replace drones), as in the paper's "two drones and two ground
+    robots"; `team.ground` sets the number of ground agents; with both, both are exact.
+    """
+    data = base.model_dump(mode="json")
+    for name in assignment:
+        if name not in _PARSERS:
+            raise SweepError(f"--vary {name}: unknown parameter")
+    n_drones = len(base.drones)
+    n_ground = len(base.ground_agents)
+    if "team.drones" in assignment:
+        drones = int(assignment["team.drones"])  # type: ignore[arg-type]
+        if "team.ground" not in assignment:
+            n_ground = max(0, n_drones + n_ground - drones)
+        _set_drone_count(data, drones)
+    if "team.ground" in assignment:
+        n_ground = int(assignment["team.ground"])  # type: ignore[arg-type]
+    _set_ground_count(data, n_ground)
+    if "drone.speed" in assignment:
+        for a in data["agents"]:
+            if a["type"] == "drone":
+                a["speed_mps"] = float(assignment["drone.speed"])  # type: ignore[arg-type]
+    if "plume.sigma" in assignment:
+        sx, sy = assignment["plume.sigma"]  # type: ignore[misc]
+        data["importance"]["sigma_x"] = float(sx)
+        data["importance"]["sigma_y"] = float(sy)
+    if "staging_distance" in assignment:
+        _set_staging_distance(data, float(assignment["staging_distance"]))  # type: ignore[arg-type]
+    if t_final_s is not None:
+        data["control"]["t_final_s"] = float(t_final_s)
+    if not data["agents"]:
+        raise SweepError(f"sweep: {assignment_label(assignment)} leaves no agents")
+    try:
+        return scenario_mod.from_dict(data, f"{base.name} [{assignment_label(assignment)}]")
+    except scenario_mod.ScenarioError as exc:
+        raise SweepError(str(exc)) from None
+
+
+def assignment_label(assignment: dict[str, Value]) -> str:
+    return " ".join(f"{k}={format_value(v)}" for k, v in assignment.items()) or "base"
+
+
+# Runs and their keys -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the sweep; plain data so it pickles to any worker process or machine."""
+
+    assignment: tuple[tuple[str, Value], ...]
+    strategy: str
+
+    @property
+    def key(self) -> str:
+        return run_key(dict(self.assignment), self.strategy)
+
+    @property
+    def params(self) -> dict[str, str]:
+        return {k: format_value(v) for k, v in self.assignment}
+
+
+def run_key(assignment: dict[str, Value], strategy: str) -> str:
+    """Stable key of a run: its parameter values (by name) and strategy."""
+    parts = [f"{k}={format_value(assignment[k])}" for k in sorted(assignment)]
+    return ";".join([*parts, f"strategy={strategy}"])
+
+
+def plan_runs(axes: Sequence[Axis], strategies: Sequence[str]) -> list[RunSpec]:
+    for s in strategies:
+        if s not in STRATEGIES:
+            raise SweepError(f"--strategy {s}: unknown (known: {', '.join(STRATEGIES)})")
+    grid = itertools.product(*(a.values for a in axes)) if axes else [()]
+    names = [a.name for a in axes]
+    return [
+        RunSpec(tuple(zip(names, combo, strict=True)), s) for combo in grid for s in strategies
+    ]
+
+
+def _seconds(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def summarise_record(record: Any) -> dict[str, Any]:
+    """Metric columns of one RunRecord, computed by planner.metrics (never re-simulated)."""
+    from planner import metrics
+
+    trapping = record.trapping if record.trapping else metrics.trapping_events(record)
+    return metric_row({
+        "drop_time_s": record.drop_time_s,
+        "time_to_loss_s": {
+            str(level): metrics.time_to_loss(record.t, record.loss, level)
+            for level in THRESHOLDS
+        },
+        "final_loss": metrics.final_loss(record.loss),
+        "max_speed_mps": {k: v for k, v in metrics.max_speeds(record).items() if v is not None},
+        "trapping_events": len(trapping),
+        "wall_time_s": record.wall_time_s,
+    })
+
+
+def metric_row(summary: dict[str, Any]) -> dict[str, Any]:
+    """Flatten one `planner simulate --json` object into the sweep's metric columns."""
+    ttl = summary.get("time_to_loss_s") or {}
+    speeds = summary.get("max_speed_mps") or {}
+    if isinstance(speeds, dict):
+        by_agent = {k: float(v) for k, v in speeds.items()}
+        top = max(by_agent.values()) if by_agent else None
+    else:
+        by_agent, top = {}, float(speeds)
+    trapping = summary.get("trapping_events")
+    return {
+        "time_to_50_s": _seconds(ttl.get("0.5")),
+        "time_to_18_5_s": _seconds(ttl.get("0.185")),
+        "final_loss": _seconds(summary.get("final_loss")),
+        "drop_time_s": _seconds(summary.get("drop_time_s")),
+        "max_speed_mps": top,
+        "max_speed_by_agent": by_agent,
+        "trapping_events": len(trapping) if isinstance(trapping, list) else trapping,
+        "sim_wall_time_s": _seconds(summary.get("wall_time_s")),
+    }
+
+
+def execute_run(base_json: dict[str, Any], spec: RunSpec, t_final_s: float | None) -> dict:
+    """Worker entry point: vary, simulate, summarise. Returns one result row.
+
+    Takes the base scenario as plain JSON so that it travels to worker processes and Dask
+    workers without pickling pydantic classes. A failing run gives a row with `error`.
+    """
+    os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"key": spec.key, **spec.params, "strategy": spec.strategy}
+    try:
+        from planner.strategies import simulate
+
+        base = scenario_mod.from_dict(base_json, "sweep base")
+        varied = vary_scenario(base, dict(spec.assignment), t_final_s)
+        record = simulate(varied, spec.strategy)
+        row.update(summarise_record(record))
+        row["error"] = ""
+    except Exception as exc:  # a failed run is a result row, not a crashed sweep
+        row.update(dict.fromkeys(METRIC_COLUMNS))
+        row["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+    row["run_wall_time_s"] = time.perf_counter() - t0
+    return row
+
+
+# Results store -------------------------------------------------------------------------
+
+
+class ResultStore:
+    """Append-only results: JSONL (the record of truth for --resume) and a CSV mirror."""
+
+    def __init__(self, out_dir: Path, param_names: Sequence[str], resume: bool) -> None:
+        self.out_dir = Path(out_dir)
+        self.jsonl = self.out_dir / "results.jsonl"
+        self.csv = self.out_dir / "results.csv"
+        self.columns = ["key", *param_names, "strategy", *METRIC_COLUMNS, "error"]
+        self.rows: list[dict[str, Any]] = []
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        existing = [p for p in (self.jsonl, self.csv) if p.exists() and p.stat().st_size > 0]
+        if existing and not resume:
+            raise SweepError(
+                f"--out {self.out_dir}: holds results already; pass --resume or another --out"
+            )
+        if resume and self.jsonl.exists():
+            self.rows = self._read_jsonl()
+            self._rewrite_csv()
+        else:
+            self.jsonl.write_text("", encoding="utf-8")
+            self._rewrite_csv()
+
+    def _read_jsonl(self) -> list[dict[str, Any]]:
+        rows = []
+        lines = self.jsonl.read_text(encoding="utf-8").splitlines()
+        for n, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                # A run killed mid-write leaves a torn last line; anything else is damage.
+                if n == len(lines):
+                    continue
+                raise SweepError(f"{self.jsonl}: line {n} is not JSON") from None
+        # Keep the last row per key; a failed run is retried on resume.
+        latest = {r["key"]: r for r in rows if "key" in r}
+        return [r for r in latest.values() if not r.get("error")]
+
+    def _rewrite_csv(self) -> None:
+        with self.csv.open("w", newline="", encoding="utf-8") as fh:
+            writer = csv.DictWriter(fh, self.columns, extrasaction="ignore")
+            writer.writeheader()
+            for r in self.rows:
+                writer.writerow(_csv_cells(r))
+        # The JSONL is rewritten too, so a torn last line from a kill is gone on resume.
+        with self.jsonl.open("w", encoding="utf-8") as fh:
+            for r in self.rows:
+                fh.write(json.dumps(r) + "\n")
+
+    @property
+    def done_keys(self) -> set[str]:
+        return {r["key"] for r in self.rows if not r.get("error")}
+
+    def add(self, row: dict[str, Any]) -> None:
+        with self.jsonl.open("a", encoding="utf-8") as fh:
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        with self.csv.open("a", newline="", encoding="utf-8") as fh:
+            csv.DictWriter(fh, self.columns, extrasaction="ignore").writerow(_csv_cells(row))
+        self.rows.append(row)
+
+
+def _csv_cells(row: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in row.items():
+        if isinstance(v, dict):
+            out[k] = json.dumps(v, sort_keys=True)
+        elif v is None:
+            out[k] = ""
+        else:
+            out[k] = v
+    return out
+
+
+# Runners -------------------------------------------------------------------------------
+
+OnResult = Callable[[dict[str, Any]], None]
+
+
+def run_local(
+    base_json: dict[str, Any],
+    specs: Sequence[RunSpec],
+    on_result: OnResult,
+    workers: int,
+    t_final_s: float | None = None,
+) -> None:
+    """Run specs on local processes (workers <= 1: in this process), results as they end."""
+    if workers <= 1:
+        for spec in specs:
+            on_result(execute_run(base_json, spec, t_final_s))
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        pending = {pool.submit(execute_run, base_json, s, t_final_s) for s in specs}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    on_result(fut.result())
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
+
+
+def run_dask(
+    base_json: dict[str, Any],
+    specs: Sequence[RunSpec],
+    on_result: OnResult,
+    address: str,
+    t_final_s: float | None = None,
+) -> None:
+    """Run specs on an existing Dask cluster at `address`, results as they end."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise SweepError("--dask: dask.distributed is not installed (pip install "
+                         "'hazmat-gcs[dask]')") from None
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, TimeoutError) as exc:
+        raise SweepError(f"--dask {address}: cannot reach the scheduler ({exc})") from None
+    try:
+        futures = [
+            client.submit(execute_run, base_json, s, t_final_s, key=f"sweep-{s.key}", pure=False)
+            for s in specs
+        ]
+        for fut in as_completed(futures):
+            on_result(fut.result())
+    finally:
+        client.close()
+
+
+# Summaries -----------------------------------------------------------------------------
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], param_names: Sequence[str]) -> str:
+    """Every run as one markdown row: parameters, strategy and the headline metrics."""
+    head = [*param_names, "strategy", "t 50 % (s)", "t 18.5 % (s)", "final loss", "drop (s)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def sort_key(r: dict[str, Any]) -> tuple:
+        return (*(_sortable(r.get(p)) for p in param_names), STRATEGIES.index(r["strategy"]))
+
+    def cell(v: Any, fmt: str) -> str:
+        return "n/r" if v is None else format(v, fmt)
+
+    for r in sorted(rows, key=sort_key):
+        if r.get("error"):
+            metrics = ["failed: " + r["error"][:60], "", "", ""]
+        else:
+            metrics = [
+                cell(r.get("time_to_50_s"), ".1f"),
+                cell(r.get("time_to_18_5_s"), ".1f"),
+                cell(r.get("final_loss"), ".3f"),
+                cell(r.get("drop_time_s"), ".1f") if r.get("drop_time_s") is not None else "-",
+            ]
+        lines.append("| " + " | ".join([*(str(r.get(p)) for p in param_names),
+                                         r["strategy"], *metrics]) + " |")
+    lines.append("")
+    lines.append("n/r: the threshold was not reached within the run's t_final.")
+    return "\n".join(lines) + "\n"
+
+
+def _sortable(label: Any) -> tuple:
+    """Sort parameter labels numerically where they are numbers ("10" after "5")."""
+    text = str(label)
+    try:
+        return tuple(float(p) for p in text.split("x"))
+    except ValueError:
+        return (math.inf, text)
+
+
+def sortable_label(label: Any) -> tuple:
+    return _sortable(label)

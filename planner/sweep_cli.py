@@ -1,0 +1,184 @@
+"""`planner sweep`: sensitivity sweeps from the command line.
+
+    planner sweep --scenario FILE --vary PARAM=VALUES [--vary ...] [--strategy S ...]
+                  [--out DIR] [--workers N] [--dask ADDRESS] [--resume] [--t-final S]
+
+Writes DIR/results.jsonl and DIR/results.csv as runs finish, then DIR/summary.md and one
+DIR/sweep_<param>.png per varied parameter. Exit 0 when every run succeeded, 1 when some
+run failed (its row says why), 2 on a user error, 130 when interrupted (rerun with
+--resume to finish).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from planner import sweep
+from planner.scenario import ScenarioError, load
+
+
+def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register the `sweep` subcommand on a parent parser's subparsers."""
+    p = subparsers.add_parser(
+        "sweep",
+        help="sensitivity sweep over scenario parameters",
+        description="Run a grid of scenario variations x strategies; results are written "
+        "as runs finish.",
+    )
+    add_sweep_arguments(p)
+    p.set_defaults(func=run_sweep)
+    return p
+
+
+def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, metavar="FILE", help="base scenario (YAML/JSON)")
+    p.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="PARAM=VALUES",
+        help=f"a varied parameter ({', '.join(sweep.PARAMETERS)}); several make a grid",
+    )
+    p.add_argument(
+        "--strategy",
+        action="append",
+        choices=sweep.STRATEGIES,
+        help="strategy to run (repeatable; default: all three)",
+    )
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-<scenario>)")
+    p.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="local worker processes"
+    )
+    p.add_argument("--dask", metavar="ADDRESS", help="run on this Dask scheduler instead")
+    p.add_argument("--resume", action="store_true", help="skip runs already in --out")
+    p.add_argument(
+        "--t-final", type=float, default=None, metavar="S", help="override control.t_final_s"
+    )
+    p.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+
+
+def _error(message: str) -> int:
+    print(f"planner sweep: {message}", file=sys.stderr)
+    return 2
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    """Run the sweep described by parsed arguments; returns the exit code."""
+    try:
+        base = load(args.scenario)
+        axes = sweep.parse_axes(args.vary)
+        strategies = args.strategy or list(sweep.STRATEGIES)
+        specs = sweep.plan_runs(axes, list(dict.fromkeys(strategies)))
+        if args.workers is not None and args.workers < 1:
+            raise sweep.SweepError(f"--workers {args.workers}: must be at least 1")
+        if args.t_final is not None and not args.t_final > 0:
+            raise sweep.SweepError(f"--t-final {args.t_final}: must be > 0")
+        # Vary every assignment once up front: a bad combination is a user error now,
+        # not a failed row after minutes of running.
+        for assignment in {s.assignment for s in specs}:
+            sweep.vary_scenario(base, dict(assignment), args.t_final)
+        out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
+        names = [a.name for a in axes]
+        store = sweep.ResultStore(out, names, resume=args.resume)
+    except (ScenarioError, sweep.SweepError) as exc:
+        return _error(str(exc))
+
+    done = store.done_keys
+    todo = [s for s in specs if s.key not in done]
+    skipped = len(specs) - len(todo)
+    where = f"Dask at {args.dask}" if args.dask else f"{_workers(args, len(todo))} local worker(s)"
+    print(
+        f"sweep: {len(specs)} runs ({len(axes)} parameter(s) x {len(strategies)} "
+        f"strateg{'y' if len(strategies) == 1 else 'ies'}), {skipped} already done, "
+        f"{len(todo)} to run on {where}; results in {out}",
+        file=sys.stderr,
+    )
+    base_json = base.model_dump(mode="json")
+    failed = 0
+    try:
+        with _progress(len(todo)) as advance:
+
+            def on_result(row: dict) -> None:
+                nonlocal failed
+                store.add(row)
+                if row.get("error"):
+                    failed += 1
+                    print(f"sweep: run {row['key']} failed: {row['error']}", file=sys.stderr)
+                advance()
+
+            if todo and args.dask:
+                sweep.run_dask(base_json, todo, on_result, args.dask, args.t_final)
+            elif todo:
+                sweep.run_local(
+                    base_json, todo, on_result, _workers(args, len(todo)), args.t_final
+                )
+    except sweep.SweepError as exc:
+        return _error(str(exc))
+    except KeyboardInterrupt:
+        print(
+            f"sweep: interrupted; {len(store.rows)} of {len(specs)} runs kept in "
+            f"{store.jsonl}; rerun with --resume to finish",
+            file=sys.stderr,
+        )
+        return 130
+
+    table = sweep.markdown_table(store.rows, names)
+    (out / "summary.md").write_text(table, encoding="utf-8")
+    written = [out / "results.csv", out / "results.jsonl", out / "summary.md"]
+    if not args.no_figures and axes:
+        from planner import figures
+
+        written += figures.write_sweep_figures(store.rows, axes, out)
+    for path in written:
+        print(path)
+    if failed:
+        print(f"sweep: {failed} run(s) failed; see the error column", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _workers(args: argparse.Namespace, n_runs: int) -> int:
+    wanted = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    return max(1, min(wanted, n_runs))
+
+
+class _progress:
+    """A rich progress bar on stderr; a no-op callable when there is nothing to run."""
+
+    def __init__(self, total: int) -> None:
+        self.total = total
+        self._bar = None
+
+    def __enter__(self):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+        self._bar = Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        self._bar.start()
+        task = self._bar.add_task("sweep", total=self.total)
+        return lambda: self._bar.advance(task)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Standalone entry (`python -m planner.sweep_cli ...`), same flags as `planner sweep`."""
+    parser = argparse.ArgumentParser(prog="planner sweep")
+    add_sweep_arguments(parser)
+    return run_sweep(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
