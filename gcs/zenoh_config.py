@@ -28,7 +28,7 @@ LOOPBACK_HOSTS = ("127.0.0.1",)
 
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 _ENDPOINT_RE = re.compile(
-    r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[^/:\[\]\s]+):(?P<port>\d+)$"
+    r"^(?P<proto>[a-z]+)/(?P<host>\[[^\]\s/]+\]|[^/:\[\]\s]+):(?P<port>\d+)$"
 )
 _HOSTNAME_RE = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9-]{0,62})(\.[A-Za-z0-9]([A-Za-z0-9-]{0,62}))*$")
 
@@ -125,11 +125,20 @@ def _settings(
 
 
 def loopback_config(
-    listen: Sequence[str] = (EPHEMERAL_LOOPBACK,),
+    listen: Sequence[str] | None = None,
     connect: Sequence[str] = (),
     mode: str = "peer",
 ) -> ZenohSettings:
-    """Loopback-only settings: every endpoint must be tcp/127.0.0.1:PORT, no scouting."""
+    """Loopback-only settings: every endpoint must be tcp/127.0.0.1:PORT, no scouting.
+
+    `listen` defaults to an ephemeral loopback port for a peer or router, none for a client.
+    Without gossip a peer talks only to the peers it is directly connected to; to reach
+    everyone behind a router or a hub peer, connect as a client (`mode="client"`).
+    """
+    if listen is None:
+        listen = () if mode == "client" else (EPHEMERAL_LOOPBACK,)
+    if mode == "client" and listen:
+        raise ZenohConfigError("a zenoh client does not listen: give it connect endpoints only")
     for role, endpoints in (("listen", listen), ("connect", connect)):
         for text in endpoints:
             ep = parse_endpoint(text, what=f"{role} endpoint", allow_port_zero=role == "listen")
@@ -149,8 +158,9 @@ def config_from_args(
     """Settings from the command line.
 
     - neither: loopback-only, listening on `default_listen` (the local endpoint by default);
-    - `--zenoh ENDPOINT`: connect to that peer or router (the user's explicit choice), listen
-      only on an ephemeral loopback port, no scouting;
+    - `--zenoh ENDPOINT`: a client of that router or peer (the user's explicit choice), no
+      listener, no scouting. A client reaches everyone its router (or hub peer) serves, which
+      a gossip-less peer would not;
     - a JSON5 config file: used as written; with `--zenoh` as well, its connect endpoints are
       replaced by ENDPOINT.
     """
@@ -160,7 +170,7 @@ def config_from_args(
     if config_file is None:
         if endpoint is None:
             return loopback_config(listen=default_listen)
-        return _settings(f"--zenoh {endpoint}", "peer", [EPHEMERAL_LOOPBACK], [endpoint])
+        return _settings(f"--zenoh {endpoint}", "client", [], [endpoint])
     return _from_file(config_file, endpoint)
 
 
