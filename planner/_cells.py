@@ -1,0 +1,215 @@
+"""Numba kernel: bounded Voronoi cells by half-plane clipping of the rectangle.
+
+Each cell starts as the rectangle and is clipped by the bisector half-plane of every agent
+that could still cut it. Candidates come from a uniform bucket grid, ring by ring; the ring
+search stops once the nearest unvisited ring is farther than twice the cell's radius
+(a point farther than 2R from the agent cannot cut a cell of radius R), so the cost is
+about O(n) for well-spread agents. Cells are computed in coordinates relative to their
+agent, which keeps bisectors of close agents accurate.
+
+Coincident agents (exactly equal positions, e.g. the whole team at the staging point): a
+group of m agents at point c gets the Voronoi cell of c split into m angular sectors
+around c. The agent of rank r in the group (ranks by ascending index) owns the directions
+closer to u_r = (cos(2 pi r/m), sin(2 pi r/m)) than to any other u_s: the pair (r, s) is
+separated by the line through c with normal u_s - u_r. This is the limit of spreading the
+group on a vanishing circle around c, so every point of Q is still in exactly one cell and
+each agent whose sector meets Q gets its own centroid and leaves c in its own direction.
+A sector that misses Q is an empty cell (no vertices); its agent keeps still until the
+others have moved off the common point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _clip(xs, ys, m, nx, ny, c, out_x, out_y):
+    """Keep the part of convex polygon (xs, ys)[:m] with nx*x + ny*y <= c; returns count."""
+    k = 0
+    for a in range(m):
+        b = a + 1 if a + 1 < m else 0
+        da = nx * xs[a] + ny * ys[a] - c
+        db = nx * xs[b] + ny * ys[b] - c
+        if da <= 0.0:
+            out_x[k] = xs[a]
+            out_y[k] = ys[a]
+            k += 1
+            if db > 0.0 and da < 0.0:
+                t = da / (da - db)
+                out_x[k] = xs[a] + t * (xs[b] - xs[a])
+                out_y[k] = ys[a] + t * (ys[b] - ys[a])
+                k += 1
+        elif db < 0.0:
+            t = da / (da - db)
+            out_x[k] = xs[a] + t * (xs[b] - xs[a])
+            out_y[k] = ys[a] + t * (ys[b] - ys[a])
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def _coincident_groups(positions):
+    """Rank of each agent among agents at exactly its position, and the group size."""
+    n = positions.shape[0]
+    order = np.argsort(positions[:, 1], kind="mergesort")
+    order = order[np.argsort(positions[order, 0], kind="mergesort")]
+    rank = np.zeros(n, dtype=np.int64)
+    size = np.ones(n, dtype=np.int64)
+    start = 0
+    while start < n:
+        end = start + 1
+        i0 = order[start]
+        while end < n:
+            j = order[end]
+            if positions[j, 0] != positions[i0, 0] or positions[j, 1] != positions[i0, 1]:
+                break
+            end += 1
+        # ranks by ascending index inside the group
+        group = np.sort(order[start:end])
+        for r in range(end - start):
+            rank[group[r]] = r
+            size[group[r]] = end - start
+        start = end
+    return rank, size
+
+
+@njit(cache=True)
+def _bucket_grid(positions, bounds):
+    n = positions.shape[0]
+    xmin, xmax, ymin, ymax = bounds[0], bounds[1], bounds[2], bounds[3]
+    h = math.sqrt((xmax - xmin) * (ymax - ymin) / n)
+    gnx = max(1, min(int(math.ceil((xmax - xmin) / h)), 4096))
+    gny = max(1, min(int(math.ceil((ymax - ymin) / h)), 4096))
+    hx = (xmax - xmin) / gnx
+    hy = (ymax - ymin) / gny
+    bx = np.empty(n, dtype=np.int64)
+    by = np.empty(n, dtype=np.int64)
+    counts = np.zeros(gnx * gny + 1, dtype=np.int64)
+    for i in range(n):
+        ix = int((positions[i, 0] - xmin) / hx)
+        iy = int((positions[i, 1] - ymin) / hy)
+        ix = min(max(ix, 0), gnx - 1)
+        iy = min(max(iy, 0), gny - 1)
+        bx[i] = ix
+        by[i] = iy
+        counts[iy * gnx + ix + 1] += 1
+    starts = np.cumsum(counts)
+    fill = starts[:-1].copy()
+    items = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        b = by[i] * gnx + bx[i]
+        items[fill[b]] = i
+        fill[b] += 1
+    return gnx, gny, min(hx, hy), bx, by, starts, items
+
+
+@njit(cache=True)
+def _clip_by(i, j, positions, rank, size, xs, ys, m, tx, ty):
+    """Clip agent i's cell (relative coords, in xs/ys) by agent j; result in tx/ty."""
+    dx = positions[j, 0] - positions[i, 0]
+    dy = positions[j, 1] - positions[i, 1]
+    if dx == 0.0 and dy == 0.0:
+        ai = 2.0 * math.pi * rank[i] / size[i]
+        aj = 2.0 * math.pi * rank[j] / size[j]
+        return _clip(xs, ys, m, math.cos(aj) - math.cos(ai), math.sin(aj) - math.sin(ai),
+                     0.0, tx, ty)
+    return _clip(xs, ys, m, dx, dy, 0.5 * (dx * dx + dy * dy), tx, ty)
+
+
+@njit(cache=True)
+def bounded_cells_flat(positions, bounds):
+    """Cells of all agents: (vertices (V, 2) absolute CCW, offsets (n+1,)).
+
+    Cell i is vertices[offsets[i]:offsets[i+1]]; an empty slice is an empty cell.
+    """
+    n = positions.shape[0]
+    rank, size = _coincident_groups(positions)
+    gnx, gny, h, bx, by, starts, items = _bucket_grid(positions, bounds)
+    cap = 64
+    xs = np.empty(cap)
+    ys = np.empty(cap)
+    tx = np.empty(cap)
+    ty = np.empty(cap)
+    out = np.empty((max(8 * n, 16), 2))
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    total = 0
+    scale = max(bounds[1] - bounds[0], bounds[3] - bounds[2])
+    for i in range(n):
+        px = positions[i, 0]
+        py = positions[i, 1]
+        xs[0] = bounds[0] - px
+        ys[0] = bounds[2] - py
+        xs[1] = bounds[1] - px
+        ys[1] = bounds[2] - py
+        xs[2] = bounds[1] - px
+        ys[2] = bounds[3] - py
+        xs[3] = bounds[0] - px
+        ys[3] = bounds[3] - py
+        m = 4
+        r = 0
+        while m > 0:
+            # farthest vertex: nothing beyond twice that distance can cut the cell
+            rad2 = 0.0
+            for v in range(m):
+                rad2 = max(rad2, xs[v] * xs[v] + ys[v] * ys[v])
+            if r >= 2 and (r - 1) * h > 2.0 * math.sqrt(rad2):
+                break
+            if r > gnx and r > gny:
+                break
+            for gy in range(by[i] - r, by[i] + r + 1):
+                if gy < 0 or gy >= gny:
+                    continue
+                on_edge_row = gy == by[i] - r or gy == by[i] + r
+                step = 1 if on_edge_row else 2 * r
+                gx = bx[i] - r
+                while gx <= bx[i] + r:
+                    if 0 <= gx < gnx:
+                        b = gy * gnx + gx
+                        for s in range(starts[b], starts[b + 1]):
+                            j = items[s]
+                            if j == i or m == 0:
+                                continue
+                            if m + 2 > cap:
+                                cap *= 2
+                                nxs = np.empty(cap)
+                                nys = np.empty(cap)
+                                nxs[:m] = xs[:m]
+                                nys[:m] = ys[:m]
+                                xs = nxs
+                                ys = nys
+                                tx = np.empty(cap)
+                                ty = np.empty(cap)
+                            m = _clip_by(i, j, positions, rank, size, xs, ys, m, tx, ty)
+                            xs, tx = tx, xs
+                            ys, ty = ty, ys
+                    if step == 0:
+                        break
+                    gx += step
+            r += 1
+        # drop repeated vertices (a bisector through a vertex repeats it)
+        k = 0
+        tol = 1e-12 * scale
+        for v in range(m):
+            if k > 0 and abs(xs[v] - tx[k - 1]) <= tol and abs(ys[v] - ty[k - 1]) <= tol:
+                continue
+            tx[k] = xs[v]
+            ty[k] = ys[v]
+            k += 1
+        while k > 1 and abs(tx[k - 1] - tx[0]) <= tol and abs(ty[k - 1] - ty[0]) <= tol:
+            k -= 1
+        if k < 3:
+            k = 0
+        if total + k > out.shape[0]:
+            grown = np.empty((2 * (total + k), 2))
+            grown[:total] = out[:total]
+            out = grown
+        for v in range(k):
+            out[total + v, 0] = tx[v] + px
+            out[total + v, 1] = ty[v] + py
+        total += k
+        offsets[i + 1] = total
+    return out[:total].copy(), offsets
