@@ -1,0 +1,632 @@
+"""MAVLink connections: one reader thread per link, heartbeats, the vehicle registry, tlog.
+
+`MavLink.open(url)` takes any pymavlink connection string (plus `serial:/dev/X:BAUD`). A
+reader thread parses every message, logs it to a .tlog (pymavlink's format: 8-byte
+big-endian microsecond timestamp + the raw packet), keeps a `VehicleState` per autopilot
+component keyed by (sysid, compid) and hands messages to subscribers and waiting inboxes.
+A housekeeping thread sends the GCS HEARTBEAT at 1 Hz and reports a vehicle silent for
+3 s (wall clock) as `vehicle_lost`. Everything else in `gcs` talks to vehicles through here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import queue
+import re
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink is imported, else it silently speaks v1
+from pymavlink import mavutil  # noqa: E402
+
+from gcs.autopilot import Autopilot, mode_name  # noqa: E402
+from gcs.vehicle_state import Position, VehicleState  # noqa: E402
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+    # pymavlink was imported elsewhere before MAVLINK20 was set: reload the dialect as v2.
+    mavutil.set_dialect(mavutil.current_dialect)
+
+mavlink = mavutil.mavlink
+log = logging.getLogger(__name__)
+
+HEARTBEAT_PERIOD_S = 1.0
+LOST_AFTER_S = 3.0
+RECONNECT_PERIOD_S = 1.0
+_MAVLINK2_MAGIC = 0xFD
+_IGNORED_TYPES = frozenset(
+    {
+        mavlink.MAV_TYPE_GCS,
+        mavlink.MAV_TYPE_GIMBAL,
+        mavlink.MAV_TYPE_ADSB,
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink.MAV_TYPE_CAMERA,
+    }
+)
+_USAGE = (
+    "expected tcp:HOST:PORT, tcpin:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT, "
+    "udp:HOST:PORT or serial:/dev/DEVICE[:BAUD]"
+)
+
+Message = Any  # a pymavlink MAVLink_message
+Sender = tuple[int, int]
+
+
+class LinkError(RuntimeError):
+    """A connection that cannot be used; the message is one line naming the URL."""
+
+
+class VehicleNotFound(LinkError):
+    """No autopilot with that sysid (and compid) has sent a HEARTBEAT on this link."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed connection string."""
+
+    url: str
+    scheme: str  # tcp, tcpin, udpin, udpout, udp, udpbcast, serial
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 57600
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    kind: str  # vehicle_found | vehicle_lost | link_closed | link_restored
+    link_url: str
+    sysid: int | None = None
+    compid: int | None = None
+    vehicle_time_s: float | None = None
+    wall_time: float = 0.0
+    again: bool = False  # vehicle_found for a vehicle that was lost before
+    detail: str = ""
+
+
+_NET_RE = re.compile(r"^(tcp|tcpin|udpin|udpout|udp|udpbcast):([^:\s]+):(\d{1,5})$")
+_SERIAL_RE = re.compile(r"^(?:serial:)?(/dev/[^:,\s]+|COM\d+)(?:[:,](\d{3,7}))?$")
+
+
+def parse_url(url: str) -> Endpoint:
+    """Parse a connection string; LinkError with one line if it is not one."""
+    text = url.strip() if isinstance(url, str) else ""
+    m = _NET_RE.match(text)
+    if m:
+        scheme, host, port_text = m.groups()
+        port = int(port_text)
+        listening = scheme in ("tcpin", "udpin", "udp")
+        if port > 65535 or (port == 0 and not listening):
+            raise LinkError(f"{url}: port {port} is out of range (1-65535)")
+        return Endpoint(url=text, scheme=scheme, host=host, port=port)
+    m = _SERIAL_RE.match(text)
+    if m and (text.startswith("serial:") or text.startswith("/dev/") or text.startswith("COM")):
+        device, baud = m.groups()
+        return Endpoint(url=text, scheme="serial", device=device, baud=int(baud or 57600))
+    raise LinkError(f"{url!r}: not a connection string ({_USAGE})")
+
+
+class _Tcp(mavutil.mavtcp):
+    """pymavlink's TCP client with a bounded connect and EOF reported instead of printed."""
+
+    def __init__(self, device: str, *, connect_timeout_s: float, **ids: int) -> None:
+        self.connect_timeout_s = connect_timeout_s
+        super().__init__(device, retries=0, **ids)
+
+    def do_connect(self) -> None:
+        self.eof = False
+        self.port = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.port.settimeout(self.connect_timeout_s)
+        try:
+            self.port.connect(self.destination_addr)
+        except BaseException:
+            self.port.close()
+            self.port = None
+            raise
+        self.port.setblocking(False)
+        self.port.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
+        if hasattr(self, "fd"):
+            self.fd = self.port.fileno()
+
+    def handle_disconnect(self) -> None:
+        self.eof = True
+
+    def handle_eof(self) -> None:
+        self.eof = True
+
+    def recv(self, n: int | None = None) -> bytes:
+        if self.port is None or self.eof:
+            return b""
+        return super().recv(n)
+
+    def write(self, buf: bytes) -> None:
+        if self.port is None or self.eof:
+            return
+        super().write(buf)
+
+    def close(self) -> None:
+        if self.port is not None:
+            self.port.close()
+
+
+def _open_connection(ep: Endpoint, source_system: int, source_component: int,
+                     connect_timeout_s: float) -> Any:
+    ids = {"source_system": source_system, "source_component": source_component}
+    if ep.scheme == "tcp":
+        return _Tcp(f"{ep.host}:{ep.port}", connect_timeout_s=connect_timeout_s, **ids)
+    if ep.scheme == "serial":
+        return mavutil.mavlink_connection(ep.device, baud=ep.baud, **ids)
+    return mavutil.mavlink_connection(f"{ep.scheme}:{ep.host}:{ep.port}", **ids)
+
+
+def _is_vehicle_heartbeat(msg: Message) -> bool:
+    return (
+        msg.type not in _IGNORED_TYPES
+        and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+        and msg.get_srcComponent() != mavlink.MAV_COMP_ID_GIMBAL
+    )
+
+
+class Inbox:
+    """Messages of some types from one sender, queued from the moment it was opened."""
+
+    def __init__(self, sysid: int, compid: int | None, types: frozenset[str]) -> None:
+        self.sysid = sysid
+        self.compid = compid
+        self.types = types
+        self._queue: queue.Queue[Message] = queue.Queue()
+
+    def matches(self, msg: Message) -> bool:
+        return (
+            msg.get_srcSystem() == self.sysid
+            and (self.compid is None or msg.get_srcComponent() == self.compid)
+            and msg.get_type() in self.types
+        )
+
+    def put(self, msg: Message) -> None:
+        self._queue.put(msg)
+
+    def get(self, timeout: float) -> Message | None:
+        """The next message, or None after `timeout` seconds of wall time."""
+        try:
+            return self._queue.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
+
+    def get_until(self, deadline: float, predicate: Callable[[Message], bool] | None = None
+                  ) -> Message | None:
+        """The next message satisfying `predicate` before time.monotonic() reaches deadline."""
+        while True:
+            msg = self.get(deadline - time.monotonic())
+            if msg is None or predicate is None or predicate(msg):
+                return msg
+
+
+class _ClockEstimate:
+    """Vehicle seconds per wall second, from time_boot_ms against the monotonic clock."""
+
+    def __init__(self) -> None:
+        self.ref: tuple[float, int] | None = None
+
+    def update(self, wall: float, boot_ms: int) -> float | None:
+        if self.ref is None or boot_ms < self.ref[1]:  # first sample or the vehicle rebooted
+            self.ref = (wall, boot_ms)
+            return None
+        dt_wall = wall - self.ref[0]
+        if dt_wall < 0.5:
+            return None
+        return (boot_ms - self.ref[1]) / 1000.0 / dt_wall
+
+
+class MavLink:
+    """One MAVLink connection and the vehicles behind it. Thread-safe."""
+
+    def __init__(self, conn: Any, endpoint: Endpoint, *, tlog_path: str | Path | None,
+                 lost_after_s: float = LOST_AFTER_S) -> None:
+        self.url = endpoint.url
+        self.endpoint = endpoint
+        self.lost_after_s = lost_after_s
+        self._conn = conn
+        self._send_lock = threading.Lock()
+        self._lock = threading.RLock()
+        self._vehicles: dict[Sender, VehicleState] = {}
+        self._clocks: dict[Sender, _ClockEstimate] = {}
+        self._subscribers: list[Callable[[Message, Sender], None]] = []
+        self._sent_subscribers: list[Callable[[Message], None]] = []
+        self._event_callbacks: list[Callable[[LinkEvent], None]] = []
+        self._inboxes: list[Inbox] = []
+        self._stop = threading.Event()
+        self._tlog = open(tlog_path, "wb") if tlog_path is not None else None  # noqa: SIM115
+        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self._tlog_lock = threading.Lock()
+        self._link_down = False
+        self.bytes_received = 0
+        self.messages_received = 0
+        self._reader = threading.Thread(target=self._read_loop, name=f"mavlink-rx {self.url}",
+                                        daemon=True)
+        self._housekeeper = threading.Thread(target=self._housekeeping_loop,
+                                             name=f"mavlink-hb {self.url}", daemon=True)
+
+    # Opening and closing ---------------------------------------------------------------
+    @classmethod
+    def open(cls, url: str, *, source_system: int = 255, source_component: int = 190,
+             tlog_path: str | Path | None = None, connect_timeout_s: float = 3.0,
+             wait_heartbeat_s: float | None = None,
+             lost_after_s: float = LOST_AFTER_S) -> MavLink:
+        """Open `url`; with `wait_heartbeat_s`, also wait for a vehicle to show up.
+
+        Raises LinkError (one line naming the URL) if the string does not parse, the port
+        cannot be opened or reached, or no vehicle HEARTBEAT arrives within wait_heartbeat_s.
+        """
+        ep = parse_url(url)
+        try:
+            conn = _open_connection(ep, source_system, source_component, connect_timeout_s)
+        except ConnectionRefusedError:
+            raise LinkError(f"{url}: connection refused (nothing is listening there)") from None
+        except TimeoutError:
+            raise LinkError(f"{url}: no answer within {connect_timeout_s:g} s") from None
+        except socket.gaierror as exc:
+            raise LinkError(f"{url}: unknown host {ep.host!r} ({exc.strerror})") from None
+        except OSError as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+            raise LinkError(f"{url}: cannot open: {reason}") from None
+        except Exception as exc:  # pyserial and pymavlink raise their own types
+            raise LinkError(f"{url}: cannot open: {str(exc).splitlines()[0]}") from None
+        if not conn.mavlink20():
+            conn.close()
+            raise LinkError(f"{url}: pymavlink is speaking MAVLink 1 (set MAVLINK20=1 first)")
+        try:
+            link = cls(conn, ep, tlog_path=tlog_path, lost_after_s=lost_after_s)
+        except OSError as exc:
+            conn.close()
+            raise LinkError(f"{url}: cannot write the tlog {tlog_path}: {exc.strerror}") from None
+        link._reader.start()
+        link._housekeeper.start()
+        if wait_heartbeat_s is not None:
+            try:
+                link.wait_vehicle(timeout=wait_heartbeat_s)
+            except LinkError:
+                link.close()
+                raise
+        return link
+
+    def close(self) -> None:
+        """Stop both threads and close the connection and the tlog. Idempotent."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        for t in (self._reader, self._housekeeper):
+            if t.is_alive() and t is not threading.current_thread():
+                t.join(timeout=2.0)
+        with contextlib.suppress(Exception):
+            self._conn.close()
+        with self._tlog_lock:
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog = None
+
+    def __enter__(self) -> MavLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._stop.is_set()
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound (host, port) of a listening link (udpin/tcpin), e.g. after port 0."""
+        sock = getattr(self._conn, "listen", None) or getattr(self._conn, "port", None)
+        try:
+            return sock.getsockname()[:2]  # type: ignore[union-attr]
+        except (AttributeError, OSError):
+            return None
+
+    @property
+    def source_system(self) -> int:
+        return int(self._conn.source_system)
+
+    # Registry --------------------------------------------------------------------------
+    def vehicles(self) -> list[VehicleState]:
+        """Copies of every autopilot seen on this link, in order of discovery."""
+        now = time.monotonic()
+        with self._lock:
+            return [v.snapshot(now) for v in self._vehicles.values()]
+
+    def vehicle(self, sysid: int, compid: int | None = None) -> VehicleState:
+        """A copy of one vehicle's state; VehicleNotFound if it never sent a HEARTBEAT."""
+        now = time.monotonic()
+        with self._lock:
+            for (s, c), v in self._vehicles.items():
+                if s == sysid and (compid is None or c == compid):
+                    return v.snapshot(now)
+        raise VehicleNotFound(f"{self.url}: no vehicle with sysid {sysid} has sent a HEARTBEAT")
+
+    def has_vehicle(self, sysid: int) -> bool:
+        with self._lock:
+            return any(s == sysid for s, _ in self._vehicles)
+
+    def wait_vehicle(self, sysid: int | None = None, *, timeout: float) -> VehicleState:
+        """Wait until a vehicle (this sysid, or any) has sent a MAVLink 2 HEARTBEAT."""
+        deadline = time.monotonic() + timeout
+        seen_v1 = False
+        while True:
+            for v in self.vehicles():
+                if sysid is None or v.sysid == sysid:
+                    if v.mavlink2:
+                        return v
+                    seen_v1 = True
+            if time.monotonic() >= deadline:
+                who = "a vehicle" if sysid is None else f"sysid {sysid}"
+                if seen_v1:
+                    raise LinkError(f"{self.url}: {who} answers in MAVLink 1 only")
+                raise LinkError(f"{self.url}: no HEARTBEAT from {who} within {timeout:g} s")
+            time.sleep(0.02)
+
+    def vehicle_time_s(self, sysid: int) -> float | None:
+        with self._lock:
+            for (s, _), v in self._vehicles.items():
+                if s == sysid:
+                    return v.vehicle_time_s
+        return None
+
+    def clock_rate(self, sysid: int) -> float:
+        """Vehicle seconds per wall second (1.0 until it can be estimated)."""
+        with self._lock:
+            for (s, _), v in self._vehicles.items():
+                if s == sysid and v.clock_rate:
+                    return max(v.clock_rate, 1e-3)
+        return 1.0
+
+    # Subscriptions ---------------------------------------------------------------------
+    def subscribe(self, callback: Callable[[Message, Sender], None]) -> Callable[[], None]:
+        """Call `callback(msg, (sysid, compid))` for every message received (reader thread).
+
+        Returns a function that unsubscribes. Keep callbacks short: they run on the reader.
+        """
+        with self._lock:
+            self._subscribers.append(callback)
+        return lambda: self._remove(self._subscribers, callback)
+
+    def subscribe_sent(self, callback: Callable[[Message], None]) -> Callable[[], None]:
+        """Call `callback(msg)` for every message this link sends."""
+        with self._lock:
+            self._sent_subscribers.append(callback)
+        return lambda: self._remove(self._sent_subscribers, callback)
+
+    def on_event(self, callback: Callable[[LinkEvent], None]) -> Callable[[], None]:
+        """Call `callback(LinkEvent)` on vehicle_found / vehicle_lost / link_closed / ..."""
+        with self._lock:
+            self._event_callbacks.append(callback)
+        return lambda: self._remove(self._event_callbacks, callback)
+
+    def _remove(self, items: list[Any], item: Any) -> None:
+        with self._lock, contextlib.suppress(ValueError):
+            items.remove(item)
+
+    @contextlib.contextmanager
+    def listen(self, sysid: int, compid: int | None, *types: str) -> Iterator[Inbox]:
+        """Queue messages of `types` from (sysid, compid) while the block runs.
+
+        Open it before sending a request so the reply cannot slip past.
+        """
+        inbox = Inbox(sysid, compid, frozenset(types))
+        with self._lock:
+            self._inboxes.append(inbox)
+        try:
+            yield inbox
+        finally:
+            self._remove(self._inboxes, inbox)
+
+    def wait_for(self, sysid: int, msg_type: str | tuple[str, ...],
+                 predicate: Callable[[Message], bool] | None = None, timeout: float = 1.0,
+                 compid: int | None = None) -> Message | None:
+        """The next message of msg_type from sysid satisfying predicate, or None on timeout."""
+        types = (msg_type,) if isinstance(msg_type, str) else msg_type
+        with self.listen(sysid, compid, *types) as inbox:
+            return inbox.get_until(time.monotonic() + timeout, predicate)
+
+    # Sending ---------------------------------------------------------------------------
+    def send(self, msg: Message) -> None:
+        """Pack and send one message (with this link's source ids and sequence numbers)."""
+        if self._stop.is_set():
+            raise LinkError(f"{self.url}: link is closed")
+        with self._send_lock:
+            try:
+                self._conn.mav.send(msg)
+            except OSError as exc:
+                log.debug("%s: send failed: %s", self.url, exc)
+        with self._lock:
+            callbacks = list(self._sent_subscribers)
+        for cb in callbacks:
+            self._call(cb, msg)
+
+    def send_heartbeat(self) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink.MAV_STATE_ACTIVE, 3))
+
+    # Threads ---------------------------------------------------------------------------
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self._conn.recv_msg()
+            except Exception as exc:  # a socket torn down under us: report, keep going
+                if self._stop.is_set():
+                    return
+                log.debug("%s: receive error: %s", self.url, exc)
+                msg = None
+                time.sleep(0.05)
+            if msg is not None:
+                self._dispatch(msg)
+                continue
+            if getattr(self._conn, "eof", False):
+                self._handle_tcp_eof()
+                continue
+            with contextlib.suppress(Exception):
+                self._conn.select(0.05)
+
+    def _handle_tcp_eof(self) -> None:
+        if not self._link_down:
+            self._link_down = True
+            self._emit(LinkEvent("link_closed", self.url, wall_time=time.monotonic(),
+                                 detail="connection closed by peer"))
+        if self._stop.wait(RECONNECT_PERIOD_S):
+            return
+        try:
+            with self._send_lock:
+                self._conn.close()
+                self._conn.do_connect()
+        except OSError:
+            return
+        self._link_down = False
+        self._emit(LinkEvent("link_restored", self.url, wall_time=time.monotonic()))
+
+    def _housekeeping_loop(self) -> None:
+        next_heartbeat = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_heartbeat:
+                with contextlib.suppress(LinkError):
+                    self.send_heartbeat()
+                next_heartbeat = now + HEARTBEAT_PERIOD_S
+                with self._tlog_lock:
+                    if self._tlog is not None:
+                        self._tlog.flush()
+            self._check_lost(now)
+            self._stop.wait(0.05)
+
+    def _check_lost(self, now: float) -> None:
+        lost: list[VehicleState] = []
+        with self._lock:
+            for v in self._vehicles.values():
+                if not v.lost and now - v.last_heartbeat_wall > self.lost_after_s:
+                    v.lost = True
+                    lost.append(v)
+        for v in lost:
+            self._emit(LinkEvent("vehicle_lost", self.url, v.sysid, v.compid, v.vehicle_time_s,
+                                 now, detail=f"no HEARTBEAT for {self.lost_after_s:g} s"))
+
+    def _dispatch(self, msg: Message) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return
+        buf = msg.get_msgbuf()
+        self.bytes_received += len(buf)
+        self.messages_received += 1
+        with self._tlog_lock:
+            if self._tlog is not None:
+                usec = int(time.time() * 1.0e6) & ~3
+                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+        sender: Sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        event: LinkEvent | None = None
+        with self._lock:
+            if mtype == "HEARTBEAT" and _is_vehicle_heartbeat(msg):
+                event = self._on_heartbeat(msg, sender, buf[0] == _MAVLINK2_MAGIC)
+            state = self._vehicles.get(sender)
+            if state is not None:
+                self._update_state(state, msg, mtype)
+            inboxes = [i for i in self._inboxes if i.matches(msg)]
+            subscribers = list(self._subscribers)
+        if event is not None:
+            self._emit(event)
+        for inbox in inboxes:
+            inbox.put(msg)
+        for cb in subscribers:
+            self._call(cb, msg, sender)
+
+    def _on_heartbeat(self, msg: Message, sender: Sender, v2: bool) -> LinkEvent | None:
+        now = time.monotonic()
+        autopilot = Autopilot.from_heartbeat(msg.autopilot)
+        state = self._vehicles.get(sender)
+        event = None
+        if state is None:
+            state = VehicleState(sysid=sender[0], compid=sender[1], autopilot=autopilot,
+                                 mav_type=msg.type, link_url=self.url)
+            self._vehicles[sender] = state
+            self._clocks[sender] = _ClockEstimate()
+            event = LinkEvent("vehicle_found", self.url, sender[0], sender[1], None, now)
+        elif state.lost:
+            state.lost = False
+            event = LinkEvent("vehicle_found", self.url, sender[0], sender[1],
+                              state.vehicle_time_s, now, again=True)
+        state.autopilot = autopilot
+        state.mav_type = msg.type
+        state.base_mode = msg.base_mode
+        state.custom_mode = msg.custom_mode
+        state.system_status = msg.system_status
+        state.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        state.mode = mode_name(autopilot, msg.custom_mode, msg.base_mode)
+        state.mavlink2 = v2
+        state.last_heartbeat_wall = now
+        return event
+
+    def _update_state(self, v: VehicleState, msg: Message, mtype: str) -> None:
+        v.messages_received += 1
+        v.counts[mtype] = v.counts.get(mtype, 0) + 1
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None:
+            v.time_boot_ms = int(boot_ms)
+            rate = self._clocks[v.key].update(time.monotonic(), int(boot_ms))
+            if rate is not None:
+                v.clock_rate = rate
+        if mtype == "GLOBAL_POSITION_INT":
+            v.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0,
+                                  msg.relative_alt / 1000.0, int(msg.time_boot_ms))
+            v.ground_speed_mps = (msg.vx**2 + msg.vy**2) ** 0.5 / 100.0
+            if msg.hdg != 65535:
+                v.heading_deg = msg.hdg / 100.0
+        elif mtype == "SYS_STATUS":
+            if msg.battery_remaining >= 0:
+                v.battery_pct = int(msg.battery_remaining)
+            if msg.voltage_battery != 65535:
+                v.battery_voltage_v = msg.voltage_battery / 1000.0
+        elif mtype == "BATTERY_STATUS":
+            if msg.battery_remaining >= 0:
+                v.battery_pct = int(msg.battery_remaining)
+        elif mtype == "GPS_RAW_INT":
+            v.gps_fix_type = int(msg.fix_type)
+            v.satellites = int(msg.satellites_visible)
+        elif mtype == "VFR_HUD":
+            v.ground_speed_mps = float(msg.groundspeed)
+        elif mtype == "HOME_POSITION":
+            v.home = Position(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0,
+                              0.0, v.time_boot_ms or 0)
+        elif mtype == "EXTENDED_SYS_STATE":
+            v.landed_state = int(msg.landed_state)
+        elif mtype == "MISSION_CURRENT":
+            v.mission_current = int(msg.seq)
+        elif mtype == "MISSION_ITEM_REACHED":
+            v.mission_reached = max(int(msg.seq), v.mission_reached or -1)
+        elif mtype == "STATUSTEXT":
+            v.last_statustext = statustext(msg)
+
+    def _emit(self, event: LinkEvent) -> None:
+        with self._lock:
+            callbacks = list(self._event_callbacks)
+        for cb in callbacks:
+            self._call(cb, event)
+
+    @staticmethod
+    def _call(cb: Callable[..., None], *args: Any) -> None:
+        try:
+            cb(*args)
+        except Exception:  # a subscriber's bug must not stop the reader
+            log.exception("MAVLink subscriber %r failed", cb)
+
+
+def statustext(msg: Message) -> str:
+    """STATUSTEXT text without NUL padding and PX4's trailing tab."""
+    text = msg.text
+    if isinstance(text, bytes | bytearray):
+        text = text.decode("utf-8", "replace")
+    return text.split("\x00", 1)[0].rstrip("\t\r\n ")

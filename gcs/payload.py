@@ -1,0 +1,158 @@
+"""Drop-event detection: when did a vehicle release its payload, and where was it.
+
+Feed a `DropDetector` every message of one vehicle (and, for direct commands, what was sent
+to it). It yields one `Drop` per release, whatever repeats the autopilot sends:
+- ArduPilot: STATUSTEXT "Gripper load releasing" (at once) / "Gripper load released" (0.5 s
+  later) are one release. "Gripper Released" from the mission engine is printed even with no
+  gripper fitted, so it proves nothing and is ignored.
+- PX4: inside a mission the only evidence is MISSION_ITEM_REACHED for the DO_GRIPPER item,
+  repeated about ten times and sometimes skipped at speed, so "reached N" counts as every item
+  up to N reached. A direct DO_GRIPPER release is COMMAND_ACK IN_PROGRESS then ACCEPTED.
+The position is the vehicle's latest GLOBAL_POSITION_INT at the moment of detection.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from gcs.autopilot import Autopilot
+from gcs.link import Message, mavlink, statustext
+from gcs.mission import GRIPPER_GRAB, GRIPPER_RELEASE, MAV_CMD_DO_GRIPPER
+
+_RELEASE_RE = re.compile(r"^gripper load releas(ing|ed)\b", re.IGNORECASE)
+_GRAB_RE = re.compile(r"^gripper load grabb(ing|ed)\b", re.IGNORECASE)
+# A second release line this long (vehicle time) after the last one starts a new release even
+# without a grab in between; closer than this it is the same release (servo time is 0.5 s).
+SAME_RELEASE_S = 5.0
+
+
+@dataclass(frozen=True)
+class Drop:
+    sysid: int
+    t_boot_s: float | None  # vehicle time of the evidence
+    lat: float | None
+    lon: float | None
+    alt: float | None  # metres AMSL
+    source: str  # what proved it: statustext | mission_item_reached | command_ack
+    relative_alt: float | None = None
+    detail: str = ""
+
+
+class DropDetector:
+    """Turns one vehicle's messages into Drop events, each exactly once."""
+
+    def __init__(self, autopilot: Autopilot, gripper_seq: int | None = None, *,
+                 sysid: int | None = None) -> None:
+        self.autopilot = autopilot
+        self.gripper_seq = gripper_seq
+        self.sysid = sysid
+        self.drops: list[Drop] = []
+        self._position: tuple[float, float, float, float] | None = None
+        self._boot_ms: int | None = None
+        self._releasing = False  # a "releasing" line is waiting for its "released"
+        self._release_line_seen = False
+        self._last_release_line_s: float | None = None
+        self._mission_drop_done = False
+        self._direct_release_pending = False
+
+    # Inputs ----------------------------------------------------------------------------
+    def feed(self, msg: Message) -> Drop | None:
+        """One received message of this vehicle; a Drop the first time a release shows."""
+        if self.sysid is None:
+            self.sysid = msg.get_srcSystem()
+        elif msg.get_srcSystem() != self.sysid:
+            return None
+        mtype = msg.get_type()
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None:
+            self._boot_ms = int(boot_ms)
+        if mtype == "GLOBAL_POSITION_INT":
+            self._position = (msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0,
+                              msg.relative_alt / 1000.0)
+            return None
+        if mtype == "STATUSTEXT":
+            return self._on_statustext(statustext(msg))
+        if mtype == "MISSION_ITEM_REACHED":
+            return self._on_reached(int(msg.seq))
+        if mtype == "COMMAND_ACK" and msg.command == MAV_CMD_DO_GRIPPER:
+            return self._on_gripper_ack(int(msg.result))
+        return None
+
+    def feed_sent(self, msg: Message) -> None:
+        """A message sent to this vehicle: a direct DO_GRIPPER tells how to read its ACK."""
+        if msg.get_type() not in ("COMMAND_LONG", "COMMAND_INT"):
+            return
+        if msg.command != MAV_CMD_DO_GRIPPER or msg.target_system != self.sysid:
+            return
+        action = round(msg.param2)
+        if action == GRIPPER_RELEASE:
+            self._direct_release_pending = True
+        elif action == GRIPPER_GRAB:
+            self._direct_release_pending = False
+            self._mission_drop_done = False  # reloaded: a later mission release is new
+
+    def rearm(self) -> None:
+        """A new payload is on board (e.g. before a second mission)."""
+        self._releasing = False
+        self._release_line_seen = False
+        self._mission_drop_done = False
+        self._direct_release_pending = False
+
+    # Rules -----------------------------------------------------------------------------
+    def _on_statustext(self, text: str) -> Drop | None:
+        if _GRAB_RE.match(text):
+            self._releasing = False
+            self._release_line_seen = False
+            return None
+        m = _RELEASE_RE.match(text)
+        if not m:
+            return None  # includes "Gripper Released", printed with or without a gripper
+        now_s = self._now_s()
+        seen_before, previous = self._release_line_seen, self._last_release_line_s
+        self._release_line_seen, self._last_release_line_s = True, now_s
+        same_release = seen_before and (
+            now_s is None or previous is None or now_s - previous < SAME_RELEASE_S)
+        if m.group(1).lower() == "ing":
+            if self._releasing or same_release:
+                return None
+            self._releasing = True
+            return self._emit("statustext", text)
+        # "released": completes the pending release, or stands alone if "releasing" was lost.
+        was_pending = self._releasing
+        self._releasing = False
+        if was_pending or same_release:
+            return None
+        return self._emit("statustext", text)
+
+    def _on_reached(self, seq: int) -> Drop | None:
+        if self.gripper_seq is None or self._mission_drop_done or seq < self.gripper_seq:
+            return None
+        # Only PX4 reports DO items as reached; ArduPilot reports the gripper by STATUSTEXT,
+        # and its "reached" for a later NAV item must not count twice.
+        if self.autopilot is Autopilot.ARDUPILOT:
+            return None
+        self._mission_drop_done = True
+        how = "" if seq == self.gripper_seq else f" (reached {seq}, past the gripper item)"
+        return self._emit("mission_item_reached", f"item {self.gripper_seq}{how}")
+
+    def _on_gripper_ack(self, result: int) -> Drop | None:
+        if self.autopilot is Autopilot.ARDUPILOT or not self._direct_release_pending:
+            return None
+        if result == mavlink.MAV_RESULT_IN_PROGRESS:
+            return None
+        self._direct_release_pending = False
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            return None
+        return self._emit("command_ack", "DO_GRIPPER release accepted")
+
+    def _now_s(self) -> float | None:
+        return None if self._boot_ms is None else self._boot_ms / 1000.0
+
+    def _emit(self, source: str, detail: str) -> Drop:
+        lat = lon = alt = rel = None
+        if self._position is not None:
+            lat, lon, alt, rel = self._position
+        drop = Drop(int(self.sysid or 0), self._now_s(), lat, lon, alt, source, rel, detail)
+        self.drops.append(drop)
+        return drop

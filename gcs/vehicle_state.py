@@ -1,0 +1,69 @@
+"""Plain dataclasses of what a vehicle reports over MAVLink.
+
+`gcs.link` keeps one `VehicleState` per autopilot component and hands out copies, so readers
+never see a half-updated record.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from gcs.autopilot import Autopilot
+
+
+@dataclass(frozen=True)
+class Position:
+    lat: float  # degrees WGS84
+    lon: float
+    alt_amsl_m: float
+    relative_alt_m: float
+    time_boot_ms: int
+
+
+@dataclass
+class VehicleState:
+    sysid: int
+    compid: int
+    autopilot: Autopilot
+    mav_type: int
+    link_url: str = ""
+    mode: str = ""
+    custom_mode: int = 0
+    base_mode: int = 0
+    system_status: int = 0
+    armed: bool = False
+    mavlink2: bool = True
+    position: Position | None = None
+    ground_speed_mps: float | None = None
+    heading_deg: float | None = None
+    battery_pct: int | None = None
+    battery_voltage_v: float | None = None
+    gps_fix_type: int | None = None
+    satellites: int | None = None
+    home: Position | None = None
+    landed_state: int | None = None  # MAV_LANDED_STATE, from EXTENDED_SYS_STATE
+    mission_current: int | None = None
+    mission_reached: int | None = None  # highest MISSION_ITEM_REACHED seq seen
+    time_boot_ms: int | None = None  # latest vehicle time seen in any message
+    clock_rate: float | None = None  # vehicle seconds per wall second (speedup), once known
+    last_heartbeat_wall: float = 0.0  # time.monotonic() of the latest HEARTBEAT
+    lost: bool = False
+    heartbeat_age_s: float = 0.0  # filled in when a copy is handed out
+    last_statustext: str = ""
+    messages_received: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return (self.sysid, self.compid)
+
+    @property
+    def vehicle_time_s(self) -> float | None:
+        return None if self.time_boot_ms is None else self.time_boot_ms / 1000.0
+
+    def snapshot(self, now_wall: float) -> VehicleState:
+        return replace(
+            self,
+            heartbeat_age_s=max(0.0, now_wall - self.last_heartbeat_wall),
+            counts=dict(self.counts),
+        )
