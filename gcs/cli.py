@@ -1,13 +1,152 @@
-"""Command line of gcs (not built yet)."""
+"""Command line of the GCS: `gcs plan`, the two-layer mission end to end.
+
+Errors in what the user typed (a flag, a file, a URL) are one line on stderr and exit 2; a
+run that fails is one line and exit 1, with the report written; Ctrl-C ends the run cleanly
+with the report written.
+"""
 
 from __future__ import annotations
 
+import argparse
+import math
+import os
 import sys
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import NoReturn
+
+os.environ.setdefault("MAVLINK20", "1")
+
+EXIT_OK = 0
+EXIT_RUN_FAILED = 1
+EXIT_USER_ERROR = 2
+
+MAIN_JOB = "gcs plan --scenario configs/sarasota.yaml"
+
+
+class UserError(Exception):
+    """Bad input from the user; the message is one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump) and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message}\n")
+
+
+def _positive_float(flag: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: expected a number") from None
+        if not math.isfinite(value) or value <= 0:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: expected a number above 0")
+        return value
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="gcs", description="Ground control for hybrid aerial-ground HazMat response teams."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    plan = sub.add_parser(
+        "plan",
+        help="plan the two-layer mission and fly it",
+        description=(
+            "Plan the air layer's drops, fly the drones (embedded simulators by default, or "
+            "MAVLink endpoints with --connect), steer the ground layer over Zenoh, and report."
+        ),
+    )
+    plan.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML/JSON")
+    plan.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="pymavlink connection string (repeatable); default: embedded simulated drones",
+    )
+    plan.add_argument(
+        "--zenoh",
+        metavar="ENDPOINT",
+        help="join this Zenoh peer/router (e.g. tcp/10.0.0.5:7447); default: simulated "
+        "ground robots on a loopback session at tcp/127.0.0.1:7447",
+    )
+    plan.add_argument(
+        "--zenoh-listen",
+        metavar="ENDPOINT",
+        help="where the embedded simulated ground robots listen (default tcp/127.0.0.1:7447; "
+        "a loopback endpoint)",
+    )
+    plan.add_argument(
+        "--speedup",
+        type=_positive_float("--speedup"),
+        default=1.0,
+        metavar="N",
+        help="clock rate of every simulated vehicle; against SITL at N x, pass the same N",
+    )
+    plan.add_argument(
+        "--events", metavar="FILE.jsonl", help="events file (default RUN_DIR/events.jsonl)"
+    )
+    plan.add_argument(
+        "--report", metavar="FILE.json", help="report file (default RUN_DIR/report.json)"
+    )
+    plan.add_argument(
+        "--plan-out", metavar="FILE.plan", help="write each drone's mission as a QGC .plan"
+    )
+    plan.add_argument("--run-dir", metavar="DIR", help="run folder (default runs/<timestamp>/)")
+    plan.add_argument(
+        "--t-final",
+        type=_positive_float("--t-final"),
+        metavar="S",
+        help="end the run after S s of vehicle time (default: the scenario's control.t_final_s)",
+    )
+    plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
+    plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
+    return parser
+
+
+def default_run_dir() -> Path:
+    return Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+
+
+def _plan_command(args: argparse.Namespace) -> int:
+    # Imported here so `gcs --help` and flag errors stay fast.
+    from gcs.run import RunFailed, RunOptions, execute
+    from planner.scenario import ScenarioError, load
+
+    try:
+        scenario = load(args.scenario)
+    except ScenarioError as exc:
+        print(f"gcs plan: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    try:
+        options = RunOptions.from_args(args, scenario, default_run_dir())
+    except UserError as exc:
+        print(f"gcs plan: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    try:
+        execute(options)
+    except UserError as exc:
+        print(f"gcs plan: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except RunFailed as exc:
+        print(f"gcs plan: run failed: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("gcs: not built yet", file=sys.stderr)
-    return 1
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        print(f"\nthe main job: {MAIN_JOB}")
+        return EXIT_USER_ERROR
+    return _plan_command(args)
 
 
 if __name__ == "__main__":

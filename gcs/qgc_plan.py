@@ -23,6 +23,7 @@ MAV_FRAME_GLOBAL = 0
 MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 
+_MAV_CMD_NAV_LAST = 95  # commands below are navigation items, which carry a position
 # QGC's AltitudeMode for items that carry an altitude in GLOBAL_RELATIVE_ALT.
 _QGC_ALTITUDE_MODE_RELATIVE = 1
 _QGC_ALTITUDE_MODE_ABSOLUTE = 2
@@ -59,7 +60,8 @@ def qgc_item(item: PlanItem, jump_id: int) -> dict[str, Any]:
         "type": "SimpleItem",
     }
     alt = _param(item.params[6])
-    if item.frame in (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL) and alt is not None:
+    global_frame = item.frame in (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL)
+    if item.command < _MAV_CMD_NAV_LAST and global_frame and alt is not None:
         relative = item.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT
         out["Altitude"] = alt
         out["AltitudeMode"] = (

@@ -1,0 +1,109 @@
+"""The air-layer plan: where each drone drops its sensor robot, and where it takes off.
+
+The drop points are the converged air-layer centroids of the drones' own Voronoi layer
+(paper section 7, phase 1), taken from the planner's offline two-layer simulation, so the
+live run flies to exactly the points the offline method computes: each drone's goal at the
+last sample before the drop, when the air layer is within control.drop_tolerance_m of its
+centroids. Points are converted from ENU to WGS84 around the scenario origin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.geo import enu2_to_latlon
+from planner.record import RunRecord
+from planner.scenario import Agent, Scenario
+
+
+@dataclass(frozen=True)
+class Home:
+    """A vehicle's planned start: ENU, WGS84 and altitude AMSL (the scenario origin's)."""
+
+    vehicle_id: str
+    enu: tuple[float, float]
+    lat: float
+    lon: float
+    alt_m: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"lat": self.lat, "lon": self.lon, "alt": self.alt_m}
+
+
+@dataclass(frozen=True)
+class PlannedDrop:
+    drone_id: str
+    sysid: int
+    sensor_id: str
+    sensor_speed_mps: float
+    sensor_gain: float
+    enu: tuple[float, float]
+    lat: float
+    lon: float
+    altitude_m: float  # flight altitude above home at the release
+    cruise_speed_mps: float
+
+
+@dataclass(frozen=True)
+class AirPlan:
+    drops: list[PlannedDrop]
+    homes: dict[str, Home]  # every agent of the scenario, by id
+    offline: RunRecord  # the offline two-layer simulation the plan comes from
+    converged: bool  # False if the air layer did not reach its centroids before t_final
+
+    def drop_of(self, drone_id: str) -> PlannedDrop:
+        return next(d for d in self.drops if d.drone_id == drone_id)
+
+
+def home_of(scenario: Scenario, agent: Agent) -> Home:
+    enu = scenario.start_of(agent)
+    lat, lon = enu2_to_latlon(enu, scenario.origin)
+    return Home(agent.id, (float(enu[0]), float(enu[1])), lat, lon, scenario.origin.alt_m)
+
+
+def converged_air_centroids(record: RunRecord) -> tuple[dict[str, tuple[float, float]], bool]:
+    """Each drone's air-layer centroid at its last active sample (just before the drop)."""
+    out: dict[str, tuple[float, float]] = {}
+    for i, (agent_id, layer) in enumerate(zip(record.agent_ids, record.agent_layers, strict=True)):
+        if layer != "air":
+            continue
+        rows = np.flatnonzero(record.active[:, i] & np.isfinite(record.goals[:, i, 0]))
+        if rows.size == 0:
+            raise ValueError(f"the offline simulation never planned drone {agent_id!r}")
+        goal = record.goals[rows[-1], i]
+        out[agent_id] = (float(goal[0]), float(goal[1]))
+    return out, record.drop_time_s is not None
+
+
+def plan_from_record(scenario: Scenario, record: RunRecord) -> AirPlan:
+    centroids, converged = converged_air_centroids(record)
+    drops: list[PlannedDrop] = []
+    for drone in scenario.drones:
+        enu = centroids[drone.id]
+        lat, lon = enu2_to_latlon(enu, scenario.origin)
+        payload = scenario.payload_of(drone)
+        drops.append(
+            PlannedDrop(
+                drone_id=drone.id,
+                sysid=scenario.sysid_of(drone),
+                sensor_id=scenario.payload_id(drone),
+                sensor_speed_mps=payload.speed_mps,
+                sensor_gain=payload.gain if payload.gain is not None else scenario.control.gain,
+                enu=enu,
+                lat=lat,
+                lon=lon,
+                altitude_m=drone.altitude_m,
+                cruise_speed_mps=drone.speed_mps,
+            )
+        )
+    homes = {a.id: home_of(scenario, a) for a in scenario.agents}
+    return AirPlan(drops=drops, homes=homes, offline=record, converged=converged)
+
+
+def plan_air_layer(scenario: Scenario) -> AirPlan:
+    """Run the offline two-layer simulation and take the drop points from it."""
+    from planner.strategies import simulate  # numba-backed: load only when planning
+
+    return plan_from_record(scenario, simulate(scenario, "two-layer"))

@@ -1,0 +1,896 @@
+"""`gcs plan`: plan, then fly the two-layer mission live and report what happened.
+
+The run, in order (each stage is recorded in the report as it is reached):
+
+1. plan the air layer (gcs.plan_drops) and write the QGC `.plan` files;
+2. bring up the ground side: the embedded simulated robots on a loopback Zenoh session
+   (default), or join `--zenoh ENDPOINT` and steer whatever robots announce themselves;
+3. bring up the drones: embedded simulated drones (default), each reached over TCP like any
+   SITL, or the `--connect` URLs; vehicles are matched to scenario drones by sysid, else in
+   order of discovery;
+4. per drone: telemetry streams, mission upload and read-back verification, payload grab
+   where the autopilot needs it, arm and start as its autopilot needs;
+5. the live loop, every `ground.replan_period_s` of vehicle time: partition the ground layer
+   at the reported poses, publish the centroids as goals, update the loss, watch drops,
+   lost vehicles and robots; until t_final or convergence, and the drones have landed.
+
+Time: `t` everywhere is vehicle time in seconds since the run started (the simulated clock
+for simulated vehicles; wall time times --speedup against SITL or real vehicles).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from gcs.cli import UserError  # noqa: E402
+from gcs.console import RunConsole, VehicleStatus  # noqa: E402
+from gcs.events import EventLog, GoalThrottle  # noqa: E402
+from gcs.live_coverage import LiveCoverage  # noqa: E402
+from gcs.plan_drops import AirPlan, PlannedDrop, plan_air_layer  # noqa: E402
+from gcs.qgc_plan import PlanItem, plan_document, plan_paths, write_plan  # noqa: E402
+from gcs.report import THRESHOLDS, RunReport, threshold_key  # noqa: E402
+from planner.geo import latlon_to_enu2  # noqa: E402
+from planner.scenario import Agent, Scenario  # noqa: E402
+
+LOCAL_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
+HEARTBEAT_WAIT_S = 10.0  # wall seconds for every expected vehicle to show up
+ROBOTS_WAIT_S = 10.0  # wall seconds for the initial ground robots to announce themselves
+LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
+ARM_ATTEMPTS_S = 60.0  # vehicle seconds of arm retries (ArduPilot arms once its EKF has GPS)
+
+
+class RunFailed(RuntimeError):
+    """The run could not do what it was asked; one line, the report says the rest."""
+
+
+@dataclass
+class RunOptions:
+    scenario: Scenario
+    scenario_path: str
+    connect: list[str]
+    zenoh: str | None
+    zenoh_listen: str
+    speedup: float
+    run_dir: Path
+    events_path: Path
+    report_path: Path
+    plan_out: Path | None
+    dry_run: bool
+    yes: bool
+    t_final: float
+    confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
+
+    @classmethod
+    def from_args(cls, args: Any, scenario: Scenario, default_run_dir: Path) -> RunOptions:
+        from gcs.link import LinkError, parse_url
+
+        for url in args.connect:
+            try:
+                parse_url(url)
+            except LinkError as exc:
+                raise UserError(f"--connect {exc}") from None
+        from gcs.zenoh_config import ZenohConfigError, loopback_config, parse_endpoint
+
+        if args.zenoh is not None:
+            try:
+                parse_endpoint(args.zenoh, what="--zenoh")
+            except ZenohConfigError as exc:
+                raise UserError(str(exc)) from None
+        listen = getattr(args, "zenoh_listen", None) or LOCAL_ZENOH_ENDPOINT
+        try:
+            loopback_config(listen=[listen])
+        except ZenohConfigError as exc:
+            raise UserError(f"--zenoh-listen: {exc}") from None
+        if args.connect and not args.yes and not args.dry_run and not sys.stdin.isatty():
+            raise UserError(
+                "--connect: arming real vehicles needs the operator's confirmation and there "
+                "is no terminal to ask on; pass --yes to arm without asking"
+            )
+        run_dir = Path(args.run_dir) if args.run_dir else default_run_dir
+        return cls(
+            scenario=scenario,
+            scenario_path=str(args.scenario),
+            connect=list(args.connect),
+            zenoh=args.zenoh,
+            zenoh_listen=listen,
+            speedup=float(args.speedup),
+            run_dir=run_dir,
+            events_path=Path(args.events) if args.events else run_dir / "events.jsonl",
+            report_path=Path(args.report) if args.report else run_dir / "report.json",
+            plan_out=Path(args.plan_out) if args.plan_out else None,
+            dry_run=bool(args.dry_run),
+            yes=bool(args.yes),
+            t_final=float(args.t_final or scenario.control.t_final_s),
+        )
+
+    @property
+    def mode(self) -> str:
+        if self.dry_run:
+            return "dry-run"
+        return "connect" if self.connect else "embedded"
+
+
+# Planning and its outputs ----------------------------------------------------------------
+
+def mission_items(plan: PlannedDrop, scenario: Scenario, autopilot: Any) -> list[Any]:
+    """The drop mission of one drone for `autopilot` (gcs.mission items)."""
+    from gcs.mission import drop_mission
+
+    drone = next(a for a in scenario.drones if a.id == plan.drone_id)
+    home = plan_home(scenario, drone)
+    return drop_mission(
+        autopilot,
+        home=home,
+        takeoff_alt_m=plan.altitude_m,
+        drop_lat=plan.lat,
+        drop_lon=plan.lon,
+        drop_alt_m=plan.altitude_m,
+        speed_mps=plan.cruise_speed_mps,
+        hold_s=scenario.flight.hold_s,
+        acceptance_radius_m=scenario.flight.acceptance_radius_m,
+    )
+
+
+def plan_home(scenario: Scenario, drone: Agent) -> tuple[float, float, float]:
+    from planner.geo import enu2_to_latlon
+
+    lat, lon = enu2_to_latlon(scenario.start_of(drone), scenario.origin)
+    return (lat, lon, scenario.origin.alt_m)
+
+
+def qgc_items(items: list[Any], autopilot: Any) -> list[PlanItem]:
+    """Mission items as QGC holds them: without ArduPilot's home item 0 (QGC adds it)."""
+    from gcs.autopilot import rules
+
+    body = items[1:] if rules(autopilot).home_item else items
+    return [
+        PlanItem(
+            it.command,
+            it.frame,
+            (it.param1, it.param2, it.param3, it.param4, it.lat, it.lon, it.z),
+            bool(it.autocontinue),
+        )
+        for it in body
+    ]
+
+
+def write_plan_files(
+    path: Path, scenario: Scenario, plan: AirPlan, autopilots: dict[str, Any]
+) -> dict[str, Path]:
+    from gcs.autopilot import Autopilot
+    from gcs.qgc_plan import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
+
+    firmware = {Autopilot.ARDUPILOT: MAV_AUTOPILOT_ARDUPILOTMEGA, Autopilot.PX4: MAV_AUTOPILOT_PX4}
+    paths = plan_paths(path, [d.drone_id for d in plan.drops])
+    for drop in plan.drops:
+        autopilot = autopilots.get(drop.drone_id, Autopilot.ARDUPILOT)
+        items = mission_items(drop, scenario, autopilot)
+        drone = next(a for a in scenario.drones if a.id == drop.drone_id)
+        doc = plan_document(
+            qgc_items(items, autopilot),
+            plan_home(scenario, drone),
+            firmware_type=firmware.get(autopilot, MAV_AUTOPILOT_ARDUPILOTMEGA),
+            cruise_speed=drop.cruise_speed_mps,
+        )
+        write_plan(paths[drop.drone_id], doc)
+    return paths
+
+
+def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
+    scenario = options.scenario
+    report = RunReport(scenario=options.scenario_path, mode=options.mode)
+    for drop in plan.drops:
+        report.add_planned_drop(
+            drop.drone_id, drop.sensor_id, drop.lat, drop.lon, drop.enu, drop.altitude_m
+        )
+    for agent in scenario.agents:
+        sysid = scenario.sysid_of(agent) if agent.type == "drone" else None
+        report.add_vehicle(agent.id, agent.type, sysid, plan.homes[agent.id].as_dict())
+    for drop in plan.drops:  # the sensors that join the ground layer when dropped
+        home = None
+        report.add_vehicle(drop.sensor_id, "dropped_sensor", None, home, carried_by=drop.drone_id)
+    offline = plan.offline
+    from planner.metrics import time_to_loss
+
+    report.extra["offline"] = {
+        "strategy": offline.strategy,
+        "drop_time_s": offline.drop_time_s,
+        "time_to_loss_s": {
+            threshold_key(th): time_to_loss(offline.t, offline.loss, th) for th in THRESHOLDS
+        },
+        "final_loss": float(offline.loss[-1]) if len(offline.loss) else None,
+        "air_layer_converged": plan.converged,
+    }
+    report.extra["t_final_s"] = options.t_final
+    report.extra["speedup"] = options.speedup
+    report.stage("planned")
+    return report
+
+
+def execute(options: RunOptions) -> RunReport:
+    """Plan, write, and (unless dry-run) fly; RunFailed if the run failed (report written)."""
+    plan = plan_air_layer(options.scenario)
+    report = new_report(options, plan)
+    if options.plan_out is not None:
+        paths = write_plan_files(options.plan_out, options.scenario, plan, {})
+        report.extra["plan_files"] = {k: str(v) for k, v in paths.items()}
+    if options.dry_run:
+        report.completed = True
+        report.write(options.report_path)
+        print(f"gcs plan: dry run: plan written; report {options.report_path}")
+        return report
+    LiveRun(options, plan, report).run()
+    return report
+
+
+# The live run ------------------------------------------------------------------------------
+
+class RunClock:
+    """Vehicle seconds since the run started: a simulated clock, else wall time x rate."""
+
+    def __init__(self, now: Callable[[], float]) -> None:
+        self._now = now
+        self._t0 = now()
+
+    @classmethod
+    def of_rate(cls, rate: float) -> RunClock:
+        return cls(lambda: time.monotonic() * rate)
+
+    def now(self) -> float:
+        return self._now() - self._t0
+
+
+@dataclass
+class DroneTrack:
+    """One scenario drone bound to one vehicle on one link, and what it has done so far."""
+
+    agent: Agent
+    drop: PlannedDrop | None
+    link: Any
+    sysid: int
+    compid: int
+    autopilot: Any
+    items: list[Any] = field(default_factory=list)
+    armed: bool = False
+    airborne: bool = False
+    landed: bool = False
+    dropped: bool = False
+    lost: bool = False
+    reached: set[int] = field(default_factory=set)
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class LiveRun:
+    def __init__(self, options: RunOptions, plan: AirPlan, report: RunReport) -> None:
+        self.options = options
+        self.scenario = options.scenario
+        self.plan = plan
+        self.report = report
+        self.console = RunConsole()
+        self.events = EventLog(options.events_path)
+        self.events.add_listener(self.console.on_event)
+        self.coverage: LiveCoverage | None = None
+        self.clock: RunClock | None = None
+        self.drone_fleet: Any = None
+        self.ground_fleet: Any = None
+        self.bridge: Any = None
+        self.links: list[Any] = []
+        self.drones: list[DroneTrack] = []
+        self.detectors: list[Any] = []
+        self._unsubscribe: list[Callable[[], None]] = []
+        self._lock = threading.RLock()
+        self._sim_clock: Any = None
+        self._goal_throttle = GoalThrottle()
+        self._layer: set[str] = set()
+        self._launch_t: float | None = None
+        self._converged_t: float | None = None
+        self._spawned: set[str] = set()
+        self._interrupted = False
+        self.report.extra["events_file"] = str(options.events_path)
+        self.report.extra["run_dir"] = str(options.run_dir)
+
+    # Time ------------------------------------------------------------------------------
+    def now(self) -> float:
+        return self.clock.now() if self.clock is not None else 0.0
+
+    def emit(self, type_: str, vehicle: str | None = None, **fields: Any) -> None:
+        self.events.emit(self.now(), type_, vehicle, **fields)
+
+    # Orchestration ---------------------------------------------------------------------
+    def run(self) -> None:
+        options = self.options
+        options.run_dir.mkdir(parents=True, exist_ok=True)
+        failed: str | None = None
+        try:
+            self._start_clock()
+            self.console.start(f"gcs plan: {self.scenario.name} ({options.mode}, "
+                               f"{options.speedup:g}x)")
+            self._start_drones()
+            self._start_ground()
+            self._connect()
+            self._prepare_drones()
+            self._confirm_arming()
+            self._launch()
+            self._loop()
+        except RunFailed as exc:
+            failed = str(exc)
+            self.report.fail(failed)
+            self.emit("error", message=failed)
+        except KeyboardInterrupt:
+            self._interrupted = True
+            failed = "interrupted by the operator (Ctrl-C)"
+            self.report.fail(failed)
+            self.emit("error", message=failed)
+        finally:
+            self._finish()
+        if failed is not None:
+            raise RunFailed(failed)
+
+    def _start_clock(self) -> None:
+        if self.options.connect:
+            self.clock = RunClock.of_rate(self.options.speedup)
+        # embedded: the clock starts with the simulated fleet (_start_drones)
+
+    # Ground side -----------------------------------------------------------------------
+    def _start_ground(self) -> None:
+        from gcs.ground import GroundBridge
+        from gcs.zenoh_config import ZenohConfigError, config_from_args, loopback_config
+
+        scenario = self.scenario
+        self.coverage = LiveCoverage(scenario)
+        if self.options.zenoh is not None:
+            settings = config_from_args(self.options.zenoh, None)
+            self.console.info(f"zenoh: joining {self.options.zenoh} (steering the robots there)")
+        else:
+            from vehicles_sim.clock import SimClock
+            from vehicles_sim.ground_fleet import GroundFleet
+
+            self._sim_clock = self._shared_sim_clock(SimClock)
+            endpoint = self.options.zenoh_listen
+            try:
+                fleet = GroundFleet(scenario, clock=self._sim_clock,
+                                    zenoh_config=loopback_config(listen=[endpoint])).start()
+            except ZenohConfigError:
+                taken = endpoint
+                endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+                fleet = GroundFleet(scenario, clock=self._sim_clock,
+                                    zenoh_config=loopback_config(listen=[endpoint])).start()
+                self.console.info(f"zenoh: {taken} is taken; listening on {endpoint} instead")
+            self.ground_fleet = fleet
+            self.console.info(f"zenoh: simulated ground robots listening on {endpoint}")
+            settings = loopback_config(listen=["tcp/127.0.0.1:0"], connect=[endpoint])
+            self.report.extra["zenoh_endpoint"] = endpoint
+        try:
+            self.bridge = GroundBridge(scenario.incident, scenario.origin, settings,
+                                       clock=self.now)
+        except ZenohConfigError as exc:
+            raise RunFailed(str(exc)) from None
+        self.events.set_publisher(self.bridge.publish_event)
+        expected = {a.id for a in scenario.ground_agents}
+        if self.ground_fleet is not None and not self.bridge.wait_alive(expected, ROBOTS_WAIT_S):
+            missing = sorted(expected - self.bridge.alive())
+            raise RunFailed(f"simulated ground robots {missing} did not announce themselves")
+
+    def _shared_sim_clock(self, sim_clock_type: Any) -> Any:
+        """The one simulated clock of every simulated vehicle of this process."""
+        if self._sim_clock is None:
+            self._sim_clock = sim_clock_type(self.options.speedup)
+            if self.clock is None:
+                self.clock = RunClock(self._sim_clock.now)
+        return self._sim_clock
+
+    # Drones ----------------------------------------------------------------------------
+    def _start_drones(self) -> None:
+        if self.options.connect or not self.scenario.drones:
+            return
+        from vehicles_sim.drone_fleet import DroneFleet
+
+        self.drone_fleet = DroneFleet(
+            self.scenario, speedup=self.options.speedup, base_port=0, on_drop=self._on_sim_drop
+        )
+        self.drone_fleet.start()
+        # One simulated clock for every simulated vehicle: the ground fleet shares it.
+        self._sim_clock = self.drone_fleet.clock
+        self.clock = RunClock(self._sim_clock.now)
+
+    def _on_sim_drop(self, drop: Any) -> None:
+        """A simulated drone released its sensor: the sensor robot appears where it landed."""
+        self._spawn_sensor(drop.sensor_id, (float(drop.enu[0]), float(drop.enu[1])))
+
+    def _spawn_sensor(self, sensor_id: str, enu: tuple[float, float]) -> None:
+        if self.ground_fleet is None or sensor_id in self._spawned:
+            return
+        self._spawned.add(sensor_id)
+        drop = next((d for d in self.plan.drops if d.sensor_id == sensor_id), None)
+        speed = drop.sensor_speed_mps if drop else 1.25
+        gain = drop.sensor_gain if drop else None
+        try:
+            self.ground_fleet.spawn(sensor_id, "dropped_sensor", enu, speed, gain)
+        except ValueError as exc:
+            self.emit("error", sensor_id, message=f"cannot place the dropped sensor: {exc}")
+
+    def _urls(self) -> list[str]:
+        if self.options.connect:
+            return list(self.options.connect)
+        return [url for _agent, _sysid, url in self.drone_fleet.endpoints]
+
+    def _connect(self) -> None:
+        from gcs.link import LinkError, MavLink
+
+        if not self.scenario.drones:
+            self.report.stage("connected")
+            return
+        urls = self._urls()
+        for i, url in enumerate(urls):
+            tlog = self.options.run_dir / f"link{i + 1}-{_safe(url)}.tlog"
+            try:
+                link = MavLink.open(url, tlog_path=tlog)
+            except LinkError as exc:
+                raise RunFailed(str(exc)) from None
+            self.links.append(link)
+            self._unsubscribe.append(link.on_event(self._on_link_event))
+            self._unsubscribe.append(link.subscribe(self._on_message_factory(link)))
+        self.report.extra["tlogs"] = [str(link.tlog_path) for link in self.links]
+        self._match_vehicles()
+        self.report.stage("connected")
+
+    def _match_vehicles(self) -> None:
+        """Bind every scenario drone to a vehicle: by scenario sysid, else discovery order."""
+        drones = self.scenario.drones
+        wanted = {d.id: d.sysid for d in drones}
+        deadline = time.monotonic() + HEARTBEAT_WAIT_S
+        while True:
+            found = [(link, v) for link in self.links for v in link.vehicles() if v.mavlink2]
+            by_sysid = {v.sysid for _, v in found}
+            explicit_ok = all(s in by_sysid for s in wanted.values() if s is not None)
+            if explicit_ok and len(found) >= len(drones):
+                break
+            if time.monotonic() > deadline:
+                missing = [f"{d.id} (sysid {d.sysid})" for d in drones
+                           if d.sysid is not None and d.sysid not in by_sysid]
+                where = ", ".join(link.url for link in self.links)
+                if missing:
+                    raise RunFailed(f"no HEARTBEAT from {', '.join(missing)} on {where} "
+                                    f"within {HEARTBEAT_WAIT_S:g} s")
+                raise RunFailed(f"{len(found)} vehicle(s) on {where}, the scenario has "
+                                f"{len(drones)} drones")
+            time.sleep(0.05)
+        taken: set[tuple[int, int]] = set()
+        for drone in drones:
+            choice = None
+            for link, v in found:
+                if (v.sysid, v.compid) in taken:
+                    continue
+                if drone.sysid is None and v.sysid in {s for s in wanted.values() if s}:
+                    continue  # kept for the drone that names it
+                if drone.sysid is None or v.sysid == drone.sysid:
+                    choice = (link, v)
+                    break
+            if choice is None:
+                raise RunFailed(f"no vehicle left for drone {drone.id}")
+            link, v = choice
+            taken.add((v.sysid, v.compid))
+            drop = next((d for d in self.plan.drops if d.drone_id == drone.id), None)
+            track = DroneTrack(drone, drop, link, v.sysid, v.compid, v.autopilot)
+            self.drones.append(track)
+            entry = self.report.vehicle(drone.id)
+            if entry is not None:
+                entry.update(sysid=v.sysid, link=link.url, autopilot=v.autopilot.value)
+            self.emit("vehicle_found", drone.id, sysid=v.sysid, link=link.url,
+                      autopilot=v.autopilot.value)
+
+    def _prepare_drones(self) -> None:
+        if not self.drones:
+            for stage in ("mission_uploaded", "mission_verified"):
+                self.report.stage(stage)
+            return
+        with ThreadPoolExecutor(max_workers=len(self.drones)) as pool:
+            results = list(pool.map(self._prepare_one, self.drones))
+        problems = [r for r in results if r]
+        if problems:
+            raise RunFailed("; ".join(problems))
+        self.report.stage("mission_uploaded")
+        self.report.stage("mission_verified")
+        autopilots = {d.agent.id: d.autopilot for d in self.drones}
+        if self.options.plan_out is not None:
+            write_plan_files(self.options.plan_out, self.scenario, self.plan, autopilots)
+
+    def _prepare_one(self, track: DroneTrack) -> str | None:
+        """Streams, mission upload + verify, detector, payload grab; an error line or None."""
+        from gcs import commands, mission
+        from gcs.payload import DropDetector
+
+        name = track.agent.id
+        try:
+            commands.request_streams(track.link, track.sysid, track.compid)
+            if track.drop is None:
+                return f"{name}: no planned drop"
+            track.items = mission_items(track.drop, self.scenario, track.autopilot)
+            mission.upload(track.link, track.sysid, track.compid, track.items,
+                           autopilot=track.autopilot)
+            self.emit("mission_uploaded", name, items=len(track.items))
+            back = mission.download(track.link, track.sysid, track.compid)
+            problems = mission.verify(track.items, back, track.autopilot)
+            if problems:
+                return f"{name}: mission read back differs: {problems[0]}"
+            self.emit("mission_verified", name, items=len(back))
+            detector = DropDetector(
+                track.link, track.sysid, track.autopilot,
+                gripper_seq=mission.gripper_seq(track.items),
+                on_drop=lambda report, t=track: self._on_drop(t, report),
+            )
+            with self._lock:
+                self.detectors.append(detector)
+            commands.gripper(track.link, track.sysid, track.compid, grab=True,
+                             autopilot=track.autopilot)
+        except (mission.MissionError, commands.CommandError) as exc:
+            return f"{name}: {exc}"
+        except Exception as exc:  # a link torn down under us is a failed vehicle, not a crash
+            return f"{name}: {type(exc).__name__}: {exc}"
+        return None
+
+    def _confirm_arming(self) -> None:
+        if not self.options.connect or self.options.yes or not self.drones:
+            return
+        names = ", ".join(f"{d.agent.id} (sysid {d.sysid} on {d.link.url})" for d in self.drones)
+        question = f"Arm and start {names}? [y/N] "
+        ask = self.options.confirm or _ask_stdin
+        self.console.stop()
+        try:
+            ok = ask(question)
+        finally:
+            self.console.start()
+        if not ok:
+            raise RunFailed("the operator did not confirm arming")
+
+    def _launch(self) -> None:
+        from gcs import commands
+
+        with ThreadPoolExecutor(max_workers=max(1, len(self.drones))) as pool:
+            results = list(pool.map(self._arm_and_start, self.drones))
+        problems = [r for r in results if r]
+        if problems:
+            for track in self.drones:
+                with contextlib.suppress(Exception):
+                    commands.disarm(track.link, track.sysid, track.compid)
+            raise RunFailed("; ".join(problems))
+        self.report.stage("armed")
+        self.report.stage("started")
+        self._launch_t = self.now()
+        self.report.extra["launch_t"] = round(self._launch_t, 3)
+
+    def _arm_and_start(self, track: DroneTrack) -> str | None:
+        from gcs import commands
+
+        try:
+            commands.arm(track.link, track.sysid, track.compid, autopilot=track.autopilot,
+                         retry_s=ARM_ATTEMPTS_S)
+            commands.start_mission(track.link, track.sysid, track.compid,
+                                   autopilot=track.autopilot)
+        except commands.CommandError as exc:
+            return f"{track.agent.id}: {exc}"
+        self.emit("mission_started", track.agent.id)
+        return None
+
+    # MAVLink callbacks (reader threads) -----------------------------------------------------
+    def _on_link_event(self, event: Any) -> None:
+        track = next((d for d in self.drones if d.link.url == event.link_url
+                      and d.sysid == event.sysid), None)
+        name = track.agent.id if track else (f"sysid {event.sysid}" if event.sysid else None)
+        if event.kind == "vehicle_lost":
+            if track is not None:
+                track.lost = True
+            self.emit("vehicle_lost", name, sysid=event.sysid, link=event.link_url,
+                      message=event.detail)
+        elif event.kind == "vehicle_found" and event.again and track is not None:
+            track.lost = False
+            self.emit("vehicle_found", name, sysid=event.sysid, link=event.link_url, again=True)
+        elif event.kind in ("link_closed", "link_restored"):
+            self.emit(event.kind, None, link=event.link_url, message=event.detail)
+
+    def _on_message_factory(self, link: Any) -> Callable[[Any, tuple[int, int]], None]:
+        def on_message(msg: Any, sender: tuple[int, int]) -> None:
+            if msg.get_type() != "MISSION_ITEM_REACHED":
+                return
+            track = next((d for d in self.drones if d.link is link and d.sysid == sender[0]),
+                         None)
+            if track is None or msg.seq in track.reached:
+                return
+            track.reached.add(msg.seq)
+            self.emit("waypoint_reached", track.agent.id, seq=int(msg.seq),
+                      **self._position_fields(track))
+
+        return on_message
+
+    def _on_drop(self, track: DroneTrack, drop: Any) -> None:
+        """DropDetector: one call per release (the detector de-duplicates)."""
+        with self._lock:
+            if track.dropped:
+                return
+            track.dropped = True
+        t = self.now()
+        lat, lon = float(drop.lat), float(drop.lon)
+        enu = latlon_to_enu2(lat, lon, self.scenario.origin)
+        alt = getattr(drop, "relative_alt_m", None)
+        entry = self.report.record_actual_drop(track.agent.id, lat, lon, enu, alt, t)
+        self.emit("drop", track.agent.id, lat=lat, lon=lon, alt=alt, enu=enu,
+                  sensor=track.drop.sensor_id if track.drop else None,
+                  error_m=entry["error_m"], evidence=getattr(drop, "evidence", None))
+        if self.drone_fleet is None and track.drop is not None:
+            self._spawn_sensor(track.drop.sensor_id, enu)
+
+    def _position_fields(self, track: DroneTrack) -> dict[str, Any]:
+        try:
+            v = track.link.vehicle(track.sysid, track.compid)
+        except Exception:
+            return {}
+        if v.position is None:
+            return {}
+        p = v.position
+        enu = latlon_to_enu2(p.lat, p.lon, self.scenario.origin)
+        return {"lat": p.lat, "lon": p.lon, "alt": p.relative_alt_m, "enu": enu}
+
+    # The live loop -------------------------------------------------------------------------
+    def _loop(self) -> None:
+        step_s = self.scenario.ground.replan_period_s
+        t_final = self.options.t_final
+        next_t = self.now()
+        end_t: float | None = None
+        while True:
+            t = self.now()
+            self._watch_robots()
+            self._ground_step(t)
+            self._watch_drones()
+            self._update_console()
+            if end_t is None:
+                converged = self._converged()
+                if t >= t_final or converged:
+                    end_t = t
+                    if converged:
+                        self._converged_t = t
+                        self.report.stage("ground_converged")
+                    self.emit("ground_done", None, converged=converged,
+                              loss=self.coverage.final_loss if self.coverage else None)
+            if end_t is not None and self._drones_settled():
+                break
+            if end_t is not None and t - end_t > LAND_WAIT_S:
+                waiting = [d.agent.id for d in self.drones if not (d.landed or d.lost)]
+                self.report.fail(f"{', '.join(waiting)} had not landed {LAND_WAIT_S:g} s "
+                                 "after the end of the run")
+                break
+            next_t += step_s
+            self._sleep_until(next_t)
+
+    def _sleep_until(self, t: float) -> None:
+        rate = self._sim_clock.speedup if self._sim_clock is not None else self.options.speedup
+        delay = (t - self.now()) / rate
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -1.0:  # far behind (a loaded machine): do not burst to catch up
+            pass
+
+    def _ground_layer_positions(self) -> dict[str, tuple[float, float]]:
+        alive = self.bridge.alive()
+        poses = self.bridge.poses()
+        return {rid: poses[rid].enu for rid in alive if rid in poses}
+
+    def _watch_robots(self) -> None:
+        import queue
+
+        while True:
+            try:
+                change = self.bridge.changes.get_nowait()
+            except queue.Empty:
+                return
+            if change.alive:
+                self.emit("robot_found", change.robot_id)
+            else:
+                self._goal_throttle.forget(change.robot_id)
+                self.emit("robot_lost", change.robot_id)
+
+    def _ground_step(self, t: float) -> None:
+        assert self.coverage is not None
+        positions = self._ground_layer_positions()
+        step = self.coverage.step(t, positions)
+        if step is None:
+            return
+        joined = set(step.robot_ids)
+        for rid in sorted(joined - self._layer):
+            self.emit("layer_joined", rid, enu=positions[rid], layer_size=len(joined))
+        for rid in sorted(self._layer - joined):
+            self.emit("layer_left", rid, layer_size=len(joined))
+        self._layer = joined
+        speeds = self._speeds()
+        try:
+            self.bridge.set_goals(step.goals, {r: speeds[r] for r in step.goals if r in speeds})
+        except Exception as exc:
+            self.report.fail(f"cannot publish ground goals: {exc}")
+            raise RunFailed(f"cannot publish ground goals: {exc}") from None
+        for rid, goal in step.goals.items():
+            if self._goal_throttle.should_emit(rid, goal):
+                self.emit("ground_goal", rid, enu=goal)
+        self.console.update_loss(t, step.loss)
+
+    def _speeds(self) -> dict[str, float]:
+        speeds = {a.id: a.speed_mps for a in self.scenario.ground_agents}
+        speeds.update({d.sensor_id: d.sensor_speed_mps for d in self.plan.drops})
+        return speeds
+
+    def _converged(self) -> bool:
+        assert self.coverage is not None
+        sensors = {d.sensor_id for d in self.plan.drops}
+        joined = sensors <= self._layer
+        return self.coverage.converged(joined)
+
+    def _watch_drones(self) -> None:
+        for track in self.drones:
+            try:
+                v = track.link.vehicle(track.sysid, track.compid)
+            except Exception:
+                continue
+            name = track.agent.id
+            if v.armed != track.armed:
+                track.armed = v.armed
+                self.emit("armed" if v.armed else "disarmed", name, **self._position_fields(track))
+            rel_alt = v.position.relative_alt_m if v.position else None
+            in_air = v.landed_state in (2, 3) or (rel_alt is not None and rel_alt > 1.0)
+            if not track.airborne and v.armed and in_air:
+                track.airborne = True
+                self.emit("takeoff", name, **self._position_fields(track))
+            on_ground = v.landed_state == 1 or (v.landed_state is None and rel_alt is not None
+                                                and rel_alt < 0.3)
+            if track.airborne and not track.landed and on_ground and (not v.armed
+                                                                    or v.landed_state == 1):
+                track.landed = True
+                self.emit("landed", name, **self._position_fields(track))
+
+    def _drones_settled(self) -> bool:
+        return all(d.landed or d.lost for d in self.drones)
+
+    def _update_console(self) -> None:
+        now_wall = time.monotonic()
+        for track in self.drones:
+            try:
+                v = track.link.vehicle(track.sysid, track.compid)
+            except Exception:
+                continue
+            p = v.position
+            self.console.update_vehicle(VehicleStatus(
+                id=track.agent.id, type="drone", sysid=v.sysid, mode=v.mode, armed=v.armed,
+                lat=p.lat if p else None, lon=p.lon if p else None,
+                alt=p.relative_alt_m if p else None, speed=v.ground_speed_mps,
+                battery_pct=v.battery_pct, last_seen=now_wall - v.heartbeat_age_s,
+                lost=v.lost,
+            ))
+        poses = self.bridge.poses() if self.bridge is not None else {}
+        alive = self.bridge.alive() if self.bridge is not None else set()
+        types = {a.id: a.type for a in self.scenario.ground_agents}
+        types.update({d.sensor_id: "dropped_sensor" for d in self.plan.drops})
+        wall = time.time()
+        for rid, pose in poses.items():
+            self.console.update_vehicle(VehicleStatus(
+                id=rid, type=types.get(rid, "ground_robot"), lat=pose.lat, lon=pose.lon,
+                enu=pose.enu, speed=pose.speed_mps,
+                last_seen=now_wall - max(0.0, wall - pose.received_wall),
+                lost=rid not in alive, mode="goal" if rid in self._layer else None,
+            ))
+
+    # The end -------------------------------------------------------------------------------
+    def _finish(self) -> None:
+        report = self.report
+        try:
+            self._summarise()
+        finally:
+            self.emit("done", None, completed=not report.failures, failures=report.failures)
+            report.completed = not report.failures
+            self.console.stop()
+            self._close_all()
+            self.events.close()
+            self._write_plot()
+            report.write(self.options.report_path)
+            self.console.info(f"gcs plan: report {self.options.report_path}, events "
+                              f"{self.options.events_path}")
+
+    def _summarise(self) -> None:
+        report = self.report
+        cov = self.coverage
+        if cov is not None:
+            for th in THRESHOLDS:
+                report.time_to_loss_s[threshold_key(th)] = cov.time_to_loss(th)
+            report.final_loss = cov.final_loss
+            report.extra["loss_h0"] = cov.h0
+        report.extra["converged_t"] = self._converged_t
+        planned = [d for d in self.plan.drops]
+        done = [d for d in report.drops if d.get("actual")]
+        if planned and len(done) == len(planned):
+            report.stage("dropped")
+        else:
+            missing = [d.drone_id for d in planned
+                       if not any(r["vehicle"] == d.drone_id and r.get("actual")
+                                  for r in report.drops)]
+            if missing and self._launch_t is not None:
+                report.fail(f"no drop from {', '.join(missing)}")
+        if self.drones and all(d.landed for d in self.drones):
+            report.stage("landed")
+        for track in self.drones:
+            entry = report.vehicle(track.agent.id)
+            if entry is not None:
+                entry.update(landed=track.landed, lost=track.lost, dropped=track.dropped)
+            if track.lost:
+                report.fail(f"{track.agent.id} was lost (no HEARTBEAT)")
+        if cov is not None and self._converged_t is None and not self._interrupted:
+            report.extra["ground_converged"] = False
+        else:
+            report.extra["ground_converged"] = self._converged_t is not None
+
+    def _close_all(self) -> None:
+        for unsubscribe in self._unsubscribe:
+            with contextlib.suppress(Exception):
+                unsubscribe()
+        for detector in self.detectors:
+            with contextlib.suppress(Exception):
+                detector.close()
+        for link in self.links:
+            with contextlib.suppress(Exception):
+                link.close()
+        if self.bridge is not None:
+            with contextlib.suppress(Exception):
+                self.bridge.close()
+        if self.drone_fleet is not None:
+            with contextlib.suppress(Exception):
+                self.drone_fleet.stop()
+        if self.ground_fleet is not None:
+            with contextlib.suppress(Exception):
+                self.ground_fleet.stop()
+
+    def _write_plot(self) -> None:
+        from gcs.loss_plot import write_loss_plot
+
+        if self.coverage is None:
+            return
+        t, loss = self.coverage.curve()
+        offline = self.plan.offline
+        live_drops = [d["t"] for d in self.report.drops if d.get("t") is not None]
+        path = self.options.run_dir / "loss.png"
+        try:
+            write_loss_plot(path, t, loss, offline.t, offline.loss, live_drops=live_drops,
+                            offline_drop=offline.drop_time_s, title=f"{self.scenario.name}: "
+                            "sensor loss, live run vs offline two-layer simulation")
+        except Exception as exc:  # a plot is not worth losing the report over
+            self.report.extra["loss_plot_error"] = str(exc)
+            return
+        self.report.extra["loss_plot"] = str(path)
+
+
+def _safe(url: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in url).strip("_")
+
+
+def _ask_stdin(question: str) -> bool:
+    try:
+        answer = input(question)
+    except EOFError:
+        return False
+    return answer.strip().lower() in ("y", "yes")
+
+
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
