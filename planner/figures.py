@@ -125,12 +125,28 @@ def snapshot_times(record: RunRecord) -> list[tuple[str, int]]:
     if record.drop_time_s is None:
         picks = [("start", 0), ("t = 1/3", last // 3), ("t = 2/3", 2 * last // 3), ("end", last)]
     else:
-        td = record.drop_time_s
-        before = max(int(np.searchsorted(t, td, side="left")) - 1, 0)
-        # After the drop: first sample past it that already holds the dropped sensors.
-        after = min(int(np.searchsorted(t, td, side="right")), last)
+        before, after = drop_rows(record)
         picks = [("start", 0), ("before drop", before), ("after drop", after), ("end", last)]
     return [(f"{label} (t = {t[k]:.1f} s)", k) for label, k in picks]
+
+
+def drop_rows(record: RunRecord) -> tuple[int, int]:
+    """(last sample before the first drop, first sample after it); the record holds the drop
+    instant twice, once with the drone and once with its sensor on the ground."""
+    last = len(record.t) - 1
+    if record.drop_time_s is None:
+        return last, last
+    sensors = [record.agent_ids.index(d.sensor_id) for d in record.drops
+               if d.sensor_id in record.agent_ids]
+    after = None
+    if sensors:
+        # The first sample at or after the drop in which a dropped sensor is active.
+        live = record.active[:, sensors].any(axis=1) & (record.t >= record.drop_time_s - 1e-9)
+        hits = np.flatnonzero(live)
+        after = int(hits[0]) if hits.size else None
+    if after is None:
+        after = min(int(np.searchsorted(record.t, record.drop_time_s, side="right")), last)
+    return max(after - 1, 0), after
 
 
 def final_sample(record: RunRecord) -> int:
@@ -287,7 +303,7 @@ def plot_three_panel(record: RunRecord, scenario: Scenario) -> Figure:
         # Drones fly ~10x faster than ground agents move: linear up to 1 m/s, log above,
         # keeps both readable on one axis.
         speed.set_yscale("symlog", linthresh=1.0, linscale=1.0)
-        ticks = [t for t in (0, 0.5, 1, 2, 5, 10, 20, 50, 100) if t <= top * 1.2]
+        ticks = [t for t in (0, 0.5, 1, 2, 5, 10, 15, 20, 50, 100) if t <= top * 1.2]
         speed.set_yticks(ticks, [f"{t:g}" for t in ticks])
     speed.set_ylim(0, max(top * 1.25, 0.1))
     for ax in axes:
@@ -341,7 +357,7 @@ def plot_voronoi_evolution(record: RunRecord, scenario: Scenario, cache: CellCac
     colors = agent_colors(record)
     w, h = _bounds_figsize(record.bounds, width=3.6)
     fig, axes = plt.subplots(len(layer_names), len(picks), figsize=(w * len(picks), h * len(
-        layer_names)), squeeze=False, sharex=True, sharey=True)
+        layer_names) + 0.8), squeeze=False, sharex=True, sharey=True, layout="constrained")
     for r, layer in enumerate(layer_names):
         for c, (label, k) in enumerate(picks):
             ax = axes[r, c]
@@ -364,9 +380,8 @@ def plot_voronoi_evolution(record: RunRecord, scenario: Scenario, cache: CellCac
                 ax.set_ylabel("")
     fig.legend(handles=[*_agent_legend(record, colors),
                         Line2D([], [], marker="+", color="grey", ls="none", label="goal")],
-               loc="lower center", ncol=min(8, len(record.agent_ids) + 1), fontsize=8)
-    fig.suptitle(_title(record, scenario, "Voronoi cells per layer over time"))
-    fig.tight_layout(rect=(0, 0.06, 1, 0.95), h_pad=2.0)
+               loc="outside lower center", ncol=min(8, len(record.agent_ids) + 1), fontsize=8)
+    fig.suptitle(_title(record, scenario, "Voronoi cells per layer over time (+: goal)"))
     return fig
 
 
@@ -381,47 +396,44 @@ def plot_two_layer_3d(record: RunRecord, scenario: Scenario, cache: CellCache | 
     # Draw the air layer well above the ground so the two tessellations read apart; the
     # z axis is the layer, labelled with the drones' real flight altitude.
     z_air = max(60.0, 0.25 * (record.bounds[1] - record.bounds[0]))
-    if record.drop_time_s is not None:
-        k = max(int(np.searchsorted(record.t, record.drop_time_s, side="left")) - 1, 0)
-    else:
-        k = len(record.t) // 2
+    k = drop_rows(record)[0] if record.drop_time_s is not None else len(record.t) // 2
     fig = plt.figure(figsize=(10, 7.5))
-    ax = fig.add_subplot(projection="3d")
+    # Draw order = call order (mplot3d's depth sorting would bury the ground cells under
+    # the ground heatmap): each layer is painted bottom-up, heatmap, paths, cells, agents.
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
     xx, yy = np.meshgrid(grid.x, grid.y)
-    # Filled contours (not a surface) so that the cell outlines drawn on them stay visible.
     levels = np.linspace(float(grid.phi.min()), float(grid.phi.max()), 14)
-    ax.contourf(xx, yy, grid.phi, levels=levels, zdir="z", offset=0.0, cmap=HEATMAP_CMAP,
-                alpha=0.9)
-    ax.contourf(xx, yy, grid.phi, levels=levels, zdir="z", offset=z_air, cmap=HEATMAP_CMAP,
-                alpha=0.25)
-    lift = 0.01 * z_air  # lines a hair above their layer's contours so they draw on top
-    layer_z = {"ground": 0.0, "air": z_air}
-    for layer, z in layer_z.items():
-        members, cells = cache.cells(k, layer)
-        for i, cell in zip(members, cells, strict=True):
-            closed = np.vstack([cell, cell[:1]])
-            ax.plot(closed[:, 0], closed[:, 1], z + lift, color="white", lw=2.6)
-            ax.plot(closed[:, 0], closed[:, 1], z + lift, color=colors[i], lw=1.4)
-            p = record.positions[k, i]
-            ax.scatter([p[0]], [p[1]], [z], color=colors[i], s=50, depthshade=False,
-                       marker=TYPE_MARKER.get(record.agent_types[i], "o"), edgecolors="black")
+    for layer, z, alpha in (("ground", 0.0, 0.9), ("air", z_air, 0.25)):
+        ax.contourf(xx, yy, grid.phi, levels=levels, zdir="z", offset=z, cmap=HEATMAP_CMAP,
+                    alpha=alpha)
         if layer == "air":
             xmin, xmax, ymin, ymax = record.bounds
             frame = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax],
                               [xmin, ymin]])
             ax.plot(frame[:, 0], frame[:, 1], z, color="grey", lw=0.8)
-    for i in range(len(record.agent_ids)):
-        alive = np.flatnonzero(record.active[:, i])
-        if alive.size == 0:
-            continue
-        path = record.positions[alive, i]
-        z = (z_air if record.agent_layers[i] == "air" else 0.0) + lift
-        ax.plot(path[:, 0], path[:, 1], np.full(len(path), z), color=colors[i], lw=1.2,
-                ls="--" if i in drones else "-", alpha=0.9)
+        for i in range(len(record.agent_ids)):
+            alive = np.flatnonzero(record.active[:, i])
+            if alive.size == 0 or record.agent_layers[i] != layer:
+                continue
+            path = record.positions[alive, i]
+            ax.plot(path[:, 0], path[:, 1], np.full(len(path), z), color=colors[i], lw=1.1,
+                    ls="--" if i in drones else "-", alpha=0.8)
+        members, cells = cache.cells(k, layer)
+        for i, cell in zip(members, cells, strict=True):
+            closed = np.vstack([cell, cell[:1]])
+            ax.plot(closed[:, 0], closed[:, 1], z, color="white", lw=2.8)
+            ax.plot(closed[:, 0], closed[:, 1], z, color=colors[i], lw=1.5)
+        for i in members:
+            p = record.positions[k, i]
+            ax.scatter([p[0]], [p[1]], [z], color=colors[i], s=60, depthshade=False,
+                       marker=TYPE_MARKER.get(record.agent_types[i], "o"), edgecolors="white")
+        if layer == "ground":
+            for d in record.drops:
+                ax.scatter([d.position[0]], [d.position[1]], [0.0], color="crimson",
+                           marker="X", s=80, depthshade=False)
     for d in record.drops:
         ax.plot([d.position[0]] * 2, [d.position[1]] * 2, [z_air, 0.0], color="crimson",
                 lw=2, ls=":")
-        ax.scatter([d.position[0]], [d.position[1]], [0.0], color="crimson", marker="X", s=70)
     ax.set_xlabel("east x (m)")
     ax.set_ylabel("north y (m)")
     ax.set_zlim(0.0, z_air * 1.05)
