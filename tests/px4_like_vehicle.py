@@ -134,7 +134,8 @@ class Px4LikeVehicle:
 
     @property
     def local_port(self) -> int:
-        return int(self.conn.port.getsockname()[1])
+        sock = getattr(self.conn, "listen", None) or self.conn.port  # tcpin listens separately
+        return int(sock.getsockname()[1])
 
     def position(self) -> tuple[float, float, float]:
         lat0, lon0, alt0 = self.home
@@ -323,7 +324,8 @@ class Px4LikeVehicle:
                 self._statustext("Mission start denied: no valid mission")
                 self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_DENIED)
                 return
-            self._start_mission()
+            if not self._running:  # a repeat (lost ACK) must not restart the mission
+                self._start_mission()
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_ACCEPTED)
         elif cmd == CMD_GRIPPER:
             if not self.gripper_fitted:
