@@ -41,8 +41,7 @@ def frame_samples(record: RunRecord, max_frames: int = DEFAULT_FRAMES) -> np.nda
     idx = np.searchsorted(t, wanted, side="left").clip(0, n - 1)
     extra = [n - 1]
     if record.drop_time_s is not None:
-        k = int(np.searchsorted(t, record.drop_time_s, side="right"))
-        extra += [max(k - 1, 0), min(k, n - 1)]
+        extra += list(figures.drop_rows(record))
     return np.unique(np.concatenate([idx, extra]))
 
 
