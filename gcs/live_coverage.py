@@ -65,6 +65,10 @@ class LiveCoverage:
             return None
         ids = sorted(positions)
         pts = np.array([positions[i] for i in ids], dtype=np.float64).reshape(-1, 2)
+        # A robot reporting a fix just outside Q (GPS noise) still owns the cell beside it.
+        xmin, xmax, ymin, ymax = self._bounds
+        pts[:, 0] = np.clip(pts[:, 0], xmin, xmax)
+        pts[:, 1] = np.clip(pts[:, 1], ymin, ymax)
         part = partition(pts, self._bounds, self._importance)
         centroids = np.asarray(part.centroids, dtype=np.float64)
         loss_raw = float(np.sum(part.losses))

@@ -49,7 +49,7 @@ LOCAL_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
 HEARTBEAT_WAIT_S = 10.0  # wall seconds for every expected vehicle to show up
 ROBOTS_WAIT_S = 10.0  # wall seconds for the initial ground robots to announce themselves
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
-ARM_ATTEMPTS_S = 60.0  # vehicle seconds of arm retries (ArduPilot arms once its EKF has GPS)
+ARM_RETRY_WALL_S = 90.0  # ArduPilot arms once its EKF uses GPS, ~41 s after boot at 1x
 
 
 class RunFailed(RuntimeError):
@@ -199,8 +199,8 @@ def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
     for agent in scenario.agents:
         sysid = scenario.sysid_of(agent) if agent.type == "drone" else None
         report.add_vehicle(agent.id, agent.type, sysid, plan.homes[agent.id].as_dict())
-    for drop in plan.drops:  # the sensors that join the ground layer when dropped
-        home = None
+    for drop in plan.drops:  # a dropped sensor starts where its drone is to release it
+        home = {"lat": drop.lat, "lon": drop.lon, "alt": scenario.origin.alt_m}
         report.add_vehicle(drop.sensor_id, "dropped_sensor", None, home, carried_by=drop.drone_id)
     offline = plan.offline
     from planner.metrics import time_to_loss
@@ -514,8 +514,10 @@ class LiveRun:
             write_plan_files(self.options.plan_out, self.scenario, self.plan, autopilots)
 
     def _prepare_one(self, track: DroneTrack) -> str | None:
-        """Streams, mission upload + verify, detector, payload grab; an error line or None."""
+        """Streams, mission upload + verify, drop detector, payload grab; error line or None."""
         from gcs import commands, mission
+        from gcs.autopilot import Autopilot
+        from gcs.link import LinkError
         from gcs.payload import DropDetector
 
         name = track.agent.id
@@ -530,22 +532,37 @@ class LiveRun:
             back = mission.download(track.link, track.sysid, track.compid)
             problems = mission.verify(track.items, back, track.autopilot)
             if problems:
-                return f"{name}: mission read back differs: {problems[0]}"
+                return f"{name}: the mission read back differs: {problems[0]}"
             self.emit("mission_verified", name, items=len(back))
-            detector = DropDetector(
-                track.link, track.sysid, track.autopilot,
-                gripper_seq=mission.gripper_seq(track.items),
-                on_drop=lambda report, t=track: self._on_drop(t, report),
-            )
-            with self._lock:
-                self.detectors.append(detector)
-            commands.gripper(track.link, track.sysid, track.compid, grab=True,
-                             autopilot=track.autopilot)
-        except (mission.MissionError, commands.CommandError) as exc:
+            self._watch_drops(track, DropDetector(
+                track.autopilot, mission.gripper_seq(track.items), sysid=track.sysid))
+            if track.autopilot is Autopilot.ARDUPILOT:
+                # ArduPilot releases only a loaded gripper: grab the payload before take-off.
+                commands.gripper(track.link, track.sysid, track.compid, release=False)
+        except (mission.MissionError, commands.CommandError, LinkError) as exc:
             return f"{name}: {exc}"
-        except Exception as exc:  # a link torn down under us is a failed vehicle, not a crash
-            return f"{name}: {type(exc).__name__}: {exc}"
         return None
+
+    def _watch_drops(self, track: DroneTrack, detector: Any) -> None:
+        """Feed the drop detector every message from and to this vehicle."""
+        lock = threading.Lock()
+
+        def on_message(msg: Any, sender: tuple[int, int]) -> None:
+            if sender[0] != track.sysid:
+                return
+            with lock:
+                drop = detector.feed(msg)
+            if drop is not None:
+                self._on_drop(track, drop)
+
+        def on_sent(msg: Any) -> None:
+            with lock:
+                detector.feed_sent(msg)
+
+        self._unsubscribe.append(track.link.subscribe(on_message))
+        self._unsubscribe.append(track.link.subscribe_sent(on_sent))
+        with self._lock:
+            self.detectors.append(detector)
 
     def _confirm_arming(self) -> None:
         if not self.options.connect or self.options.yes or not self.drones:
@@ -568,9 +585,9 @@ class LiveRun:
             results = list(pool.map(self._arm_and_start, self.drones))
         problems = [r for r in results if r]
         if problems:
-            for track in self.drones:
+            for track in self.drones:  # nothing flies half a plan
                 with contextlib.suppress(Exception):
-                    commands.disarm(track.link, track.sysid, track.compid)
+                    commands.disarm(track.link, track.link.vehicle(track.sysid, track.compid))
             raise RunFailed("; ".join(problems))
         self.report.stage("armed")
         self.report.stage("started")
@@ -578,14 +595,14 @@ class LiveRun:
         self.report.extra["launch_t"] = round(self._launch_t, 3)
 
     def _arm_and_start(self, track: DroneTrack) -> str | None:
+        """ArduPilot: GUIDED, arm (retried), MISSION_START; PX4: MISSION_START arms."""
         from gcs import commands
+        from gcs.link import LinkError
 
         try:
-            commands.arm(track.link, track.sysid, track.compid, autopilot=track.autopilot,
-                         retry_s=ARM_ATTEMPTS_S)
-            commands.start_mission(track.link, track.sysid, track.compid,
-                                   autopilot=track.autopilot)
-        except commands.CommandError as exc:
+            vehicle = track.link.vehicle(track.sysid, track.compid)
+            commands.start_mission(track.link, vehicle, arm_retry_until_s=ARM_RETRY_WALL_S)
+        except (commands.CommandError, LinkError) as exc:
             return f"{track.agent.id}: {exc}"
         self.emit("mission_started", track.agent.id)
         return None
@@ -627,15 +644,22 @@ class LiveRun:
                 return
             track.dropped = True
         t = self.now()
-        lat, lon = float(drop.lat), float(drop.lon)
-        enu = latlon_to_enu2(lat, lon, self.scenario.origin)
-        alt = getattr(drop, "relative_alt_m", None)
-        entry = self.report.record_actual_drop(track.agent.id, lat, lon, enu, alt, t)
-        self.emit("drop", track.agent.id, lat=lat, lon=lon, alt=alt, enu=enu,
-                  sensor=track.drop.sensor_id if track.drop else None,
-                  error_m=entry["error_m"], evidence=getattr(drop, "evidence", None))
-        if self.drone_fleet is None and track.drop is not None:
-            self._spawn_sensor(track.drop.sensor_id, enu)
+        sensor = track.drop.sensor_id if track.drop else None
+        fields: dict[str, Any] = {"sensor": sensor, "evidence": drop.source,
+                                  "detail": drop.detail, "vehicle_time_s": drop.t_boot_s}
+        enu: tuple[float, float] | None = None
+        if drop.lat is not None and drop.lon is not None:
+            enu = latlon_to_enu2(drop.lat, drop.lon, self.scenario.origin)
+            entry = self.report.record_actual_drop(track.agent.id, drop.lat, drop.lon, enu,
+                                                   drop.relative_alt, t)
+            entry["evidence"] = drop.source
+            fields.update(lat=drop.lat, lon=drop.lon, alt=drop.relative_alt, enu=enu,
+                          error_m=entry["error_m"])
+        else:
+            self.report.fail(f"{track.agent.id} dropped before reporting any position")
+        self.emit("drop", track.agent.id, **fields)
+        if self.drone_fleet is None and sensor is not None and enu is not None:
+            self._spawn_sensor(sensor, enu)
 
     def _position_fields(self, track: DroneTrack) -> dict[str, Any]:
         try:
@@ -845,9 +869,6 @@ class LiveRun:
         for unsubscribe in self._unsubscribe:
             with contextlib.suppress(Exception):
                 unsubscribe()
-        for detector in self.detectors:
-            with contextlib.suppress(Exception):
-                detector.close()
         for link in self.links:
             with contextlib.suppress(Exception):
                 link.close()
