@@ -1,13 +1,106 @@
-"""Command line of vehicles_sim (not built yet)."""
+"""`vehicles-sim`: serve a scenario's drones like ArduPilot SITL until interrupted.
+
+    vehicles-sim --scenario FILE [--speedup N] [--base-port P] [--out URL ...]
+                 [--zenoh ENDPOINT] [--gps-delay S]
+
+Drone i listens on tcp:127.0.0.1:(P + 10*i) (P = 5760 by default); every drone also talks
+to each `--out udpout:HOST:PORT`. SIGINT / SIGTERM end the run cleanly (exit 0); a bad
+scenario or flag is one line on stderr and exit 2.
+"""
 
 from __future__ import annotations
 
+import argparse
+import signal
 import sys
+import threading
+
+from planner.scenario import ScenarioError, load
+from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
+from vehicles_sim.drone_fleet import DroneFleet
+from vehicles_sim.mavlink_server import parse_output
+
+LOCAL_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class _ArgumentParser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        print(f"vehicles-sim: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _ArgumentParser(prog="vehicles-sim",
+                        description="Serve a scenario's drones like ArduPilot SITL.")
+    p.add_argument("--scenario", required=True, help="scenario file (YAML or JSON)")
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated-time rate (1-50+)")
+    p.add_argument("--base-port", type=int, default=5760,
+                   help="drone i listens on tcp:127.0.0.1:(P + 10*i); 0 picks free ports")
+    p.add_argument("--out", action="append", default=[], metavar="URL",
+                   help="extra output for every drone, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
+                   help=f"Zenoh endpoint for the ground robots (default: listen on "
+                        f"{LOCAL_ZENOH_ENDPOINT})")
+    p.add_argument("--gps-delay", type=float, default=DEFAULT_GPS_FIX_DELAY_S, metavar="S",
+                   help="vehicle seconds after boot until the EKF uses GPS (arming allowed)")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("vehicles_sim: not built yet", file=sys.stderr)
-    return 1
+    args = _parser().parse_args(argv)
+    if not args.speedup > 0:
+        print(f"vehicles-sim: --speedup must be > 0, got {args.speedup}", file=sys.stderr)
+        return 2
+    if not (args.base_port == 0 or 1 <= args.base_port <= 65535):
+        print(f"vehicles-sim: --base-port {args.base_port} is not a port", file=sys.stderr)
+        return 2
+    if args.gps_delay < 0:
+        print(f"vehicles-sim: --gps-delay must be >= 0, got {args.gps_delay}", file=sys.stderr)
+        return 2
+    try:
+        scenario = load(args.scenario)
+        for url in args.out:
+            parse_output(url)
+    except (ScenarioError, ValueError) as exc:
+        print(f"vehicles-sim: {exc}", file=sys.stderr)
+        return 2
+
+    stop = threading.Event()
+
+    def on_drop(drop: DropReport) -> None:
+        print(f"drop: {drop.drone_id} released {drop.sensor_id} at t={drop.t_sim:.1f} s "
+              f"lat={drop.lat:.7f} lon={drop.lon:.7f} enu=({drop.enu[0]:.1f}, "
+              f"{drop.enu[1]:.1f})", flush=True)
+        # GROUND ROBOTS: hand the drop to the ground fleet here (spawn drop.sensor_id at
+        # drop.enu), e.g. ground_fleet.spawn_dropped(drop).
+
+    fleet = DroneFleet(scenario, speedup=args.speedup, base_port=args.base_port,
+                       outputs=args.out, on_drop=on_drop, gps_fix_delay_s=args.gps_delay)
+    try:
+        fleet.start()
+    except OSError as exc:
+        print(f"vehicles-sim: cannot listen on port {args.base_port}: {exc.strerror}",
+              file=sys.stderr)
+        return 2
+
+    # GROUND ROBOTS: start vehicles_sim.ground_fleet.GroundFleet here with the same clock
+    # (fleet.clock), the scenario and args.zenoh (None -> listen on LOCAL_ZENOH_ENDPOINT),
+    # and stop it in the `finally` below.
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        print(f"vehicles-sim: {scenario.name} at {args.speedup:g}x", flush=True)
+        for agent_id, sysid, url in fleet.endpoints:
+            print(f"  drone {agent_id} sysid {sysid}: {url}", flush=True)
+        for url in args.out:
+            print(f"  every drone also sends to {url}", flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        fleet.stop()
+    print("vehicles-sim: stopped", flush=True)
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,0 +1,90 @@
+"""All simulated drones of a scenario in one process, served like ArduPilot SITL.
+
+    with DroneFleet(scenario, speedup=10, base_port=0, on_drop=spawn_robot) as fleet:
+        for agent_id, sysid, url in fleet.endpoints:
+            ...  # connect a GCS with pymavlink to url ("tcp:127.0.0.1:PORT")
+
+`DroneFleet(scenario, *, speedup=1.0, base_port=5760, outputs=(), on_drop=None, clock=None,
+gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S)` serves drone i (scenario order) on
+tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free ports (tests).
+`outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. `.endpoints`
+lists (agent_id, sysid, url); `.clock` is the shared SimClock (ground robots should use the
+same one); `.drones` are the SimDrone objects. `start()` opens the sockets and starts the one
+thread that runs every drone; `stop()` closes every socket and ends the thread.
+`on_drop(DropReport)` is called on that thread once per released load.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+from planner.scenario import Scenario
+from vehicles_sim.clock import SimClock
+from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport, SimDrone
+from vehicles_sim.mavlink_server import ServerLoop, TcpServerLink, UdpOutputLink, parse_output
+
+__all__ = ["DroneFleet", "DropReport"]
+
+
+class DroneFleet:
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        speedup: float = 1.0,
+        base_port: int = 5760,
+        outputs: Iterable[str] = (),
+        on_drop: Callable[[DropReport], None] | None = None,
+        clock: SimClock | None = None,
+        gps_fix_delay_s: float = DEFAULT_GPS_FIX_DELAY_S,
+    ) -> None:
+        self.scenario = scenario
+        self.clock = clock if clock is not None else SimClock(speedup)
+        self.base_port = base_port
+        self.outputs = list(outputs)
+        for url in self.outputs:
+            parse_output(url)  # fail before any socket opens
+        self.drones = [
+            SimDrone(scenario, agent, clock=self.clock, gps_fix_delay_s=gps_fix_delay_s,
+                     on_drop=on_drop)
+            for agent in scenario.drones
+        ]
+        self._tcp: list[TcpServerLink] = []
+        self._loop: ServerLoop | None = None
+
+    @property
+    def endpoints(self) -> list[tuple[str, int, str]]:
+        """(agent_id, sysid, "tcp:127.0.0.1:PORT") per drone; empty before start()."""
+        return [(link.drone.agent_id, link.drone.sysid, link.url) for link in self._tcp]
+
+    def start(self) -> DroneFleet:
+        if self._loop is not None:
+            return self
+        links: list[TcpServerLink | UdpOutputLink] = []
+        try:
+            for i, drone in enumerate(self.drones):
+                port = 0 if self.base_port == 0 else self.base_port + 10 * i
+                tcp = TcpServerLink(drone, port)
+                self._tcp.append(tcp)
+                links.append(tcp)
+                links.extend(UdpOutputLink(drone, url) for url in self.outputs)
+        except OSError:
+            for link in links:
+                link.close()
+            self._tcp.clear()
+            raise
+        self._loop = ServerLoop(self.clock, self.drones, links)
+        self._loop.start()
+        return self
+
+    def stop(self) -> None:
+        if self._loop is not None:
+            self._loop.stop()
+            self._loop = None
+        self._tcp.clear()
+
+    def __enter__(self) -> DroneFleet:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

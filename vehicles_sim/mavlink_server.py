@@ -1,0 +1,269 @@
+"""Real sockets for simulated drones: a TCP server per drone plus optional UDP outputs.
+
+`TcpServerLink(drone, port)` listens on tcp:127.0.0.1:PORT like ArduPilot SITL (port 0 picks
+a free one). It holds one client at a time: a new connection replaces the old one, so a GCS
+that reconnects is served at once. `UdpOutputLink(drone, "udpout:HOST:PORT")` sends every
+message of the drone there and takes replies arriving on the same socket (QGroundControl's
+convention). Each link parses its own byte stream with a robust pymavlink parser: garbage,
+bad-CRC frames and unknown messages are dropped there, before the drone sees anything.
+
+`ServerLoop(clock, drones, links)` drives all of them on one thread with a selector: it
+advances every drone, sends what is due and sleeps until the next deadline or until bytes
+arrive. A client that stops reading loses whole packets (never half of one) once its
+backlog passes `MAX_BACKLOG` bytes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import selectors
+import socket
+import threading
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from vehicles_sim.clock import SimClock  # noqa: E402
+from vehicles_sim.drone import SimDrone  # noqa: E402
+
+MAX_BACKLOG = 256 * 1024
+MAX_WAIT_S = 0.05  # wall-clock cap on one sleep: keeps every drone's state fresh
+LOOPBACK = "127.0.0.1"
+
+
+def _parser() -> mavlink.MAVLink:
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
+def _parse(parser: mavlink.MAVLink, data: bytes) -> list:
+    try:
+        return parser.parse_buffer(data) or []
+    except Exception:  # noqa: BLE001 - hostile bytes must never stop the vehicle
+        return []
+
+
+class TcpServerLink:
+    """tcp:127.0.0.1:PORT for one drone, one client at a time."""
+
+    def __init__(self, drone: SimDrone, port: int) -> None:
+        self.drone = drone
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind((LOOPBACK, port))
+        except OSError:
+            self.listener.close()
+            raise
+        self.listener.listen(4)
+        self.listener.setblocking(False)
+        self.port = self.listener.getsockname()[1]
+        self.client: socket.socket | None = None
+        self._backlog = bytearray()
+        self._parser = _parser()
+        self._selector: selectors.BaseSelector | None = None
+
+    @property
+    def url(self) -> str:
+        return f"tcp:{LOOPBACK}:{self.port}"
+
+    def register(self, sel: selectors.BaseSelector) -> None:
+        self._selector = sel
+        sel.register(self.listener, selectors.EVENT_READ, self._accept)
+
+    def _accept(self, mask: int) -> None:
+        try:
+            conn, _ = self.listener.accept()
+        except OSError:
+            return
+        self._drop_client()
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.client = conn
+        self._parser = _parser()
+        self._backlog.clear()
+        assert self._selector is not None
+        self._selector.register(conn, selectors.EVENT_READ, self._on_client)
+        self.drone.attach(self.write)
+
+    def _drop_client(self) -> None:
+        if self.client is None:
+            return
+        self.drone.detach(self.write)
+        if self._selector is not None:
+            with contextlib.suppress(KeyError, ValueError):
+                self._selector.unregister(self.client)
+        with contextlib.suppress(OSError):
+            self.client.close()
+        self.client = None
+        self._backlog.clear()
+
+    def _on_client(self, mask: int) -> None:
+        if mask & selectors.EVENT_WRITE:
+            self._flush()
+        if mask & selectors.EVENT_READ and self.client is not None:
+            try:
+                data = self.client.recv(65536)
+            except BlockingIOError:
+                return
+            except OSError:
+                data = b""
+            if not data:
+                self._drop_client()  # the GCS went away: wait for the next one
+                return
+            for msg in _parse(self._parser, data):
+                self.drone.handle(msg)
+
+    def write(self, data: bytes) -> None:
+        if self.client is None:
+            return
+        if self._backlog:
+            if len(self._backlog) < MAX_BACKLOG:
+                self._backlog += data
+            return
+        try:
+            sent = self.client.send(data)
+        except BlockingIOError:
+            sent = 0
+        except OSError:
+            self._drop_client()
+            return
+        if sent < len(data):
+            self._backlog += data[sent:]
+            self._want_write(True)
+
+    def _flush(self) -> None:
+        if self.client is None:
+            return
+        try:
+            sent = self.client.send(self._backlog)
+        except BlockingIOError:
+            return
+        except OSError:
+            self._drop_client()
+            return
+        del self._backlog[:sent]
+        if not self._backlog:
+            self._want_write(False)
+
+    def _want_write(self, on: bool) -> None:
+        if self._selector is None or self.client is None:
+            return
+        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if on else 0)
+        with contextlib.suppress(KeyError, ValueError):
+            self._selector.modify(self.client, events, self._on_client)
+
+    def close(self) -> None:
+        self._drop_client()
+        if self._selector is not None:
+            with contextlib.suppress(KeyError, ValueError):
+                self._selector.unregister(self.listener)
+        self.listener.close()
+
+
+def parse_output(url: str) -> tuple[str, int]:
+    """'udpout:HOST:PORT' -> (host, port); ValueError with a one-line reason otherwise."""
+    kind, _, rest = url.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind != "udpout" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--out {url!r}: expected udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)")
+    return host, int(port)
+
+
+class UdpOutputLink:
+    """Sends a drone's stream to udpout:HOST:PORT and takes the replies sent back to it."""
+
+    def __init__(self, drone: SimDrone, url: str) -> None:
+        host, port = parse_output(url)
+        self.drone = drone
+        self.url = url
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            if host in (LOOPBACK, "localhost"):
+                self.sock.bind((LOOPBACK, 0))
+            self.sock.connect((host, port))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self._parser = _parser()
+        self._selector: selectors.BaseSelector | None = None
+        drone.attach(self.write)
+
+    def register(self, sel: selectors.BaseSelector) -> None:
+        self._selector = sel
+        sel.register(self.sock, selectors.EVENT_READ, self._on_readable)
+
+    def write(self, data: bytes) -> None:
+        with contextlib.suppress(OSError):  # nobody listening yet is not an error
+            self.sock.send(data)
+
+    def _on_readable(self, mask: int) -> None:
+        try:
+            data = self.sock.recv(65536)
+        except OSError:
+            return
+        for msg in _parse(self._parser, data):
+            self.drone.handle(msg)
+
+    def close(self) -> None:
+        self.drone.detach(self.write)
+        if self._selector is not None:
+            with contextlib.suppress(KeyError, ValueError):
+                self._selector.unregister(self.sock)
+        self.sock.close()
+
+
+class ServerLoop:
+    """One thread that runs every drone and link of a process."""
+
+    def __init__(self, clock: SimClock, drones: list[SimDrone],
+                 links: list[TcpServerLink | UdpOutputLink]) -> None:
+        self.clock = clock
+        self.drones = drones
+        self.links = links
+        self._selector = selectors.DefaultSelector()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._selector.register(self._wake_r, selectors.EVENT_READ, self._drain_wake)
+        for link in links:
+            link.register(self._selector)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="drone-fleet", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"x")
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        for link in self.links:
+            link.close()
+        self._selector.close()
+        self._wake_r.close()
+        self._wake_w.close()
+
+    def _drain_wake(self, mask: int) -> None:
+        with contextlib.suppress(OSError):
+            self._wake_r.recv(4096)
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                deadline = min((d.update() for d in self.drones), default=self.clock.now() + 1)
+                wait = (deadline - self.clock.now()) / self.clock.speedup
+                wait = min(MAX_WAIT_S, max(0.0, wait))
+                for key, mask in self._selector.select(wait):
+                    key.data(mask)
+        except OSError as exc:
+            if exc.errno != errno.EBADF or not self._stop.is_set():
+                self.error = exc
+                raise

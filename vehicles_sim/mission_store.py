@@ -1,0 +1,311 @@
+"""Vehicle side of the MAVLink mission protocol, the way ArduPilot answers it.
+
+`MissionStore(send, home, statustext, mission_running)` keeps the mission, fence and rally
+lists and handles MISSION_COUNT / MISSION_ITEM(_INT) / MISSION_REQUEST_LIST /
+MISSION_REQUEST(_INT) / MISSION_CLEAR_ALL / MISSION_ACK. ArduPilot behaviours kept:
+
+- uploads are requested item by item with MISSION_REQUEST (never _INT), re-requested after
+  1 s of vehicle time without the item and cancelled (MISSION_ACK OPERATION_CANCELLED) after
+  8 s; an item out of sequence gets MISSION_ACK INVALID_SEQUENCE and the transfer goes on;
+  a bad item (unsupported command or frame, coordinates out of range) ends the upload with
+  the matching error ACK and keeps the previous mission;
+- seq 0 of a mission is home: it must be uploaded, its content is ignored, and it reads back
+  as the actual home (frame 0, altitude AMSL); the list always holds home, so an empty
+  mission has count 1;
+- frames MISSION / GLOBAL / GLOBAL_INT read back as 0, relative-altitude frames as 3;
+- a completed upload is answered by MISSION_ACK ACCEPTED then STATUSTEXT "Flight plan
+  received"; a mission cannot be cleared while it runs.
+
+Times are vehicle (simulated) seconds passed in by the caller.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+REREQUEST_AFTER_S = 1.0
+UPLOAD_TIMEOUT_S = 8.0
+MAX_ITEMS = 700
+LOCATION_ALT_MAX_M = 83000.0
+
+MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+RALLY = mavlink.MAV_MISSION_TYPE_RALLY
+ALL_TYPES = mavlink.MAV_MISSION_TYPE_ALL
+
+# Mission commands the simulated AUTO mode executes.
+NAV_WITH_LOCATION = frozenset({
+    mavlink.MAV_CMD_NAV_WAYPOINT,
+    mavlink.MAV_CMD_NAV_LOITER_TIME,
+    mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_NAV_TAKEOFF,
+})
+NAV_COMMANDS = NAV_WITH_LOCATION | {mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH}
+DO_COMMANDS = frozenset({
+    mavlink.MAV_CMD_DO_CHANGE_SPEED,
+    mavlink.MAV_CMD_DO_GRIPPER,
+    mavlink.MAV_CMD_DO_SET_SERVO,
+})
+FENCE_COMMANDS = frozenset(range(5001, 5005))
+RALLY_COMMANDS = frozenset({5100})
+
+ABSOLUTE_FRAMES = frozenset({
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_MISSION,
+    mavlink.MAV_FRAME_GLOBAL_INT,
+})
+RELATIVE_FRAMES = frozenset({
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+})
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One stored item in MISSION_ITEM_INT terms (x, y in degE7, z in metres)."""
+
+    seq: int
+    frame: int
+    command: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+    autocontinue: int = 1
+    mission_type: int = MISSION
+
+    @property
+    def is_nav(self) -> bool:
+        return self.command in NAV_COMMANDS
+
+    @property
+    def relative_alt(self) -> bool:
+        return self.frame in RELATIVE_FRAMES
+
+
+def stored_frame(frame: int) -> int:
+    """The frame ArduPilot reports on readback for an item uploaded with `frame`."""
+    return mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT if frame in RELATIVE_FRAMES else 0
+
+
+def check_item(item: MissionItem, upload_type: int) -> int:
+    """MAV_MISSION_RESULT for an uploaded item (ACCEPTED when usable)."""
+    if item.mission_type != upload_type:
+        return mavlink.MAV_MISSION_INVALID
+    allowed = {MISSION: NAV_COMMANDS | DO_COMMANDS, FENCE: FENCE_COMMANDS,
+               RALLY: RALLY_COMMANDS}[upload_type]
+    if upload_type == MISSION and item.seq == 0:
+        return mavlink.MAV_MISSION_ACCEPTED  # home: content ignored
+    if item.command not in allowed:
+        return mavlink.MAV_MISSION_UNSUPPORTED
+    if item.frame not in ABSOLUTE_FRAMES | RELATIVE_FRAMES:
+        return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    if item.command in NAV_WITH_LOCATION or upload_type != MISSION:
+        if not -900_000_000 <= item.x <= 900_000_000:
+            return mavlink.MAV_MISSION_INVALID_PARAM5_X
+        if not -1_800_000_000 <= item.y <= 1_800_000_000:
+            return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+        if not abs(item.z) < LOCATION_ALT_MAX_M:
+            return mavlink.MAV_MISSION_INVALID_PARAM7
+    return mavlink.MAV_MISSION_ACCEPTED
+
+
+def item_from_message(msg) -> MissionItem:
+    """MISSION_ITEM_INT or the float MISSION_ITEM -> MissionItem."""
+    if msg.get_type() == "MISSION_ITEM":
+        x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
+    else:
+        x, y = int(msg.x), int(msg.y)
+    return MissionItem(
+        seq=msg.seq, frame=msg.frame, command=msg.command, param1=msg.param1,
+        param2=msg.param2, param3=msg.param3, param4=msg.param4, x=x, y=y, z=msg.z,
+        autocontinue=msg.autocontinue, mission_type=getattr(msg, "mission_type", MISSION),
+    )
+
+
+@dataclass
+class _Upload:
+    mission_type: int
+    count: int
+    peer: tuple[int, int]
+    items: list[MissionItem]
+    last_receive: float
+    last_request: float
+
+
+class MissionStore:
+    """Mission, fence and rally lists plus the transfers that change them.
+
+    `send(msg)` sends a pymavlink message object; `home()` returns (lat, lon, alt AMSL);
+    `statustext(text)` prints a STATUSTEXT; `mission_running()` tells whether AUTO is
+    executing the mission (then it cannot be cleared); `on_change()` runs after the mission
+    list was replaced or cleared.
+    """
+
+    def __init__(
+        self,
+        mav: mavlink.MAVLink,
+        send: Callable[[object], None],
+        home: Callable[[], tuple[float, float, float]],
+        statustext: Callable[[str], None],
+        mission_running: Callable[[], bool],
+        on_change: Callable[[], None],
+    ) -> None:
+        self._mav = mav
+        self._send = send
+        self._home = home
+        self._statustext = statustext
+        self._mission_running = mission_running
+        self._on_change = on_change
+        self._lists: dict[int, list[MissionItem]] = {
+            MISSION: [MissionItem(seq=0, frame=0, command=mavlink.MAV_CMD_NAV_WAYPOINT)],
+            FENCE: [],
+            RALLY: [],
+        }
+        self._upload: _Upload | None = None
+        self._last_done: tuple[tuple[int, int], int, int] | None = None  # peer, type, count
+
+    # Views used by the mission engine --------------------------------------------------
+    @property
+    def mission(self) -> list[MissionItem]:
+        """The mission list, seq 0 being home."""
+        return self._lists[MISSION]
+
+    @property
+    def uploading(self) -> bool:
+        return self._upload is not None
+
+    # Message handling ------------------------------------------------------------------
+    def handle(self, msg, now: float) -> bool:
+        """Handle a mission-protocol message; False when `msg` is not one."""
+        kind = msg.get_type()
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "MISSION_COUNT":
+            self._start_upload(peer, msg.count, getattr(msg, "mission_type", MISSION), now)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            self._receive_item(peer, msg, now)
+        elif kind == "MISSION_REQUEST_LIST":
+            mtype = getattr(msg, "mission_type", MISSION)
+            if mtype in self._lists:
+                self._send(self._mav.mission_count_encode(
+                    peer[0], peer[1], len(self._lists[mtype]), mtype))
+            else:
+                self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            self._send_item(peer, msg.seq, getattr(msg, "mission_type", MISSION),
+                            as_int=kind == "MISSION_REQUEST_INT")
+        elif kind == "MISSION_CLEAR_ALL":
+            self._clear(peer, getattr(msg, "mission_type", MISSION))
+        elif kind == "MISSION_ACK":
+            pass  # the end of a download: nothing to release
+        else:
+            return False
+        return True
+
+    def update(self, now: float) -> None:
+        """Re-request or cancel a stalled upload."""
+        up = self._upload
+        if up is None:
+            return
+        if now - up.last_receive > UPLOAD_TIMEOUT_S:
+            self._upload = None
+            self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
+        elif now - up.last_request > REREQUEST_AFTER_S:
+            self._request(up, now)
+
+    # Upload ----------------------------------------------------------------------------
+    def _start_upload(self, peer: tuple[int, int], count: int, mtype: int, now: float) -> None:
+        if mtype not in self._lists:
+            self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if count > MAX_ITEMS:
+            self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, mtype)
+            return
+        self._last_done = None
+        if count == 0:
+            self._upload = None
+            self._clear(peer, mtype)
+            return
+        self._upload = _Upload(mtype, count, peer, [], last_receive=now, last_request=now)
+        self._request(self._upload, now)
+
+    def _request(self, up: _Upload, now: float) -> None:
+        up.last_request = now
+        self._send(self._mav.mission_request_encode(
+            up.peer[0], up.peer[1], len(up.items), up.mission_type))
+
+    def _receive_item(self, peer: tuple[int, int], msg, now: float) -> None:
+        up = self._upload
+        mtype = getattr(msg, "mission_type", MISSION)
+        if up is None:
+            # A repeated last item means our final ACK was lost: repeat it.
+            if self._last_done == (peer, mtype, msg.seq + 1):
+                self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype)
+            return
+        if peer != up.peer:
+            return
+        if msg.seq != len(up.items):
+            self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, up.mission_type)
+            return
+        item = item_from_message(msg)
+        result = check_item(item, up.mission_type)
+        if result != mavlink.MAV_MISSION_ACCEPTED:
+            self._upload = None
+            self._ack(peer, result, up.mission_type)
+            return
+        up.items.append(replace(item, frame=stored_frame(item.frame)))
+        up.last_receive = now
+        if len(up.items) < up.count:
+            self._request(up, now)
+            return
+        self._upload = None
+        self._lists[up.mission_type] = up.items
+        self._last_done = (peer, up.mission_type, up.count)
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, up.mission_type)
+        if up.mission_type == MISSION:
+            self._statustext("Flight plan received")
+            self._on_change()
+
+    # Download and clear ----------------------------------------------------------------
+    def _send_item(self, peer: tuple[int, int], seq: int, mtype: int, *, as_int: bool) -> None:
+        items = self._lists.get(mtype)
+        if items is None or not 0 <= seq < len(items):
+            self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            return
+        item = items[seq]
+        if mtype == MISSION and seq == 0:
+            lat, lon, alt = self._home()
+            item = MissionItem(seq=0, frame=0, command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                               x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=alt)
+        args = (peer[0], peer[1], item.seq, item.frame, item.command, 0, item.autocontinue,
+                item.param1, item.param2, item.param3, item.param4)
+        if as_int:
+            self._send(self._mav.mission_item_int_encode(*args, item.x, item.y, item.z, mtype))
+        else:
+            self._send(self._mav.mission_item_encode(
+                *args, item.x / 1e7, item.y / 1e7, item.z, mtype))
+
+    def _clear(self, peer: tuple[int, int], mtype: int) -> None:
+        types = list(self._lists) if mtype == ALL_TYPES else [mtype]
+        if any(t not in self._lists for t in types):
+            self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if MISSION in types and self._mission_running():
+            self._ack(peer, mavlink.MAV_MISSION_ERROR, mtype)
+            return
+        for t in types:
+            self._lists[t] = self._lists[t][:1] if t == MISSION else []
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype)
+        if MISSION in types:
+            self._on_change()
+
+    def _ack(self, peer: tuple[int, int], result: int, mtype: int) -> None:
+        self._send(self._mav.mission_ack_encode(peer[0], peer[1], result, mtype))

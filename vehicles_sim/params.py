@@ -1,0 +1,90 @@
+"""The small, real ArduCopter parameter set a simulated drone exposes over MAVLink.
+
+Names, units and defaults follow ArduCopter (speeds in cm/s, RTL_ALT in cm, gripper PWM in
+microseconds). `ParamTable` answers PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET;
+values travel as floats (ArduPilot does not byte-encode integers, unlike PX4). Gripper
+parameters are read by the vehicle only at boot, as ArduPilot does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# MAV_PARAM_TYPE values.
+INT8 = 2
+INT16 = 4
+INT32 = 6
+REAL32 = 9
+
+GRIPPER_SERVO_FUNCTION = 28  # SERVOn_FUNCTION value of a gripper output
+
+
+@dataclass
+class Param:
+    name: str
+    value: float
+    ptype: int
+
+
+def default_params(sysid: int, *, gripper: bool, wp_speed_cms: float) -> list[Param]:
+    """ArduCopter-like defaults; the gripper is a servo on output 9 when `gripper`."""
+    return [
+        Param("MAV_SYSID", sysid, INT16),
+        Param("SYSID_THISMAV", sysid, INT16),
+        Param("MAV_GCS_SYSID", 255, INT16),
+        Param("ARMING_CHECK", 1, INT32),
+        Param("AUTO_OPTIONS", 0, INT32),
+        Param("DISARM_DELAY", 10, INT8),
+        Param("WPNAV_SPEED", wp_speed_cms, REAL32),
+        Param("WPNAV_SPEED_UP", 250, REAL32),
+        Param("WPNAV_SPEED_DN", 150, REAL32),
+        Param("WPNAV_ACCEL", 250, REAL32),
+        Param("WPNAV_RADIUS", 200, REAL32),
+        Param("RTL_ALT", 1500, INT32),
+        Param("RTL_ALT_FINAL", 0, INT16),
+        Param("RTL_SPEED", 0, INT16),
+        Param("RTL_LOIT_TIME", 5000, INT32),
+        Param("LAND_SPEED", 50, INT16),
+        Param("BATT_CAPACITY", 5200, INT32),
+        Param("GRIP_ENABLE", 1 if gripper else 0, INT8),
+        Param("GRIP_TYPE", 1, INT8),
+        Param("GRIP_GRAB", 1900, INT16),
+        Param("GRIP_RELEASE", 1100, INT16),
+        Param("GRIP_NEUTRAL", 1500, INT16),
+        Param("GRIP_REGRAB", 0, INT16),
+        Param("SERVO9_FUNCTION", GRIPPER_SERVO_FUNCTION if gripper else 0, INT16),
+    ]
+
+
+class ParamTable:
+    """Ordered parameters with ArduPilot's index semantics."""
+
+    def __init__(self, params: list[Param]) -> None:
+        self._params = list(params)
+        self._by_name = {p.name: i for i, p in enumerate(self._params)}
+
+    def __len__(self) -> int:
+        return len(self._params)
+
+    def __iter__(self):
+        return iter(self._params)
+
+    def index_of(self, name: str) -> int | None:
+        return self._by_name.get(name)
+
+    def at(self, index: int) -> Param | None:
+        return self._params[index] if 0 <= index < len(self._params) else None
+
+    def get(self, name: str) -> float:
+        return self._params[self._by_name[name]].value
+
+    def set(self, name: str, value: float) -> Param | None:
+        """Set a known parameter (integers rounded as ArduPilot stores them); None if unknown."""
+        i = self._by_name.get(name)
+        if i is None:
+            return None
+        p = self._params[i]
+        if value != value:  # NaN is never stored
+            return p
+        p.value = float(value) if p.ptype == REAL32 else float(round(value))
+        return p
