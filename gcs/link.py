@@ -220,7 +220,7 @@ class _ClockEstimate:
             self.ref = (wall, boot_ms)
             return None
         dt_wall = wall - self.ref[0]
-        if dt_wall < 0.5:
+        if dt_wall < 0.25:
             return None
         return (boot_ms - self.ref[1]) / 1000.0 / dt_wall
 

@@ -202,6 +202,10 @@ def _for_us(link: MavLink, msg: Message, mission_type: int) -> bool:
             and getattr(msg, "mission_type", 0) == mission_type)
 
 
+def _error_ack(msg: Message) -> bool:
+    return msg.get_type() == "MISSION_ACK" and msg.type != mavlink.MAV_MISSION_ACCEPTED
+
+
 def _refused(sysid: int, what: str, ack: Message) -> MissionError:
     name = mission_result_name(ack.type)
     return MissionError(f"vehicle {sysid} refused the {what}: {name}", result=name)
@@ -309,7 +313,7 @@ def download(link: MavLink, sysid: int, compid: int, *,
     with link.listen(sysid, compid, "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                      "MISSION_ACK") as inbox:
         count_reply = _exchange(link, inbox, list_msg, timing, retries, mission_type,
-                                lambda m: m.get_type() in ("MISSION_COUNT", "MISSION_ACK"),
+                                lambda m: m.get_type() == "MISSION_COUNT" or _error_ack(m),
                                 f"vehicle {sysid}: no MISSION_COUNT for MISSION_REQUEST_LIST")
         if count_reply.get_type() == "MISSION_ACK":
             raise _refused(sysid, "mission download", count_reply)
@@ -322,7 +326,7 @@ def download(link: MavLink, sysid: int, compid: int, *,
 
             def wanted(m: Message, seq: int = seq) -> bool:
                 if m.get_type() == "MISSION_ACK":
-                    return True
+                    return _error_ack(m)  # an ACCEPTED one is left over from an upload
                 # Anything but the item asked for is out of order: ignored and re-requested.
                 return m.get_type() != "MISSION_COUNT" and int(m.seq) == seq
 

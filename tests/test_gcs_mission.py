@@ -1,0 +1,184 @@
+"""gcs.mission: builders per autopilot, and the protocol client against real vehicles over
+real sockets (the PX4-like scripted vehicle here; the simulated ArduCopter below)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+
+os.environ["MAVLINK20"] = "1"
+
+import pytest
+from px4_like_vehicle import Px4LikeVehicle
+from pymavlink import mavutil
+
+from gcs import mission
+from gcs.autopilot import (
+    MAV_FRAME_GLOBAL,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MAV_FRAME_MISSION,
+    Autopilot,
+)
+from gcs.link import MavLink
+from gcs.mission import MissionError, MissionItem
+
+mavlink = mavutil.mavlink
+HOME = (27.3380, -82.5280, 5.0)
+DROP = (27.3385, -82.5270)
+
+
+def build(autopilot: Autopilot) -> list[MissionItem]:
+    return mission.drop_mission(autopilot, home=HOME, takeoff_alt_m=30, drop_lat=DROP[0],
+                                drop_lon=DROP[1], drop_alt_m=30, speed_mps=15, hold_s=1.0)
+
+
+@pytest.fixture
+def px4():
+    link = MavLink.open("udpin:127.0.0.1:0")
+    started: list[Px4LikeVehicle] = []
+
+    def start(cls=Px4LikeVehicle, **kw) -> Px4LikeVehicle:
+        kw.setdefault("speedup", 20)
+        v = cls(f"udpout:127.0.0.1:{link.local_address[1]}", home=HOME, **kw).start()
+        started.append(v)
+        link.wait_vehicle(v.sysid, timeout=3.0)
+        return v
+
+    yield link, start
+    for v in started:
+        v.close()
+    link.close()
+
+
+# Builders ------------------------------------------------------------------------------
+
+def test_ardupilot_drop_mission_has_home_first_and_relative_altitudes():
+    items = build(Autopilot.ARDUPILOT)
+    cmds = [i.command for i in items]
+    assert cmds == [16, 22, 178, 16, 211, 20]
+    assert [i.seq for i in items] == list(range(6))
+    home, takeoff, speed, wp, grip, _rtl = items
+    assert (home.frame, home.lat, home.lon, home.z) == (MAV_FRAME_GLOBAL, *HOME)
+    assert takeoff.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT and takeoff.z == 30
+    assert speed.param1 == 1 and speed.param2 == 15
+    assert (wp.x, wp.y, wp.z, wp.param1) == (273385000, -825270000, 30, 1.0)
+    assert grip.param1 == 1 and grip.param2 == 0  # instance 1, release
+    assert mission.gripper_seq(items) == 4
+
+
+def test_px4_drop_mission_has_no_home_mission_frames_and_amsl_takeoff():
+    items = build(Autopilot.PX4)
+    assert [i.command for i in items] == [22, 178, 16, 211, 20]
+    takeoff, speed, wp, grip, rtl = items
+    assert takeoff.frame == MAV_FRAME_GLOBAL and takeoff.z == pytest.approx(35.0)
+    assert speed.frame == grip.frame == rtl.frame == MAV_FRAME_MISSION
+    assert wp.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT
+    assert mission.gripper_seq(items) == 3
+
+
+def test_verify_allows_ardupilot_rewrites_and_catches_real_differences():
+    up = build(Autopilot.ARDUPILOT)
+    # What ArduPilot reads back: actual home in item 0, MISSION frames as 0.
+    down = [replace(up[0], x=273390000, z=7.5)] + [
+        replace(i, frame=0) if i.frame == MAV_FRAME_MISSION else i for i in up[1:]]
+    assert mission.verify(up, down, Autopilot.ARDUPILOT) == []
+    moved = list(down)
+    moved[3] = replace(moved[3], x=moved[3].x + 500)
+    assert any("x =" in p for p in mission.verify(up, moved, Autopilot.ARDUPILOT))
+    assert mission.verify(up, down[:-1], Autopilot.ARDUPILOT) == ["6 items uploaded, 5 read back"]
+
+
+# Protocol against the PX4-like vehicle ---------------------------------------------------
+
+def test_upload_download_clear_px4(px4):
+    link, start = px4
+    v = start(sysid=1)
+    items = build(Autopilot.PX4)
+    stats = mission.upload(link, 1, 1, items, autopilot=Autopilot.PX4)
+    # PX4 asks first with MISSION_REQUEST, then with MISSION_REQUEST_INT: both answered.
+    assert stats.request_types == {"MISSION_REQUEST", "MISSION_REQUEST_INT"}
+    assert [(i.command, i.frame, i.x, i.y, i.z) for i in v.mission] == [
+        (i.command, i.frame, i.x, i.y, i.z) for i in items]
+    down = mission.download(link, 1, 1)
+    assert mission.verify(items, down, Autopilot.PX4) == []
+    mission.clear(link, 1, 1)
+    assert v.mission == [] and mission.download(link, 1, 1) == []
+
+
+def test_px4_refuses_a_do_item_in_a_global_frame(px4):
+    link, start = px4
+    v = start(sysid=2)
+    items = build(Autopilot.PX4)
+    items[3] = replace(items[3], frame=MAV_FRAME_GLOBAL_RELATIVE_ALT)  # DO_GRIPPER, wrong frame
+    with pytest.raises(MissionError) as exc:
+        mission.upload(link, 2, 1, items, autopilot=Autopilot.PX4)
+    assert exc.value.result == "MAV_MISSION_UNSUPPORTED"
+    assert "MAV_MISSION_UNSUPPORTED" in str(exc.value) and "\n" not in str(exc.value)
+    assert v.rejected_uploads == 1 and v.mission == []
+
+
+def test_an_ardupilot_shaped_mission_is_refused_by_px4(px4):
+    link, start = px4
+    start(sysid=3)
+    with pytest.raises(MissionError, match="UNSUPPORTED"):
+        mission.upload(link, 3, 1, build(Autopilot.ARDUPILOT), autopilot=Autopilot.PX4)
+
+
+class _Unruly(Px4LikeVehicle):
+    """Asks for items twice and out of order, answers downloads with a wrong item first."""
+
+    def _request(self, now: float) -> None:
+        up = self._upload
+        if up is not None and up.expected == 2 and not getattr(self, "_jumped", False):
+            self._jumped = True
+            real = up.expected
+            up.expected = 3  # out of order: the client must answer whatever is asked
+            super()._request(now)
+            up.expected = real
+        super()._request(now)
+        super()._request(now)  # and every request twice
+
+    def _on_mission_request_int(self, msg, gcs):
+        if not getattr(self, "_wrong_sent", False) and len(self.mission) > 2:
+            self._wrong_sent = True
+            it = self.mission[(msg.seq + 1) % len(self.mission)]
+            self._send(mavlink.MAVLink_mission_item_int_message(
+                *gcs, it.seq, it.frame, it.command, 0, 1, *it.params, it.x, it.y, it.z, 0))
+        super()._on_mission_request_int(msg, gcs)
+
+
+def test_duplicate_and_out_of_order_requests_and_items(px4):
+    link, start = px4
+    v = start(_Unruly, sysid=4)
+    items = build(Autopilot.PX4)
+    stats = mission.upload(link, 4, 1, items, autopilot=Autopilot.PX4)
+    assert stats.duplicate_requests >= len(items) - 1 and stats.out_of_order >= 1
+    assert [i.command for i in v.mission] == [i.command for i in items]
+    down = mission.download(link, 4, 1)
+    assert [i.seq for i in down] == list(range(len(items)))
+    assert mission.verify(items, down, Autopilot.PX4) == []
+
+
+class _Deaf(Px4LikeVehicle):
+    def _on_mission_count(self, msg, gcs):
+        self.counts_heard = getattr(self, "counts_heard", 0) + 1
+
+
+def test_a_vehicle_that_never_answers_gives_mission_error_after_5_retries(px4):
+    link, start = px4
+    v = start(_Deaf, sysid=5)
+    time.sleep(0.4)  # long enough for the link to measure the vehicle's 20x clock
+    assert link.clock_rate(5) == pytest.approx(20, rel=0.25)
+    t0 = time.monotonic()
+    with pytest.raises(MissionError, match="no answer to MISSION_COUNT after 5 retries"):
+        mission.upload(link, 5, 1, build(Autopilot.PX4), autopilot=Autopilot.PX4)
+    assert v.counts_heard == 6  # the first COUNT and 5 retries
+    assert time.monotonic() - t0 < 4.0  # 20x vehicle: the 1.5 s steps shrink to the floor
+
+
+def test_upload_rejects_bad_sequence_numbers(px4):
+    link, _ = px4
+    items = build(Autopilot.PX4)
+    with pytest.raises(MissionError, match="seq"):
+        mission.upload(link, 9, 1, items[1:], autopilot=Autopilot.PX4)
