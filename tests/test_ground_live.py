@@ -8,9 +8,9 @@ import math
 
 import pytest
 from zenoh_helpers import (
-    SARASOTA,
     endpoint,
     free_port,
+    isolated_scenario,
     matched_publisher,
     raw_session,
     wait_until,
@@ -21,7 +21,6 @@ from gcs import ground_protocol as proto
 from gcs.ground import GroundBridge
 from gcs.zenoh_config import loopback_config
 from planner.geo import enu2_to_latlon
-from planner.scenario import from_dict, load, read_mapping
 from vehicles_sim.clock import SimClock
 from vehicles_sim.ground_fleet import GroundFleet
 
@@ -29,8 +28,8 @@ ROBOTS = {"ugv-1", "ugv-2", "ugv-3"}
 
 
 @pytest.fixture()
-def scenario():
-    return load(SARASOTA)
+def scenario(tmp_path):
+    return isolated_scenario(tmp_path)[0]
 
 
 @pytest.fixture()
@@ -78,17 +77,19 @@ def test_goals_drive_robots_and_poses_come_back(fleet_and_bridge, scenario):
 def test_a_dropped_sensor_appears_and_a_killed_robot_disappears(fleet_and_bridge):
     fleet, bridge, _ = fleet_and_bridge
     fleet.spawn("sensor-1", "dropped_sensor", (266.0, 30.0), 1.25)
-    assert wait_until(lambda: "sensor-1" in bridge.alive(), 1.0)
-    assert wait_until(lambda: "sensor-1" in bridge.poses(), 2.0)
+    assert wait_until(lambda: "sensor-1" in bridge.alive(), 1.0), bridge.alive()
+    assert wait_until(lambda: "sensor-1" in bridge.poses(), 2.0), bridge.poses()
     assert bridge.poses()["sensor-1"].enu == pytest.approx((266.0, 30.0))
     with pytest.raises(ValueError, match="already in the fleet"):
         fleet.spawn("sensor-1", "dropped_sensor", (0.0, 0.0), 1.25)
     fleet.kill("ugv-2")
-    assert wait_until(lambda: "ugv-2" not in bridge.alive(), 1.0)
+    assert wait_until(lambda: "ugv-2" not in bridge.alive(), 1.0), bridge.alive()
     changes = []
     while not bridge.changes.empty():
         changes.append(bridge.changes.get_nowait())
-    assert [(c.robot_id, c.alive) for c in changes][-2:] == [("sensor-1", True), ("ugv-2", False)]
+    seen = [(c.robot_id, c.alive) for c in changes]
+    assert seen[-2:] == [("sensor-1", True), ("ugv-2", False)], seen
+    assert sorted(seen[:3]) == [("ugv-1", True), ("ugv-2", True), ("ugv-3", True)], seen
 
 
 def _warnings(caplog, logger: str) -> list[str]:
@@ -171,9 +172,8 @@ def test_bridge_refuses_bad_robot_ids_and_publishes_events(fleet_and_bridge, sce
         sub.undeclare()
 
 
-def test_two_incidents_on_one_router_do_not_see_each_other(scenario):
-    data = read_mapping(SARASOTA)
-    other = from_dict({**data, "incident": "tampa"})
+def test_two_incidents_on_one_router_do_not_see_each_other(scenario, tmp_path):
+    other, _ = isolated_scenario(tmp_path)
     port = free_port()
     clock = SimClock(20.0)
     via_router = loopback_config(connect=[endpoint(port)], mode="client")

@@ -9,19 +9,26 @@ import sys
 import time
 
 import pytest
-from zenoh_helpers import REPO, SARASOTA, endpoint, fleet_process, free_port, wait_until
+from zenoh_helpers import (
+    REPO,
+    SARASOTA,
+    endpoint,
+    fleet_process,
+    free_port,
+    isolated_scenario,
+    wait_until,
+)
 
 from gcs.ground import GroundBridge
 from gcs.zenoh_config import loopback_config
-from planner.scenario import load
 
 ROBOTS = {"ugv-1", "ugv-2", "ugv-3"}
 
 
-def test_goals_and_poses_cross_processes_and_a_killed_process_is_lost_within_1s():
-    scenario = load(SARASOTA)
+def test_goals_and_poses_cross_processes_and_a_killed_process_is_lost_within_1s(tmp_path):
+    scenario, path = isolated_scenario(tmp_path)
     port = free_port()
-    args = ("--scenario", str(SARASOTA), "--listen", endpoint(port), "--speedup", "20")
+    args = ("--scenario", str(path), "--listen", endpoint(port), "--speedup", "20")
     with fleet_process(*args) as proc:
         bridge = GroundBridge(
             scenario.incident, scenario.origin,
@@ -57,16 +64,16 @@ def test_goals_and_poses_cross_processes_and_a_killed_process_is_lost_within_1s(
             bridge.close()
 
 
-def test_gcs_started_first_finds_robots_that_join_later():
+def test_gcs_started_first_finds_robots_that_join_later(tmp_path):
     """Robots connect to the GCS as clients of its listener; discovery works in both orders."""
-    scenario = load(SARASOTA)
+    scenario, path = isolated_scenario(tmp_path)
     port = free_port()
     bridge = GroundBridge(
         scenario.incident, scenario.origin, loopback_config(listen=[endpoint(port)])
     )
     try:
         assert bridge.alive() == set()
-        args = ("--scenario", str(SARASOTA), "--zenoh", endpoint(port), "--speedup", "20")
+        args = ("--scenario", str(path), "--zenoh", endpoint(port), "--speedup", "20")
         with fleet_process(*args) as proc:
             assert bridge.wait_alive(ROBOTS, 5.0)
             assert wait_until(lambda: set(bridge.poses()) >= ROBOTS, 2.0)

@@ -8,15 +8,28 @@ import socket
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import yaml
 import zenoh
 
 from gcs.zenoh_config import loopback_config, open_session
+from planner.scenario import Scenario, load, read_mapping
 
 REPO = Path(__file__).resolve().parents[1]
 SARASOTA = REPO / "configs" / "sarasota.yaml"
+
+
+def isolated_scenario(tmp_path: Path, incident: str | None = None) -> tuple[Scenario, Path]:
+    """The Sarasota scenario under an incident name of its own, so that concurrent tests
+    (and a vehicles-sim running beside the suite) never share keys."""
+    data = read_mapping(SARASOTA)
+    data["incident"] = incident or f"test-{uuid.uuid4().hex[:12]}"
+    path = tmp_path / f"{data['incident']}.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return load(path), path
 
 
 def free_port() -> int:
