@@ -216,18 +216,49 @@ def _message_id(name: str) -> int:
 # Modes, arming, mission start, gripper --------------------------------------------------
 
 def set_mode(link: MavLink, vehicle: VehicleState, mode_name: str, *, timeout: float = 1.0,
-             retries: int = 3, confirm_s: float | None = 3.0) -> CommandAck:
+             retries: int = 3, confirm_s: float | None = 3.0,
+             retry_until_s: float = 0.0) -> CommandAck:
     """MAV_CMD_DO_SET_MODE for the vehicle's autopilot; with confirm_s, wait until the
-    HEARTBEAT reports the mode. CommandError if refused or not confirmed."""
+    HEARTBEAT reports the mode. Refusals are retried until `retry_until_s` (wall) has passed
+    (ArduPilot refuses GUIDED until it has a position). CommandError if refused to the end
+    or not confirmed."""
     p1, p2, p3 = set_mode_params(vehicle.autopilot, mode_name)
-    ack = command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_DO_SET_MODE, [p1, p2, p3],
-                       timeout=timeout, retries=retries).check(f"mode {mode_name}")
+
+    def once() -> CommandAck:
+        return command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_DO_SET_MODE,
+                            [p1, p2, p3], timeout=timeout, retries=retries)
+
+    ack = _until_accepted(link, vehicle, once, retry_until_s, f"mode {mode_name}")
     if confirm_s is not None:
         want = custom_mode_of(vehicle.autopilot, mode_name)
         if not _wait_state(link, vehicle, lambda v: v.custom_mode == want, confirm_s):
             raise CommandError(f"vehicle {vehicle.sysid} accepted mode {mode_name} but its "
                                f"HEARTBEAT does not show it after {confirm_s:g} s")
     return ack
+
+
+def _until_accepted(link: MavLink, vehicle: VehicleState, once: Callable[[], CommandAck],
+                    retry_until_s: float, what: str,
+                    retry_interval_s: float | None = None) -> CommandAck:
+    """Call `once` until its ACK is ACCEPTED or `retry_until_s` has passed."""
+    deadline = time.monotonic() + retry_until_s
+    interval = retry_interval_s
+    if interval is None:  # about one second of vehicle time between attempts
+        interval = max(0.05, 1.0 / link.clock_rate(vehicle.sysid))
+    attempts = 0
+    while True:
+        attempts += 1
+        ack = once()
+        if ack.accepted:
+            return ack
+        if time.monotonic() + interval > deadline:
+            state = link.vehicle(vehicle.sysid, vehicle.compid)
+            why = f" (last STATUSTEXT: {state.last_statustext!r})" if state.last_statustext else ""
+            span = f" over {retry_until_s:g} s" if attempts > 1 else ""
+            raise CommandError(f"vehicle {vehicle.sysid} refused {what} {attempts} time"
+                               f"{'s' if attempts > 1 else ''}{span}: {ack.name}{why}",
+                               result=ack.name)
+        time.sleep(interval)
 
 
 def _wait_state(link: MavLink, vehicle: VehicleState,
@@ -250,24 +281,13 @@ def arm(link: MavLink, vehicle: VehicleState, *, retry_until_s: float = 60.0,
     ArduPilot refuses arming until its EKF uses GPS (about 41 s of vehicle time after boot),
     so a refusal is a reason to try again, not a failure, until the deadline.
     """
-    deadline = time.monotonic() + retry_until_s
-    interval = retry_interval_s
-    if interval is None:
-        interval = max(0.05, 1.0 / link.clock_rate(vehicle.sysid))
     p2 = 21196.0 if force else 0.0  # the magic number that skips pre-arm checks
-    attempts = 0
-    while True:
-        attempts += 1
-        ack = command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_COMPONENT_ARM_DISARM,
-                           [1.0, p2], timeout=timeout, retries=2)
-        if ack.accepted:
-            return ack
-        if time.monotonic() + interval > deadline:
-            state = link.vehicle(vehicle.sysid, vehicle.compid)
-            why = f" (last STATUSTEXT: {state.last_statustext!r})" if state.last_statustext else ""
-            raise CommandError(f"vehicle {vehicle.sysid} refused arming {attempts} times over "
-                               f"{retry_until_s:g} s: {ack.name}{why}", result=ack.name)
-        time.sleep(interval)
+
+    def once() -> CommandAck:
+        return command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_COMPONENT_ARM_DISARM,
+                            [1.0, p2], timeout=timeout, retries=2)
+
+    return _until_accepted(link, vehicle, once, retry_until_s, "arming", retry_interval_s)
 
 
 def disarm(link: MavLink, vehicle: VehicleState, *, timeout: float = 1.0,
@@ -281,12 +301,15 @@ def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: fl
                   timeout: float = 1.0) -> CommandAck:
     """Start the uploaded mission the way the vehicle's autopilot needs.
 
-    ArduPilot: GUIDED, arm (retried until accepted), then MISSION_START with p1 = p2 = 0
-    (it switches to AUTO). PX4: MISSION_START alone switches to mission mode and arms.
+    ArduPilot: GUIDED, arm (both retried until accepted: it refuses them until its EKF has
+    a GPS position), then MISSION_START with p1 = p2 = 0 (it switches to AUTO).
+    PX4: MISSION_START alone switches to mission mode and arms.
     """
     if rules(vehicle.autopilot).start_needs_guided_arm:
-        set_mode(link, vehicle, "GUIDED", timeout=timeout)
-        arm(link, vehicle, retry_until_s=arm_retry_until_s, timeout=timeout)
+        deadline = time.monotonic() + arm_retry_until_s
+        set_mode(link, vehicle, "GUIDED", timeout=timeout, retry_until_s=arm_retry_until_s)
+        arm(link, vehicle, retry_until_s=max(0.0, deadline - time.monotonic()),
+            timeout=timeout)
     return command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_MISSION_START, [0.0, 0.0],
                         timeout=timeout).check("MISSION_START")
 
