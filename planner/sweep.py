@@ -19,6 +19,7 @@ import itertools
 import json
 import math
 import os
+import socket
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -561,6 +562,20 @@ def run_local(
             raise
 
 
+def _probe_scheduler(address: str) -> None:
+    """Fail fast on a refused TCP address instead of waiting out the client's timeout."""
+    host_port = address.removeprefix("tcp://")
+    host, sep, port = host_port.rpartition(":")
+    if not sep or "://" in address.removeprefix("tcp://") or not port.isdigit():
+        return  # another transport or a name Dask resolves itself
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=3.0):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise SweepError(f"--dask {address}: cannot reach the scheduler ({reason})") from None
+
+
 def run_dask(
     base_json: dict[str, Any],
     specs: Sequence[RunSpec],
@@ -574,6 +589,7 @@ def run_dask(
     except ImportError:
         raise SweepError("--dask: dask.distributed is not installed (pip install "
                          "'hazmat-gcs[dask]')") from None
+    _probe_scheduler(address)
     try:
         client = Client(address, timeout="10s")
     except (OSError, TimeoutError) as exc:
