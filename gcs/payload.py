@@ -8,7 +8,8 @@ to it). It yields one `Drop` per release, whatever repeats the autopilot sends:
 - PX4: inside a mission the only evidence is MISSION_ITEM_REACHED for the DO_GRIPPER item,
   repeated about ten times and sometimes skipped at speed, so "reached N" counts as every item
   up to N reached. A direct DO_GRIPPER release is COMMAND_ACK IN_PROGRESS then ACCEPTED.
-The position is the vehicle's latest GLOBAL_POSITION_INT at the moment of detection.
+The position is the vehicle's latest GLOBAL_POSITION_INT at the moment of the evidence; when
+PX4's report for the gripper item was skipped, the moment the item before it was reached.
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ class DropDetector:
         self._last_release_line_s: float | None = None
         self._mission_drop_done = False
         self._direct_release_pending = False
+        self._before_gripper: tuple[int, int | None, tuple[float, float, float, float] | None
+                                    ] | None = None
 
     # Inputs ----------------------------------------------------------------------------
     def feed(self, msg: Message) -> Drop | None:
@@ -94,6 +97,7 @@ class DropDetector:
 
     def rearm(self) -> None:
         """A new payload is on board (e.g. before a second mission)."""
+        self._before_gripper = None
         self._releasing = False
         self._release_line_seen = False
         self._mission_drop_done = False
@@ -126,15 +130,27 @@ class DropDetector:
         return self._emit("statustext", text)
 
     def _on_reached(self, seq: int) -> Drop | None:
-        if self.gripper_seq is None or self._mission_drop_done or seq < self.gripper_seq:
+        if self.gripper_seq is None or self._mission_drop_done:
+            return None
+        if seq < self.gripper_seq:
+            # The item before the release: where and when the vehicle was as it moved on.
+            if self._before_gripper is None or seq > self._before_gripper[0]:  # first report
+                self._before_gripper = (seq, self._boot_ms, self._position)
             return None
         # Only PX4 reports DO items as reached; ArduPilot reports the gripper by STATUSTEXT,
         # and its "reached" for a later NAV item must not count twice.
         if self.autopilot is Autopilot.ARDUPILOT:
             return None
         self._mission_drop_done = True
-        how = "" if seq == self.gripper_seq else f" (reached {seq}, past the gripper item)"
-        return self._emit("mission_item_reached", f"item {self.gripper_seq}{how}")
+        if seq == self.gripper_seq:
+            return self._emit("mission_item_reached", f"item {seq}")
+        # The gripper's own report was skipped: the release followed the item before it, so
+        # that item's position is the best estimate of where the load left.
+        detail = f"item {self.gripper_seq} (reached {seq}, past the gripper item)"
+        if self._before_gripper is None:
+            return self._emit("mission_item_reached", detail)
+        _, boot_ms, position = self._before_gripper
+        return self._emit("mission_item_reached", detail, boot_ms=boot_ms, position=position)
 
     def _on_gripper_ack(self, result: int) -> Drop | None:
         if self.autopilot is Autopilot.ARDUPILOT or not self._direct_release_pending:
@@ -149,10 +165,14 @@ class DropDetector:
     def _now_s(self) -> float | None:
         return None if self._boot_ms is None else self._boot_ms / 1000.0
 
-    def _emit(self, source: str, detail: str) -> Drop:
+    def _emit(self, source: str, detail: str, *, boot_ms: int | None = None,
+              position: tuple[float, float, float, float] | None = None) -> Drop:
+        if boot_ms is None and position is None:
+            boot_ms, position = self._boot_ms, self._position
         lat = lon = alt = rel = None
-        if self._position is not None:
-            lat, lon, alt, rel = self._position
-        drop = Drop(int(self.sysid or 0), self._now_s(), lat, lon, alt, source, rel, detail)
+        if position is not None:
+            lat, lon, alt, rel = position
+        t = None if boot_ms is None else boot_ms / 1000.0
+        drop = Drop(int(self.sysid or 0), t, lat, lon, alt, source, rel, detail)
         self.drops.append(drop)
         return drop

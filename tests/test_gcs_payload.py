@@ -1,0 +1,219 @@
+"""gcs.payload: exactly one Drop per release, from what each autopilot really sends.
+
+Unit cases run on messages packed to MAVLink 2 bytes and parsed back; the end-to-end cases fly
+the PX4-like vehicle and the simulated ArduCopter over real sockets."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import replace
+
+os.environ["MAVLINK20"] = "1"
+
+import pytest
+from px4_like_vehicle import Px4LikeVehicle
+from pymavlink import mavutil
+
+from gcs import commands, mission
+from gcs.autopilot import Autopilot
+from gcs.link import MavLink
+from gcs.payload import DropDetector
+from planner import scenario as scenario_mod
+from planner.geo import enu2_to_latlon
+from vehicles_sim.drone_fleet import DroneFleet
+
+mavlink = mavutil.mavlink
+SCENARIO = "configs/sarasota.yaml"
+
+
+def wire(msg, sysid: int = 1):
+    """The message as a vehicle would send it: packed to bytes, parsed back."""
+    buf = msg.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
+    assert buf[0] == 0xFD
+    return mavlink.MAVLink(None).parse_char(buf)
+
+
+def text(s: str, sysid: int = 1):
+    return wire(mavlink.MAVLink_statustext_message(6, s.encode(), 0, 0), sysid)
+
+
+def position(boot_ms: int, lat: float, lon: float, alt: float, sysid: int = 1):
+    return wire(mavlink.MAVLink_global_position_int_message(
+        boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 30000, 0, 0, 0, 0),
+        sysid)
+
+
+def feed_all(det: DropDetector, msgs) -> list:
+    return [d for d in (det.feed(m) for m in msgs) if d is not None]
+
+
+def test_ardupilot_releasing_then_released_is_one_drop_at_the_release_position():
+    det = DropDetector(Autopilot.ARDUPILOT, gripper_seq=4)
+    drops = feed_all(det, [
+        position(60000, 27.3384, -82.5270, 35.0),
+        text("Reached command #3"),
+        text("Gripper load releasing"),
+        text("Gripper Released"),
+        position(60500, 27.3385, -82.5270, 35.0),
+        text("Gripper load released"),
+        wire(mavlink.MAVLink_mission_item_reached_message(5)),
+    ])
+    assert len(drops) == 1
+    d = drops[0]
+    assert (d.sysid, d.source, d.t_boot_s) == (1, "statustext", 60.0)
+    assert (d.lat, d.lon, d.alt, d.relative_alt) == (27.3384, -82.527, 35.0, 30.0)
+
+
+def test_gripper_released_alone_is_no_drop():
+    det = DropDetector(Autopilot.ARDUPILOT, gripper_seq=4)
+    assert feed_all(det, [text("Gripper Released"), text("Gripper: no load to release"),
+                          text("Gripper Released")]) == []
+
+
+def test_ardupilot_released_alone_counts_when_releasing_was_lost_and_repeats_do_not():
+    det = DropDetector(Autopilot.ARDUPILOT)
+    msgs = [position(1000, 1, 2, 3), text("Gripper load released"),
+            position(1200, 1, 2, 3), text("Gripper load released"), text("Gripper load releasing")]
+    assert len(feed_all(det, msgs)) == 1
+
+
+def test_ardupilot_grab_then_a_second_release_is_a_second_drop():
+    det = DropDetector(Autopilot.ARDUPILOT)
+    msgs = [position(1000, 1, 2, 3), text("Gripper load releasing"), text("Gripper load released"),
+            text("Gripper load grabbing"), text("Gripper load grabbed"),
+            position(2000, 1, 2, 3), text("Gripper load releasing"), text("Gripper load released")]
+    assert [d.t_boot_s for d in feed_all(det, msgs)] == [1.0, 2.0]
+
+
+def test_px4_repeated_item_reached_is_one_drop_and_tab_is_stripped():
+    det = DropDetector(Autopilot.PX4, gripper_seq=3)
+    reached = [wire(mavlink.MAVLink_mission_item_reached_message(s)) for s in (0, 1, 2)]
+    repeats = [wire(mavlink.MAVLink_mission_item_reached_message(3)) for _ in range(10)]
+    drops = feed_all(det, [position(5000, 1, 2, 3), *reached, *repeats, text("Landing detected\t"),
+                           wire(mavlink.MAVLink_mission_item_reached_message(4))])
+    assert len(drops) == 1 and drops[0].source == "mission_item_reached"
+
+
+def test_px4_reached_past_the_gripper_item_counts_once_when_its_own_was_skipped():
+    det = DropDetector(Autopilot.PX4, gripper_seq=3)
+    drops = feed_all(det, [wire(mavlink.MAVLink_mission_item_reached_message(s))
+                           for s in (0, 2, 4, 4, 4)])
+    assert len(drops) == 1 and "reached 4" in drops[0].detail
+
+
+def test_px4_direct_command_needs_in_progress_then_accepted_for_a_sent_release():
+    det = DropDetector(Autopilot.PX4, sysid=1)
+
+    def ack(result):
+        return wire(mavlink.MAVLink_command_ack_message(211, result, 255, 0, 255, 190))
+
+    grab = mavlink.MAVLink_command_long_message(1, 1, 211, 0, 1, 1, 0, 0, 0, 0, 0)
+    det.feed_sent(grab)
+    assert feed_all(det, [ack(mavlink.MAV_RESULT_IN_PROGRESS),
+                          ack(mavlink.MAV_RESULT_ACCEPTED)]) == []  # a grab is no drop
+    release = mavlink.MAVLink_command_long_message(1, 1, 211, 0, 1, 0, 0, 0, 0, 0, 0)
+    det.feed_sent(release)
+    drops = feed_all(det, [ack(mavlink.MAV_RESULT_IN_PROGRESS), ack(mavlink.MAV_RESULT_IN_PROGRESS),
+                           ack(mavlink.MAV_RESULT_ACCEPTED), ack(mavlink.MAV_RESULT_ACCEPTED)])
+    assert len(drops) == 1 and drops[0].source == "command_ack"
+
+
+def test_messages_of_another_vehicle_are_ignored():
+    det = DropDetector(Autopilot.ARDUPILOT, sysid=1)
+    assert feed_all(det, [text("Gripper load releasing", sysid=2)]) == []
+
+
+# End to end ----------------------------------------------------------------------------
+
+def _collect(link: MavLink, sysid: int, det: DropDetector) -> list:
+    drops: list = []
+
+    def on_message(msg, sender):
+        if sender[0] == sysid and (d := det.feed(msg)) is not None:
+            drops.append((time.monotonic(), d))
+
+    link.subscribe(on_message)
+    link.subscribe_sent(det.feed_sent)
+    return drops
+
+
+def _wait(predicate, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():
+        time.sleep(0.02)
+
+
+def test_px4_mission_drop_reported_once_even_with_the_gripper_report_skipped():
+    link = MavLink.open("udpin:127.0.0.1:0")
+    v = Px4LikeVehicle(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=8, speedup=25,
+                       skip_reached=frozenset({3})).start()
+    try:
+        link.wait_vehicle(8, timeout=3.0)
+        commands.request_streams(link, 8, 1)
+        lat, lon = v.home[0] + 3e-4, v.home[1] + 3e-4
+        items = mission.drop_mission(Autopilot.PX4, home=v.home, takeoff_alt_m=15, drop_lat=lat,
+                                     drop_lon=lon, drop_alt_m=15, speed_mps=10, hold_s=2.0)
+        # A waypoint after the gripper item: its "reached 4" is the only evidence left.
+        leave = replace(items[2], seq=4, x=items[2].x + 500, param1=0.0)
+        items = [*items[:4], leave, replace(items[4], seq=5)]
+        mission.upload(link, 8, 1, items, autopilot=Autopilot.PX4)
+        det = DropDetector(Autopilot.PX4, mission.gripper_seq(items), sysid=8)
+        drops = _collect(link, 8, det)
+        commands.start_mission(link, link.vehicle(8))
+        _wait(lambda: v.reached_sent.count(4) >= 3, 8.0)
+        assert v.reached_sent.count(2) >= 3  # the autopilot repeats its reports
+        assert 3 not in v.reached_sent and v.gripper_released_at is not None
+        assert len(drops) == 1
+        d = drops[0][1]
+        assert d.lat == pytest.approx(lat, abs=2e-6) and d.lon == pytest.approx(lon, abs=2e-6)
+    finally:
+        v.close()
+        link.close()
+
+
+@pytest.mark.parametrize("with_payload", [True, False])
+def test_arducopter_drop_once_at_the_planned_point(with_payload):
+    scen = scenario_mod.load(SCENARIO)
+    if not with_payload:  # the mission still prints "Gripper Released": no drop may result
+        data = scen.model_dump()
+        data["agents"][0]["payload"] = None
+        scen = scenario_mod.from_dict(data)
+    fleet_drops: list = []
+    fleet = DroneFleet(scen, speedup=25, base_port=0, gps_fix_delay_s=10.0,
+                       on_drop=fleet_drops.append).start()
+    _, sysid, url = fleet.endpoints[0]
+    link = MavLink.open(url, wait_heartbeat_s=3.0)
+    texts: list[str] = []
+    link.subscribe(lambda m, _s: m.get_type() == "STATUSTEXT" and texts.append(m.text))
+    try:
+        drone = scen.drones[0]
+        state = link.vehicle(sysid)
+        commands.request_streams(link, sysid, state.compid)
+        _wait(lambda: link.vehicle(sysid).position is not None, 2.0)
+        pos = link.vehicle(sysid).position
+        drop_lat, drop_lon = enu2_to_latlon((-150.0, -100.0), scen.origin)
+        items = mission.drop_mission(
+            Autopilot.ARDUPILOT, home=(pos.lat, pos.lon, pos.alt_amsl_m),
+            takeoff_alt_m=drone.altitude_m, drop_lat=drop_lat, drop_lon=drop_lon,
+            drop_alt_m=drone.altitude_m, speed_mps=drone.speed_mps, hold_s=scen.flight.hold_s)
+        mission.upload(link, sysid, state.compid, items, autopilot=Autopilot.ARDUPILOT)
+        det = DropDetector(Autopilot.ARDUPILOT, mission.gripper_seq(items), sysid=sysid)
+        drops = _collect(link, sysid, det)
+        commands.start_mission(link, link.vehicle(sysid), arm_retry_until_s=5.0)
+        _wait(lambda: any("Disarming" in t for t in texts), 15.0)
+        assert any("Gripper Released" in t for t in texts)
+        if not with_payload:
+            assert drops == [] and fleet_drops == []
+            return
+        assert len(drops) == 1 and len(fleet_drops) == 1
+        d = drops[0][1]
+        assert d.source == "statustext"
+        north = (d.lat - drop_lat) * 111_320.0
+        east = (d.lon - drop_lon) * 111_320.0 * math.cos(math.radians(drop_lat))
+        assert math.hypot(east, north) < 2.0
+        assert d.relative_alt == pytest.approx(drone.altitude_m, abs=1.0)
+    finally:
+        link.close()
+        fleet.stop()
