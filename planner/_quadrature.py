@@ -83,7 +83,7 @@ def _slab_lines(vx, vy, m, xa, xb):
 
 @njit(cache=True)
 def _table_value(params, block, y):
-    """Cubic Hermite interpolation of table `block` (G_k, with F_k as its derivative)."""
+    """Quintic Hermite interpolation of table `block` (G_k, with F_k and F'_k)."""
     y0 = params[P_TAB_Y0]
     h = params[P_TAB_H]
     n = int(params[P_TAB_N])
@@ -97,13 +97,20 @@ def _table_value(params, block, y):
     t = s - j
     g = start + block * n + j
     f = start + (block + 3) * n + j
+    c = start + (block + 6) * n + j
     t2 = t * t
     t3 = t2 * t
-    h00 = 2.0 * t3 - 3.0 * t2 + 1.0
-    h10 = t3 - 2.0 * t2 + t
-    h01 = -2.0 * t3 + 3.0 * t2
-    h11 = t3 - t2
-    return h00 * params[g] + h10 * h * params[f] + h01 * params[g + 1] + h11 * h * params[f + 1]
+    t4 = t3 * t
+    t5 = t4 * t
+    h0 = 1.0 - 10.0 * t3 + 15.0 * t4 - 6.0 * t5
+    h1 = t - 6.0 * t3 + 8.0 * t4 - 3.0 * t5
+    h2 = 0.5 * (t2 - 3.0 * t3 + 3.0 * t4 - t5)
+    h3 = 0.5 * (t3 - 2.0 * t4 + t5)
+    h4 = -4.0 * t3 + 7.0 * t4 - 3.0 * t5
+    h5 = 1.0 - h0
+    return (h0 * params[g] + h5 * params[g + 1]
+            + h * (h1 * params[f] + h4 * params[f + 1])
+            + h * h * (h2 * params[c] + h3 * params[c + 1]))
 
 
 @njit(cache=True)

@@ -34,10 +34,11 @@ P_TAB_Y0, P_TAB_H, P_TAB_N, P_TAB_START = 14, 15, 16, 17
 HEADER_SIZE = 20
 
 # y antiderivative tables: G_k(y) = int_{ymin}^{y} (t - mu_y)^k g(t) dt, k = 0, 1, 2, with
-# g the plume's y factor (Gaussian times logistic), and their derivatives F_k = (y-mu_y)^k g.
-TABLE_BLOCKS = 6
-# Nodes per plume length scale: cubic Hermite error ~ (h/hy)^4 / 384, about 1e-9 here.
-TABLE_NODES_PER_SCALE = 40
+# g the plume's y factor (Gaussian times logistic), their derivatives F_k = (y-mu_y)^k g and
+# second derivatives F'_k, for quintic Hermite interpolation (blocks G0-2, F0-2, F'0-2).
+TABLE_BLOCKS = 9
+# Nodes per plume length scale: quintic Hermite error ~ (h/hy)^6 / 46080, below 1e-13.
+TABLE_NODES_PER_SCALE = 32
 TABLE_MAX_NODES = 200_001
 
 # Plume x breakpoints in units of sigma_x: a fine core, then steps of at most 6 in the
@@ -154,8 +155,17 @@ def _y_factor(imp: Importance, y: np.ndarray) -> np.ndarray:
     return g
 
 
+def _y_factor_slope(imp: Importance, y: np.ndarray) -> np.ndarray:
+    """d/dy of the plume's y factor."""
+    rate = -(y - imp.spill[1]) / imp.sigma_y**2
+    if imp.wind is not None:
+        k, y0 = imp.wind
+        rate = rate + k * expit(-k * (y - y0))  # d/dy log(logistic) = k (1 - logistic)
+    return _y_factor(imp, y) * rate
+
+
 def _y_tables(imp: Importance, hy: float) -> tuple[float, float, np.ndarray]:
-    """Nodes and (G0, G1, G2, F0, F1, F2) tables over [ymin, ymax]."""
+    """Nodes and (G0-2, F0-2, F'0-2) tables over [ymin, ymax]."""
     _, _, ymin, ymax = imp.bounds
     n = int(math.ceil((ymax - ymin) / (hy / TABLE_NODES_PER_SCALE))) + 1
     n = max(3, min(n, TABLE_MAX_NODES))
@@ -168,12 +178,15 @@ def _y_tables(imp: Importance, hy: float) -> tuple[float, float, np.ndarray]:
     g = _y_factor(imp, ys)
     dy = ys - imp.spill[1]
     tables = np.empty((TABLE_BLOCKS, n))
+    gn = _y_factor(imp, nodes)
+    sn = _y_factor_slope(imp, nodes)
+    dn = nodes - imp.spill[1]
     for k in range(3):
         pieces = (wy * g * dy**k).sum(axis=1)
         tables[k, 0] = 0.0
         tables[k, 1:] = np.cumsum(pieces)
-        gn = _y_factor(imp, nodes)
-        tables[3 + k] = gn * (nodes - imp.spill[1]) ** k
+        tables[3 + k] = gn * dn**k
+        tables[6 + k] = sn * dn**k + (k * dn ** (k - 1) * gn if k > 0 else 0.0)
     return float(ymin), float(h), tables
 
 
