@@ -19,11 +19,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from gcs import ground_protocol as proto
 from gcs.zenoh_config import ZenohSettings, open_session
-from planner.geo import enu2_to_latlon
+from planner.geo import enu_to_geodetic
 from planner.scenario import Origin
 
 log = logging.getLogger(__name__)
@@ -55,22 +56,26 @@ class GroundBridge:
         zenoh_config: ZenohSettings,
         *,
         on_change: Callable[[str, bool], None] | None = None,
+        on_pose: Callable[[RobotPose], None] | None = None,
         clock: Callable[[], float] | None = None,
     ) -> None:
         """Join Zenoh and start watching `incident`'s robots.
 
-        `clock` gives the `t` of goals (seconds of the GCS's run clock); by default seconds
-        since the bridge opened.
+        `on_change(robot_id, alive)` and `on_pose(pose)` are called from Zenoh threads for
+        every change and every accepted pose. `clock` gives the `t` of goals (seconds of the
+        GCS's run clock); by default seconds since the bridge opened.
         """
         self.incident = proto.validate_id(incident, "incident")
         self.origin = origin
         self.changes: queue.Queue[RobotChange] = queue.Queue()
         self._on_change = on_change
+        self._on_pose_cb = on_pose
         start = time.monotonic()
         self._clock = clock if clock is not None else (lambda: time.monotonic() - start)
         self._lock = threading.Lock()
         self._alive: set[str] = set()
         self._poses: dict[str, RobotPose] = {}
+        self._restarted: set[str] = set()
         self._seq_base = time.time_ns() // 1_000_000
         self._seq: dict[str, int] = {}
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -106,6 +111,8 @@ class GroundBridge:
                 self._alive.add(robot)
             else:
                 self._alive.discard(robot)
+                # A robot that comes back is a new run with a new clock: take any t from it.
+                self._restarted.add(robot)
         change = RobotChange(robot, alive, time.time())
         self.changes.put(change)
         if self._on_change is not None:
@@ -121,13 +128,17 @@ class GroundBridge:
             log.warning("dropped pose on %s: %s", key, exc)
             return
         with self._lock:
-            last = self._poses.get(robot)
+            last = None if robot in self._restarted else self._poses.get(robot)
+            self._restarted.discard(robot)
             if last is not None and pose.t < last.t:
                 log.warning("dropped pose on %s: t %g is older than %g", key, pose.t, last.t)
                 return
-            self._poses[robot] = RobotPose(
+            latest = RobotPose(
                 robot, pose.enu, pose.lat, pose.lon, pose.speed_mps, pose.t, received
             )
+            self._poses[robot] = latest
+        if self._on_pose_cb is not None:
+            self._on_pose_cb(latest)
 
     # Queries -------------------------------------------------------------------------
     def alive(self) -> set[str]:
@@ -157,24 +168,36 @@ class GroundBridge:
         if self._closed:
             raise RuntimeError("GroundBridge is closed")
         t = float(self._clock())
-        sent: dict[str, int] = {}
-        for robot, enu in goals.items():
-            key = proto.goal_key(self.incident, robot)  # validates the id
-            point = (float(enu[0]), float(enu[1]))
-            speed = None if speeds is None or robot not in speeds else float(speeds[robot])
-            if speed is not None and not 0.0 <= speed <= proto.MAX_SPEED_MPS:
+        # Validate everything before sending anything: a bad entry sends no goal at all.
+        keys = {robot: proto.goal_key(self.incident, robot) for robot in goals}
+        points = np.array([[float(e), float(n)] for e, n in goals.values()], dtype=float)
+        if points.size and not np.all(np.abs(points) <= proto.MAX_ENU_M):
+            raise ValueError(f"goals must be finite and within {proto.MAX_ENU_M:g} m of the origin")
+        for robot, speed in (speeds or {}).items():
+            if not 0.0 <= float(speed) <= proto.MAX_SPEED_MPS:
                 raise ValueError(f"speed of {robot} = {speed}: expected 0-{proto.MAX_SPEED_MPS}")
-            lat, lon = enu2_to_latlon(point, self.origin)
+        if not goals:
+            return {}
+        # One vectorised conversion for the whole batch (a replan sends every robot a goal).
+        lats, lons, _ = enu_to_geodetic(
+            points[:, 0], points[:, 1], np.zeros(len(points)), self.origin
+        )
+        sent: dict[str, int] = {}
+        for (robot, key), point, lat, lon in zip(
+            keys.items(), points.tolist(), np.atleast_1d(lats).tolist(),
+            np.atleast_1d(lons).tolist(), strict=True,
+        ):
+            speed = None if speeds is None or robot not in speeds else float(speeds[robot])
             with self._lock:
                 seq = self._seq.get(robot, self._seq_base) + 1
                 self._seq[robot] = seq
                 publisher = self._publishers.get(robot)
                 if publisher is None:
                     publisher = self._session.declare_publisher(
-                        key, encoding="application/json", express=True
+                        key, encoding="application/json"
                     )
                     self._publishers[robot] = publisher
-            publisher.put(proto.encode_goal(point, lat, lon, speed, seq, t))
+            publisher.put(proto.encode_goal((point[0], point[1]), lat, lon, speed, seq, t))
             sent[robot] = seq
         return sent
 

@@ -197,20 +197,35 @@ def decode_pose(payload: bytes, origin: Origin) -> Pose:
     return Pose(enu, lat, lon, _optional_speed(obj), t)
 
 
+def _num(name: str, value: float) -> str:
+    # repr of a finite float is valid JSON and round-trips exactly.
+    x = float(value)
+    if not math.isfinite(x):
+        raise ProtocolError(f"{name} = {x}: not a finite number")
+    return repr(x)
+
+
+# Goals and poses go out at fleet scale (200 robots x 5 Hz): formatted directly, which is
+# several times faster than json.dumps and yields the same JSON.
 def encode_goal(
     enu: tuple[float, float], lat: float, lon: float, speed_mps: float | None, seq: int, t: float
 ) -> bytes:
-    body: dict[str, Any] = {"lat": lat, "lon": lon, "enu": [enu[0], enu[1]], "seq": seq, "t": t}
-    if speed_mps is not None:
-        body["speed_mps"] = speed_mps
-    return json.dumps(body, separators=(",", ":")).encode()
+    speed = "" if speed_mps is None else f',"speed_mps":{_num("speed_mps", speed_mps)}'
+    return (
+        f'{{"lat":{_num("lat", lat)},"lon":{_num("lon", lon)},'
+        f'"enu":[{_num("enu[0]", enu[0])},{_num("enu[1]", enu[1])}],'
+        f'"seq":{int(seq)},"t":{_num("t", t)}{speed}}}'
+    ).encode()
 
 
 def encode_pose(
     enu: tuple[float, float], lat: float, lon: float, speed_mps: float, t: float
 ) -> bytes:
-    body = {"lat": lat, "lon": lon, "enu": [enu[0], enu[1]], "speed_mps": speed_mps, "t": t}
-    return json.dumps(body, separators=(",", ":")).encode()
+    return (
+        f'{{"lat":{_num("lat", lat)},"lon":{_num("lon", lon)},'
+        f'"enu":[{_num("enu[0]", enu[0])},{_num("enu[1]", enu[1])}],'
+        f'"speed_mps":{_num("speed_mps", speed_mps)},"t":{_num("t", t)}}}'
+    ).encode()
 
 
 def encode_event(event: dict[str, Any]) -> bytes:

@@ -197,3 +197,23 @@ def test_two_incidents_on_one_router_do_not_see_each_other(scenario, tmp_path):
         finally:
             bridge_a.close()
             bridge_b.close()
+
+
+def test_a_robot_that_restarts_with_a_new_clock_is_followed_again(fleet_and_bridge, scenario):
+    _, bridge, port = fleet_and_bridge
+    token_key = proto.robot_token_key(scenario.incident, "ugv-9")
+    with raw_session(port) as session:
+        pub = matched_publisher(session, proto.pose_key(scenario.incident, "ugv-9"))
+        token = session.liveliness().declare_token(token_key)
+        assert wait_until(lambda: "ugv-9" in bridge.alive(), 1.0)
+        pub.put(json.dumps({"enu": [1.0, 1.0], "t": 50.0}))
+        assert wait_until(lambda: "ugv-9" in bridge.poses(), 2.0)
+        token.undeclare()
+        assert wait_until(lambda: "ugv-9" not in bridge.alive(), 1.0)
+        token = session.liveliness().declare_token(token_key)
+        assert wait_until(lambda: "ugv-9" in bridge.alive(), 1.0)
+        pub.put(json.dumps({"enu": [2.0, 2.0], "t": 0.2}))  # its clock started again
+        assert wait_until(lambda: bridge.poses()["ugv-9"].t == 0.2, 2.0)
+        assert bridge.poses()["ugv-9"].enu == (2.0, 2.0)
+        token.undeclare()
+        pub.undeclare()

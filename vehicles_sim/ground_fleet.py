@@ -188,9 +188,9 @@ class GroundFleet:
         origin = self.scenario.origin
         lat, lon, _ = enu_to_geodetic(enu[:, 0], enu[:, 1], np.zeros(len(robots)), origin)
         for robot, la, lo in zip(robots, lat.tolist(), lon.tolist(), strict=True):
-            robot.publish_pose(la, lo, t)
             if self._pose_listener is not None:
                 self._pose_listener(robot.robot_id, t, time.time())
+            robot.publish_pose(la, lo, t)
 
 
 # Running in its own process ---------------------------------------------------------
@@ -199,22 +199,20 @@ class _Trace:
     """Wall-clock trace of goals taken and poses sent (for latency benchmarks)."""
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.rows: list[str] = []
+        # list.append is atomic: no lock on the hot path, rows are formatted at exit.
+        self.goals: list[tuple[str, int, float]] = []
+        self.poses: list[tuple[str, float, float]] = []
 
     def goal(self, robot: str, goal: proto.Goal, wall: float) -> None:
-        row = json.dumps({"kind": "goal", "robot": robot, "seq": goal.seq, "wall": wall})
-        with self._lock:
-            self.rows.append(row)
+        self.goals.append((robot, goal.seq, wall))
 
     def pose(self, robot: str, t: float, wall: float) -> None:
-        row = json.dumps({"kind": "pose", "robot": robot, "t": t, "wall": wall})
-        with self._lock:
-            self.rows.append(row)
+        self.poses.append((robot, t, wall))
 
     def write(self, path: Path) -> None:
-        with self._lock:
-            path.write_text("".join(r + "\n" for r in self.rows), encoding="utf-8")
+        rows = [{"kind": "goal", "robot": r, "seq": s, "wall": w} for r, s, w in self.goals]
+        rows += [{"kind": "pose", "robot": r, "t": t, "wall": w} for r, t, w in self.poses]
+        path.write_text("".join(json.dumps(row) + "\n" for row in rows), encoding="utf-8")
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -94,7 +94,7 @@ class SimGroundRobot:
     def attach(self, session: zenoh.Session) -> None:
         """Declare this robot's publisher, goal subscriber and liveliness token."""
         self._publisher = session.declare_publisher(
-            self.pose_key, encoding="application/json", express=True
+            self.pose_key, encoding="application/json"
         )
         self._subscriber = session.declare_subscriber(self.goal_key, self._on_sample)
         self._token = session.liveliness().declare_token(self.token_key)
