@@ -3,6 +3,7 @@
     planner simulate --scenario FILE --strategy ground-only|standard|two-layer [--json]
                      [--out DIR]
     planner compare  --scenario FILE [--json] [--out DIR]
+    planner sweep    ... (planner.sweep_cli)
 
 FILE is a scenario (YAML/JSON, planner.scenario) or the paper's JSON experiment format
 (planner.paper_format), in which case every experiment in it is run. Exit 0 on success, 2 on
@@ -21,6 +22,7 @@ from typing import Any, NoReturn
 
 from planner import paper_format
 from planner.scenario import Scenario, ScenarioError, from_dict, read_mapping
+from planner.sweep_cli import add_sweep_parser
 
 STRATEGIES = ("ground-only", "standard", "two-layer")  # planner.strategies.STRATEGIES
 EXIT_USAGE = 2
@@ -45,11 +47,15 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--json", action="store_true", help="print the JSON summary only")
     common.add_argument("--out", metavar="DIR", type=Path,
                         help="write CSV curves and summary.json (and figures) into DIR")
+    common.add_argument("--count-drones-as-sensors", action="store_true",
+                        help="two-layer: drones count as sensors before the drop (the loss "
+                             "is H of drones and ground agents together)")
     common.add_argument("--no-figures", action="store_true",
                         help="with --out: write the CSV and JSON only, no figures")
     sim = sub.add_parser("simulate", parents=[common], help="simulate one strategy")
     sim.add_argument("--strategy", required=True, choices=STRATEGIES)
     sub.add_parser("compare", parents=[common], help="simulate all three strategies")
+    add_sweep_parser(sub)
     return p
 
 
@@ -128,7 +134,7 @@ def _print_table(title: str, summaries: list[dict[str, Any]]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from planner.strategies import simulate
+    from planner.strategies import StrategyError, simulate
     from planner.summary import details, summarise
 
     experiments = load_experiments(args.scenario)
@@ -136,7 +142,11 @@ def _run(args: argparse.Namespace) -> int:
     strategies = [args.strategy] if args.command == "simulate" else list(STRATEGIES)
     results: dict[str, Any] = {}
     for name, scenario in experiments:
-        records = [simulate(scenario, s) for s in strategies]
+        try:
+            records = [simulate(scenario, s, drones_sense=args.count_drones_as_sensors)
+                       for s in strategies]
+        except StrategyError as exc:  # a scenario the chosen strategy cannot run
+            raise UsageError(f"{args.scenario} ({name}): {exc}") from None
         summaries = [summarise(r) for r in records]
         payload: Any = summaries[0] if args.command == "simulate" else {"strategies": summaries}
         results[name] = payload
@@ -158,6 +168,8 @@ def _run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
+        if args.command == "sweep":
+            return int(args.func(args))
         return _run(args)
     except (UsageError, ScenarioError) as exc:
         print(str(exc), file=sys.stderr)

@@ -26,6 +26,7 @@ from planner.integrals import partition_kernel
 
 AIR = 0
 GROUND = 1
+STEP_GROWTH = 1.25
 
 
 @njit(cache=True)
@@ -170,8 +171,13 @@ def _record(row, t, pos, active, layer, vel, goals, masses, losses, union, bound
 
 @njit(cache=True)
 def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
-              t_final, sample_dt, max_step, drop_tolerance, drop_from, drop_to, union_loss):
+              t_final, sample_dt, max_step, first_step, drop_tolerance, drop_from, drop_to,
+              union_loss):
     """Integrate from t = 0 to t_final; sample every sample_dt (plus two rows at a drop).
+
+    The step starts at `first_step` and grows by STEP_GROWTH per step up to max_step (the
+    largest step that divides sample_dt): agents staged close together move apart on the
+    time scale separation / speed, which the first steps must resolve.
 
     Agents with layer AIR and index in `drop_from` drop, all at once, into the agents
     `drop_to` (inactive until then, which appear at their drone's position). With
@@ -203,6 +209,7 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
     losses = np.empty(m)
     nxt = np.empty((m, 2))
     saved = np.empty((m, 2))
+    h_grow = min(first_step, h)
     can_drop = drop_from.size > 0
     drop_row = -1
     row = 0
@@ -230,18 +237,26 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
         row += 1
         if j == n_samples:
             break
-        for s in range(n_sub):
-            t0 = j * sample_dt + s * h
+        t_cur = j * sample_dt
+        t_next = (j + 1) * sample_dt
+        while t_cur < t_next - 1e-12 * sample_dt:
             moving = False
             for i in range(m):
                 if vel[i, 0] != 0.0 or vel[i, 1] != 0.0:
                     moving = True
                     break
             if not moving:
-                continue  # nobody moves: the state is a fixed point of the dynamics
+                break  # nobody moves: the state is a fixed point of the dynamics
+            h_use = min(h_grow, t_next - t_cur)
+            if t_next - t_cur - h_use < 1e-6 * h:
+                h_use = t_next - t_cur
+            h_grow = min(h_grow * STEP_GROWTH, h)
+            t0 = t_cur
+            t_cur = t_next if h_use == t_next - t0 else t0 + h_use
             saved[:] = pos
             gap0 = gap
-            _rk4_step(pos, h, active, layer, limits, gains, deadband, bounds, params, vel, nxt)
+            _rk4_step(pos, h_use, active, layer, limits, gains, deadband, bounds, params, vel,
+                      nxt)
             pos[:] = nxt
             _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
                  masses, losses)
@@ -254,7 +269,7 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
             frac = 1.0
             if np.isfinite(gap0) and np.isfinite(gap):
                 frac = gap0 / (gap0 - gap)
-            h_star = frac * h
+            h_star = frac * h_use
             pos[:] = saved
             _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
                  masses, losses)
@@ -281,7 +296,7 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
                     bounds, params, out_t, out_pos, out_goal, out_speed, out_active, out_mass,
                     out_loss)
             row += 1
-            rest = h - h_star
+            rest = h_use - h_star
             if rest > 1e-12:
                 _rk4_step(pos, rest, active, layer, limits, gains, deadband, bounds, params,
                           vel, nxt)

@@ -30,8 +30,13 @@ from planner.scenario import Scenario
 
 STRATEGIES = ("ground-only", "standard", "two-layer")
 DEFAULT_SAMPLE_DT = 0.1  # s, spacing of the recorded curves
-DEFAULT_MAX_STEP = 0.05  # s, RK4 step (docs/results.md: convergence study)
+DEFAULT_MAX_STEP = 0.1  # s, RK4 step (docs/results.md: convergence study)
+DEFAULT_STAGING_SPREAD_M = 0.1  # m, see spread_coincident
 AIR, GROUND = 0, 1  # layer codes of planner.dynamics
+
+
+class StrategyError(ValueError):
+    """A strategy that cannot run on this scenario; the message is one line for the user."""
 
 
 @dataclass(frozen=True)
@@ -51,7 +56,7 @@ class Team:
 
 def build_team(scenario: Scenario, strategy: str) -> Team:
     if strategy not in STRATEGIES:
-        raise ValueError(f"strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
+        raise StrategyError(f"strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
     ids: list[str] = []
     types: list[str] = []
     layers: list[int] = []
@@ -104,6 +109,34 @@ def build_team(scenario: Scenario, strategy: str) -> Team:
     )
 
 
+def spread_coincident(starts: np.ndarray, active: np.ndarray, layers: np.ndarray,
+                      radius: float, bounds: tuple[float, float, float, float]) -> np.ndarray:
+    """Move agents of one layer that start at exactly the same point onto a circle of
+    `radius` around it: the one of rank r of m (by index) to angle 2 pi r / m.
+
+    This is the tie rule of planner.voronoi made finite: from an exactly shared point the
+    coverage dynamics has no unique solution (where the agents go depends on how the very
+    first instants are resolved), while from distinct points it has one that an integrator
+    can converge to. docs/results.md shows how much the radius matters.
+    """
+    out = starts.copy()
+    if radius <= 0:
+        return out
+    groups: dict[tuple[int, float, float], list[int]] = {}
+    for i in np.flatnonzero(active).tolist():
+        groups.setdefault((int(layers[i]), float(starts[i, 0]), float(starts[i, 1])),
+                          []).append(i)
+    xmin, xmax, ymin, ymax = bounds
+    for (_, x, y), members in groups.items():
+        if len(members) < 2:
+            continue
+        for r, i in enumerate(members):
+            angle = 2.0 * np.pi * r / len(members)
+            out[i, 0] = min(max(x + radius * np.cos(angle), xmin), xmax)
+            out[i, 1] = min(max(y + radius * np.sin(angle), ymin), ymax)
+    return out
+
+
 def simulate(
     scenario: Scenario,
     strategy: str,
@@ -111,6 +144,7 @@ def simulate(
     sample_dt: float = DEFAULT_SAMPLE_DT,
     max_step: float = DEFAULT_MAX_STEP,
     drones_sense: bool = False,
+    staging_spread_m: float = DEFAULT_STAGING_SPREAD_M,
 ) -> RunRecord:
     """Simulate one strategy from t = 0 to control.t_final_s into a RunRecord."""
     # Imported here so that the CLI's --help and error paths never load numba.
@@ -119,10 +153,15 @@ def simulate(
     from planner.metrics import normalised, trapping_events
 
     if not sample_dt > 0:
-        raise ValueError(f"sample_dt = {sample_dt}: expected a number > 0")
+        raise StrategyError(f"sample_dt = {sample_dt}: expected a number > 0")
     if not max_step > 0:
-        raise ValueError(f"max_step = {max_step}: expected a number > 0")
+        raise StrategyError(f"max_step = {max_step}: expected a number > 0")
     team = build_team(scenario, strategy)
+    if strategy == "two-layer" and not drones_sense and not scenario.ground_agents:
+        raise StrategyError(
+            "two-layer: the scenario has no ground agents, so nobody senses before the drop "
+            "and the loss H(0) is undefined; count the drones as sensors instead"
+        )
     phi = importance_mod.from_scenario(scenario)
     bounds = np.array(scenario.region.bounds, dtype=np.float64)
     # RK4 on u = K (C - P) near the goal: keep h K <= 0.5 so the exponential approach is
@@ -131,16 +170,22 @@ def simulate(
     ctl = scenario.control
     union = drones_sense and strategy == "two-layer"
 
-    args = (team.starts, team.active, team.layers, team.speed_limits, team.gains,
+    starts = spread_coincident(team.starts, team.active, team.layers, staging_spread_m,
+                               scenario.region.bounds)
+    # The first steps resolve agents separating from a spread of staging_spread_m.
+    first_step = step
+    if staging_spread_m > 0:
+        first_step = min(step, staging_spread_m / (4.0 * float(team.speed_limits.max())))
+    args = (starts, team.active, team.layers, team.speed_limits, team.gains,
             float(ctl.deadband_m), bounds, np.asarray(phi.params, dtype=np.float64))
     events = (float(ctl.drop_tolerance_m), team.drop_from, team.drop_to, union)
     if not integrate.signatures:
         # Compile (or load from the numba cache) on a one-sample run, so that wall_time_s is
         # the run itself; the bench reports this start-up separately.
-        integrate(*args, float(sample_dt), float(sample_dt), float(step), *events)
+        integrate(*args, float(sample_dt), float(sample_dt), float(step), first_step, *events)
     start = time.perf_counter()
     rows, t, pos, goals, speeds, active, masses, loss_raw, drop_row = integrate(
-        *args, float(ctl.t_final_s), float(sample_dt), float(step), *events
+        *args, float(ctl.t_final_s), float(sample_dt), float(step), first_step, *events
     )
     wall = time.perf_counter() - start
 
