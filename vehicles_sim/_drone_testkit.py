@@ -1,0 +1,145 @@
+"""Helpers for tests and benchmarks that drive simulated drones over real MAVLink sockets.
+
+`small_scenario(...)` builds a compact valid scenario; `Gcs(url)` is a thin pymavlink client
+(a real TCP connection) with waiting helpers that fail loudly on timeouts.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from planner.scenario import Scenario, from_dict  # noqa: E402
+
+M = mavlink
+
+
+def small_scenario(n_drones: int = 1, *, payload: bool = True, speed_mps: float = 8.0,
+                   sysids: list[int] | None = None) -> Scenario:
+    drones: list[dict[str, Any]] = []
+    for i in range(n_drones):
+        d: dict[str, Any] = {"id": f"drone-{i + 1}", "type": "drone", "speed_mps": speed_mps,
+                             "start": [-40.0 + 2 * i, -40.0]}
+        if sysids is not None:
+            d["sysid"] = sysids[i]
+        if payload:
+            d["payload"] = {"id": f"sensor-{i + 1}"}
+        drones.append(d)
+    return from_dict({
+        "name": "test", "incident": "test",
+        "origin": {"lat": 27.338, "lon": -82.528, "alt_m": 5.0},
+        "region": {"xmin": -50, "xmax": 50, "ymin": -50, "ymax": 50},
+        "importance": {"spill": [10.0, 10.0], "sigma_x": 10, "sigma_y": 10},
+        "staging": [-40.0, -40.0],
+        "agents": drones + [{"id": "ugv-1", "type": "ground_robot", "speed_mps": 1.0}],
+        "flight": {"climb_mps": 5.0, "descent_mps": 4.0, "accel_mps2": 5.0,
+                   "acceptance_radius_m": 0.5, "hold_s": 0.0},
+    })
+
+
+class Gcs:
+    """A pymavlink GCS on a real TCP connection to one simulated drone."""
+
+    def __init__(self, url: str, target_system: int = 1, source_system: int = 255) -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=source_system,
+                                               source_component=190, autoreconnect=False)
+        self.mav = self.conn.mav
+        self.target = target_system
+        self.seen: list[Any] = []
+        # Messages that arrived while waiting for something else: later waits see them too,
+        # so a STATUSTEXT sent just before a COMMAND_ACK is not lost.
+        self.backlog: deque[Any] = deque(maxlen=5000)
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def recv(self, types: str | list[str] | None = None, timeout: float = 3.0,
+             condition=None):
+        """Next message of `types` (and passing `condition`), or AssertionError."""
+        wanted = [types] if isinstance(types, str) else types
+
+        def matches(msg) -> bool:
+            if wanted is not None and msg.get_type() not in wanted:
+                return False
+            return condition is None or bool(condition(msg))
+
+        for msg in list(self.backlog):
+            if matches(msg):
+                self.backlog.remove(msg)
+                return msg
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            if msg is None:
+                continue
+            self.seen.append(msg)
+            if matches(msg):
+                return msg
+            self.backlog.append(msg)
+        raise AssertionError(f"no {wanted} within {timeout} s")
+
+    def collect(self, seconds: float) -> list[Any]:
+        """Everything arriving in the next `seconds` (the backlog is dropped first)."""
+        self.backlog.clear()
+        out = []
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_match(blocking=True, timeout=0.02)
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def command(self, command: int, *params: float, timeout: float = 3.0):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(self.target, 1, command, 0, *p)
+        return self.recv("COMMAND_ACK", timeout, lambda m: m.command == command)
+
+    def command_int(self, command: int, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0, y=0, z=0.0,
+                    frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, timeout: float = 3.0):
+        self.mav.command_int_send(self.target, 1, frame, command, 0, 0, p1, p2, p3, p4, x, y,
+                                  z)
+        return self.recv("COMMAND_ACK", timeout, lambda m: m.command == command)
+
+    def set_mode(self, mode: int):
+        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+    def arm_when_ready(self, timeout: float = 10.0):
+        """Retry arming until accepted, as a GCS must with ArduPilot."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            ack = self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            if ack.result == M.MAV_RESULT_ACCEPTED:
+                return ack
+            time.sleep(0.05)
+        raise AssertionError("arming never accepted")
+
+    def upload(self, items: list[tuple], mission_type: int = 0, timeout: float = 5.0):
+        """Upload (frame, command, p1, p2, p3, p4, x, y, z) tuples; returns the final ACK."""
+        self.mav.mission_count_send(self.target, 1, len(items), mission_type)
+        while True:
+            msg = self.recv(["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"], timeout)
+            if msg.get_type() == "MISSION_ACK":
+                return msg
+            frame, cmd, p1, p2, p3, p4, x, y, z = items[msg.seq]
+            self.mav.mission_item_int_send(self.target, 1, msg.seq, frame, cmd, 0, 1, p1, p2,
+                                           p3, p4, x, y, z, mission_type)
+
+    def download(self, mission_type: int = 0, as_int: bool = True) -> list[Any]:
+        self.mav.mission_request_list_send(self.target, 1, mission_type)
+        count = self.recv("MISSION_COUNT").count
+        items = []
+        for seq in range(count):
+            if as_int:
+                self.mav.mission_request_int_send(self.target, 1, seq, mission_type)
+                items.append(self.recv("MISSION_ITEM_INT", condition=lambda m, s=seq: m.seq == s))
+            else:
+                self.mav.mission_request_send(self.target, 1, seq, mission_type)
+                items.append(self.recv("MISSION_ITEM", condition=lambda m, s=seq: m.seq == s))
+        self.mav.mission_ack_send(self.target, 1, 0, mission_type)
+        return items
