@@ -72,6 +72,8 @@ def event_line(ev: Event) -> str:
     parts = [f"[{ev.get('t', 0.0):7.1f}s]", str(ev.get("type", "?")).upper()]
     if ev.get("vehicle"):
         parts.append(str(ev["vehicle"]))
+    if ev.get("seq") is not None:
+        parts.append(f"#{ev['seq']}")
     if "lat" in ev and "lon" in ev:
         parts.append(f"at {ev['lat']:.6f},{ev['lon']:.6f}")
     if "enu" in ev:
@@ -169,9 +171,14 @@ class RunConsole:
         with self._lock:
             loss = self._loss[-1] if self._loss else None
             parts = [f"[{_fmt(self._loss_t, '7.1f', 's')}] STATUS loss {_fmt(loss, '.4f')}"]
+            ground = 0
             for v in self._vehicles.values():
+                if v.type != "drone":
+                    ground += 0 if v.lost else 1
+                    continue
                 state = "LOST" if v.lost else (v.mode or "-")
                 parts.append(f"| {v.id} {state} alt {_fmt(v.alt, '.1f', 'm')}")
+            parts.append(f"| {ground} ground robots")
         return " ".join(parts)
 
     def vehicle_table(self) -> Table:

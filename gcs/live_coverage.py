@@ -57,6 +57,14 @@ class LiveCoverage:
         self._near_since: float | None = None
         self.last: LayerStep | None = None
 
+    def warm_up(self) -> None:
+        """One partition that is not recorded: loads the compiled kernels (numba cache)."""
+        from planner.integrals import partition
+
+        xmin, xmax, ymin, ymax = self._bounds
+        partition(np.array([[(xmin + xmax) / 2, (ymin + ymax) / 2]]), self._bounds,
+                  self._importance)
+
     def step(self, t: float, positions: dict[str, tuple[float, float]]) -> LayerStep | None:
         """Partition the layer at `positions` (robot id -> [east, north]); None if empty."""
         from planner.integrals import partition

@@ -304,6 +304,9 @@ class LiveRun:
         self._converged_t: float | None = None
         self._spawned: set[str] = set()
         self._interrupted = False
+        self._ticker: threading.Thread | None = None
+        self._tick_stop = threading.Event()
+        self._tick_error: str | None = None
         self.report.extra["events_file"] = str(options.events_path)
         self.report.extra["run_dir"] = str(options.run_dir)
 
@@ -311,8 +314,10 @@ class LiveRun:
     def now(self) -> float:
         return self.clock.now() if self.clock is not None else 0.0
 
-    def emit(self, type_: str, vehicle: str | None = None, **fields: Any) -> None:
-        self.events.emit(self.now(), type_, vehicle, **fields)
+    def emit(self, type_: str, vehicle: str | None = None, *, at: float | None = None,
+             **fields: Any) -> None:
+        """Log an event at vehicle time `at` (default: now)."""
+        self.events.emit(self.now() if at is None else at, type_, vehicle, **fields)
 
     # Orchestration ---------------------------------------------------------------------
     def run(self) -> None:
@@ -320,34 +325,31 @@ class LiveRun:
         options.run_dir.mkdir(parents=True, exist_ok=True)
         failed: str | None = None
         try:
-            self._start_clock()
+            self.coverage = LiveCoverage(self.scenario)
+            self.coverage.warm_up()  # load the compiled kernels before any clock runs
             self.console.start(f"gcs plan: {self.scenario.name} ({options.mode}, "
                                f"{options.speedup:g}x)")
             self._start_drones()
             self._start_ground()
+            self._start_ticking()  # the ground layer moves from t = 0, as in the paper
             self._connect()
             self._prepare_drones()
             self._confirm_arming()
             self._launch()
-            self._loop()
+            self._wait_end()
         except RunFailed as exc:
             failed = str(exc)
-            self.report.fail(failed)
-            self.emit("error", message=failed)
         except KeyboardInterrupt:
             self._interrupted = True
             failed = "interrupted by the operator (Ctrl-C)"
-            self.report.fail(failed)
-            self.emit("error", message=failed)
         finally:
+            self._stop_ticking()
+            if failed is not None:
+                self.report.fail(failed)
+                self.emit("error", message=failed)
             self._finish()
         if failed is not None:
             raise RunFailed(failed)
-
-    def _start_clock(self) -> None:
-        if self.options.connect:
-            self.clock = RunClock.of_rate(self.options.speedup)
-        # embedded: the clock starts with the simulated fleet (_start_drones)
 
     # Ground side -----------------------------------------------------------------------
     def _start_ground(self) -> None:
@@ -355,7 +357,6 @@ class LiveRun:
         from gcs.zenoh_config import ZenohConfigError, config_from_args, loopback_config
 
         scenario = self.scenario
-        self.coverage = LiveCoverage(scenario)
         if self.options.zenoh is not None:
             settings = config_from_args(self.options.zenoh, None)
             self.console.info(f"zenoh: joining {self.options.zenoh} (steering the robots there)")
@@ -380,7 +381,7 @@ class LiveRun:
             self.report.extra["zenoh_endpoint"] = endpoint
         try:
             self.bridge = GroundBridge(scenario.incident, scenario.origin, settings,
-                                       clock=self.now)
+                                       clock=self.now, on_change=self._on_robot_change)
         except ZenohConfigError as exc:
             raise RunFailed(str(exc)) from None
         self.events.set_publisher(self.bridge.publish_event)
@@ -393,8 +394,6 @@ class LiveRun:
         """The one simulated clock of every simulated vehicle of this process."""
         if self._sim_clock is None:
             self._sim_clock = sim_clock_type(self.options.speedup)
-            if self.clock is None:
-                self.clock = RunClock(self._sim_clock.now)
         return self._sim_clock
 
     # Drones ----------------------------------------------------------------------------
@@ -409,7 +408,6 @@ class LiveRun:
         self.drone_fleet.start()
         # One simulated clock for every simulated vehicle: the ground fleet shares it.
         self._sim_clock = self.drone_fleet.clock
-        self.clock = RunClock(self._sim_clock.now)
 
     def _on_sim_drop(self, drop: Any) -> None:
         """A simulated drone released its sensor: the sensor robot appears where it landed."""
@@ -595,15 +593,32 @@ class LiveRun:
         self.report.extra["launch_t"] = round(self._launch_t, 3)
 
     def _arm_and_start(self, track: DroneTrack) -> str | None:
-        """ArduPilot: GUIDED, arm (retried), MISSION_START; PX4: MISSION_START arms."""
+        """ArduPilot: GUIDED, arm (retried), MISSION_START; PX4: MISSION_START arms.
+
+        A vehicle without a position estimate yet refuses GUIDED and arming (FAILED or
+        TEMPORARILY_REJECTED): that is a reason to wait and retry, until ARM_RETRY_WALL_S.
+        """
         from gcs import commands
         from gcs.link import LinkError
 
-        try:
-            vehicle = track.link.vehicle(track.sysid, track.compid)
-            commands.start_mission(track.link, vehicle, arm_retry_until_s=ARM_RETRY_WALL_S)
-        except (commands.CommandError, LinkError) as exc:
-            return f"{track.agent.id}: {exc}"
+        deadline = time.monotonic() + ARM_RETRY_WALL_S
+        waited = False
+        while True:
+            try:
+                vehicle = track.link.vehicle(track.sysid, track.compid)
+                commands.start_mission(track.link, vehicle,
+                                       arm_retry_until_s=max(1.0, deadline - time.monotonic()))
+                break
+            except commands.CommandError as exc:
+                transient = exc.result in ("MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED")
+                if not transient or time.monotonic() >= deadline:
+                    return f"{track.agent.id}: {exc}"
+                if not waited:
+                    waited = True
+                    self.emit("waiting", track.agent.id, message=f"{exc}; retrying")
+                time.sleep(max(0.05, 1.0 / track.link.clock_rate(track.sysid)))
+            except LinkError as exc:
+                return f"{track.agent.id}: {exc}"
         self.emit("mission_started", track.agent.id)
         return None
 
@@ -673,17 +688,55 @@ class LiveRun:
         return {"lat": p.lat, "lon": p.lon, "alt": p.relative_alt_m, "enu": enu}
 
     # The live loop -------------------------------------------------------------------------
-    def _loop(self) -> None:
+    def _start_ticking(self) -> None:
+        """The run starts here: t = 0 is the ground layer's first step, as offline."""
+        if self._sim_clock is not None:
+            self.clock = RunClock(self._sim_clock.now)
+        else:
+            self.clock = RunClock.of_rate(self.options.speedup)
+        for robot in sorted(self.bridge.alive()):
+            self.emit("robot_found", robot)
+        self._tick_stop.clear()
+        self._ticker = threading.Thread(target=self._tick_loop, name="gcs-ground-layer",
+                                        daemon=True)
+        self._ticker.start()
+
+    def _stop_ticking(self) -> None:
+        self._tick_stop.set()
+        if self._ticker is not None:
+            self._ticker.join(timeout=10.0)
+            self._ticker = None
+
+    def _tick_loop(self) -> None:
+        """Every replan period of vehicle time: ground layer, drone states, console."""
+        step_s = self.scenario.ground.replan_period_s
+        next_t = self.now()
+        while not self._tick_stop.is_set():
+            try:
+                self._watch_drones()
+                self._update_console()
+                self._ground_step(self.now())
+            except Exception as exc:  # surfaced by _wait_end as the run's failure
+                self._tick_error = f"ground layer loop: {type(exc).__name__}: {exc}"
+                return
+            next_t += step_s
+            now = self.now()
+            if next_t < now - step_s:  # fell behind (a loaded machine): skip, do not burst
+                next_t = now
+            self._tick_stop.wait(max(0.0, next_t - now) / self._rate())
+
+    def _rate(self) -> float:
+        return self._sim_clock.speedup if self._sim_clock is not None else self.options.speedup
+
+    def _wait_end(self) -> None:
+        """Until t_final or convergence, then until every drone has landed (or is lost)."""
         step_s = self.scenario.ground.replan_period_s
         t_final = self.options.t_final
-        next_t = self.now()
         end_t: float | None = None
         while True:
+            if self._tick_error is not None:
+                raise RunFailed(self._tick_error)
             t = self.now()
-            self._watch_robots()
-            self._ground_step(t)
-            self._watch_drones()
-            self._update_console()
             if end_t is None:
                 converged = self._converged()
                 if t >= t_final or converged:
@@ -694,63 +747,48 @@ class LiveRun:
                     self.emit("ground_done", None, converged=converged,
                               loss=self.coverage.final_loss if self.coverage else None)
             if end_t is not None and self._drones_settled():
-                break
+                return
             if end_t is not None and t - end_t > LAND_WAIT_S:
                 waiting = [d.agent.id for d in self.drones if not (d.landed or d.lost)]
                 self.report.fail(f"{', '.join(waiting)} had not landed {LAND_WAIT_S:g} s "
                                  "after the end of the run")
-                break
-            next_t += step_s
-            self._sleep_until(next_t)
-
-    def _sleep_until(self, t: float) -> None:
-        rate = self._sim_clock.speedup if self._sim_clock is not None else self.options.speedup
-        delay = (t - self.now()) / rate
-        if delay > 0:
-            time.sleep(delay)
-        elif delay < -1.0:  # far behind (a loaded machine): do not burst to catch up
-            pass
+                return
+            time.sleep(step_s / self._rate())
 
     def _ground_layer_positions(self) -> dict[str, tuple[float, float]]:
         alive = self.bridge.alive()
         poses = self.bridge.poses()
         return {rid: poses[rid].enu for rid in alive if rid in poses}
 
-    def _watch_robots(self) -> None:
-        import queue
-
-        while True:
-            try:
-                change = self.bridge.changes.get_nowait()
-            except queue.Empty:
-                return
-            if change.alive:
-                self.emit("robot_found", change.robot_id)
-            else:
-                self._goal_throttle.forget(change.robot_id)
-                self.emit("robot_lost", change.robot_id)
+    def _on_robot_change(self, robot_id: str, alive: bool) -> None:
+        """GroundBridge (Zenoh thread): a robot's liveliness token appeared or went."""
+        if self.clock is None:
+            return  # before the run starts: _start_ticking reports who is there
+        if alive:
+            self.emit("robot_found", robot_id)
+        else:
+            self.emit("robot_lost", robot_id)
 
     def _ground_step(self, t: float) -> None:
+        """Partition the layer at the reported poses, publish the centroids as goals."""
         assert self.coverage is not None
         positions = self._ground_layer_positions()
-        step = self.coverage.step(t, positions)
+        with self._lock:
+            step = self.coverage.step(t, positions)
         if step is None:
             return
         joined = set(step.robot_ids)
         for rid in sorted(joined - self._layer):
-            self.emit("layer_joined", rid, enu=positions[rid], layer_size=len(joined))
+            self.emit("layer_joined", rid, at=t, enu=positions[rid], layer_size=len(joined))
         for rid in sorted(self._layer - joined):
-            self.emit("layer_left", rid, layer_size=len(joined))
+            self._goal_throttle.forget(rid)
+            self.emit("layer_left", rid, at=t, layer_size=len(joined))
         self._layer = joined
         speeds = self._speeds()
-        try:
-            self.bridge.set_goals(step.goals, {r: speeds[r] for r in step.goals if r in speeds})
-        except Exception as exc:
-            self.report.fail(f"cannot publish ground goals: {exc}")
-            raise RunFailed(f"cannot publish ground goals: {exc}") from None
+        self.bridge.set_goals(step.goals, {r: speeds[r] for r in step.goals if r in speeds})
         for rid, goal in step.goals.items():
             if self._goal_throttle.should_emit(rid, goal):
-                self.emit("ground_goal", rid, enu=goal)
+                self.emit("ground_goal", rid, at=t, enu=goal)
         self.console.update_loss(t, step.loss)
 
     def _speeds(self) -> dict[str, float]:
@@ -761,8 +799,8 @@ class LiveRun:
     def _converged(self) -> bool:
         assert self.coverage is not None
         sensors = {d.sensor_id for d in self.plan.drops}
-        joined = sensors <= self._layer
-        return self.coverage.converged(joined)
+        with self._lock:
+            return self.coverage.converged(sensors <= self._layer)
 
     def _watch_drones(self) -> None:
         for track in self.drones:

@@ -1,0 +1,166 @@
+"""`gcs plan` end to end at speedup: embedded simulators, and a separate `vehicles-sim`.
+
+Real processes, real MAVLink over TCP, real Zenoh sessions (loopback only, free ports).
+A small incident keeps each run to a few seconds of wall time: robots that start spread
+out and move at 5 m/s converge within the horizon, so convergence is tested, not t_final.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from gcs.events import read_events  # noqa: E402
+
+BIN = Path(sys.executable).parent
+SPEEDUP = 40
+SMALL_INCIDENT = {
+    "name": "small test incident",
+    "incident": "gcs-plan-e2e",
+    "origin": {"lat": 27.3380, "lon": -82.5280, "alt_m": 5.0},
+    "region": {"xmin": -100, "xmax": 100, "ymin": -100, "ymax": 100},
+    "importance": {"kind": "plume", "spill": [50.0, 0.0], "sigma_x": 15, "sigma_y": 60,
+                   "wind": {"k": 0.1, "y0": 0}},
+    "control": {"t_final_s": 300, "drop_tolerance_m": 0.1},
+    "staging": [-80, -80],
+    "agents": [
+        {"id": "drone-1", "type": "drone", "speed_mps": 15, "sysid": 3, "altitude_m": 10,
+         "payload": {"id": "sensor-1", "speed_mps": 5}},
+        {"id": "ugv-1", "type": "ground_robot", "speed_mps": 5, "start": [-60, -60]},
+        {"id": "ugv-2", "type": "ground_robot", "speed_mps": 5, "start": [-60, 60]},
+        {"id": "ugv-3", "type": "ground_robot", "speed_mps": 5, "start": [60, -60]},
+    ],
+    "flight": {"climb_mps": 5, "descent_mps": 3},
+}
+CONTRACT_EVENT_TYPES = {"vehicle_found", "mission_uploaded", "mission_verified", "armed",
+                        "takeoff", "waypoint_reached", "drop", "ground_goal", "robot_found",
+                        "landed", "done"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture()
+def scenario_file(tmp_path: Path) -> Path:
+    path = tmp_path / "small.yaml"
+    path.write_text(yaml.safe_dump(SMALL_INCIDENT), encoding="utf-8")
+    return path
+
+
+def run_gcs(tmp_path: Path, scenario: Path, *extra: str, timeout: float = 120
+            ) -> subprocess.CompletedProcess[str]:
+    argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario), "--speedup", str(SPEEDUP),
+            "--run-dir", str(tmp_path / "run"), "--events", str(tmp_path / "events.jsonl"),
+            "--report", str(tmp_path / "report.json"),
+            "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", *extra]
+    env = dict(os.environ, MAVLINK20="1")
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env,
+                          stdin=subprocess.DEVNULL)
+
+
+def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str]) -> dict:
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["completed"] is True and report["failures"] == []
+    assert all(report["stages"].values()), report["stages"]
+
+    (drop,) = report["drops"]
+    assert drop["vehicle"] == "drone-1"
+    for point in (drop["planned"], drop["actual"]):
+        assert {"lat", "lon", "enu"} <= point.keys()
+    assert drop["error_m"] < 2.0
+    assert math.dist(drop["planned"]["enu"], drop["actual"]["enu"]) == pytest.approx(
+        drop["error_m"], abs=1e-3)
+    assert drop["t"] > 0
+
+    # The ground layer converged, to the same loss the offline simulation converges to.
+    assert report["ground_converged"] is True
+    assert report["final_loss"] == pytest.approx(report["offline"]["final_loss"], rel=0.02)
+    assert set(report["time_to_loss_s"]) == {"0.5", "0.185"}
+    assert report["time_to_loss_s"]["0.5"] is not None
+
+    vehicles = {v["id"]: v for v in report["vehicles"]}
+    assert {"drone-1", "ugv-1", "ugv-2", "ugv-3", "sensor-1"} <= vehicles.keys()
+    for v in vehicles.values():
+        assert {"id", "type", "sysid", "home"} <= v.keys()
+        assert {"lat", "lon", "alt"} <= v["home"].keys()
+    assert vehicles["drone-1"]["sysid"] == 3
+
+    events = read_events(tmp_path / "events.jsonl")
+    for ev in events:
+        assert {"t", "type", "vehicle"} <= ev.keys()
+    types = [ev["type"] for ev in events]
+    assert set(types) >= CONTRACT_EVENT_TYPES, CONTRACT_EVENT_TYPES - set(types)
+    assert types.count("drop") == 1 and types[-1] == "done"
+    drop_ev = next(ev for ev in events if ev["type"] == "drop")
+    assert {"lat", "lon", "alt", "enu"} <= drop_ev.keys()
+    assert drop_ev["vehicle"] == "drone-1" and drop_ev["error_m"] == drop["error_m"]
+    assert any(ev["type"] == "robot_found" and ev["vehicle"] == "sensor-1" for ev in events)
+    assert any(ev["type"] == "landed" and ev["vehicle"] == "drone-1" for ev in events)
+    # The drop line is on the console, standing out.
+    assert any(line.startswith("*** ") and "DROP drone-1" in line
+               for line in proc.stdout.splitlines())
+
+    # Every MAVLink byte received went to a tlog that pymavlink reads back.
+    (tlog,) = (tmp_path / "run").glob("*.tlog")
+    log = mavutil.mavlink_connection(str(tlog))
+    seen = set()
+    while (msg := log.recv_match()) is not None:
+        seen.add(msg.get_type())
+    assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "STATUSTEXT", "MISSION_REQUEST"} <= seen
+    assert (tmp_path / "run" / "loss.png").stat().st_size > 10_000
+    return report
+
+
+@pytest.mark.timeout(150)
+def test_embedded_default_end_to_end(tmp_path, scenario_file):
+    proc = run_gcs(tmp_path, scenario_file, "--plan-out", str(tmp_path / "drop.plan"))
+    check_complete_run(tmp_path, proc)
+    assert json.loads((tmp_path / "drop.plan").read_text())["fileType"] == "Plan"
+
+
+@pytest.mark.timeout(150)
+def test_against_a_separate_vehicles_sim(tmp_path, scenario_file):
+    port = free_port()
+    sim = subprocess.Popen(
+        [str(BIN / "vehicles-sim"), "--scenario", str(scenario_file), "--speedup", str(SPEEDUP),
+         "--base-port", str(port), "--gps-delay", "5"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, MAVLINK20="1"),
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while True:  # until the drone's port accepts connections
+            assert sim.poll() is None, sim.stderr.read()
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "vehicles-sim did not open its port"
+                time.sleep(0.1)
+        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}", "--yes")
+        report = check_complete_run(tmp_path, proc)
+        assert report["mode"] == "connect"
+    finally:
+        sim.send_signal(signal.SIGINT)
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait()
