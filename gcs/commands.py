@@ -31,6 +31,7 @@ DEFAULT_STREAMS_HZ: dict[str, float] = {
     "MISSION_CURRENT": 2.0,
     "EXTENDED_SYS_STATE": 1.0,
     "GPS_RAW_INT": 1.0,
+    "SERVO_OUTPUT_RAW": 2.0,  # the gripper servo: drop evidence that survives a lossy link
 }
 # REQUEST_DATA_STREAM groups for autopilots that refuse SET_MESSAGE_INTERVAL.
 _FALLBACK_STREAMS = {
@@ -40,6 +41,7 @@ _FALLBACK_STREAMS = {
     "MISSION_CURRENT": mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,
     "BATTERY_STATUS": mavlink.MAV_DATA_STREAM_EXTRA3,
     "EXTENDED_SYS_STATE": mavlink.MAV_DATA_STREAM_EXTRA3,
+    "SERVO_OUTPUT_RAW": mavlink.MAV_DATA_STREAM_RC_CHANNELS,
 }
 
 

@@ -8,6 +8,9 @@ to it). It yields one `Drop` per release, whatever repeats the autopilot sends:
 - PX4: inside a mission the only evidence is MISSION_ITEM_REACHED for the DO_GRIPPER item,
   repeated about ten times and sometimes skipped at speed, so "reached N" counts as every item
   up to N reached. A direct DO_GRIPPER release is COMMAND_ACK IN_PROGRESS then ACCEPTED.
+- ArduPilot over a lossy link: with `servo_channel` set, the gripper servo reaching its
+  release PWM (SERVO_OUTPUT_RAW, a repeated stream) counts when neither line arrived within
+  `servo_confirm_s` of vehicle time.
 The position is the vehicle's latest GLOBAL_POSITION_INT at the moment of the evidence; when
 PX4's report for the gripper item was skipped, the moment the item before it was reached.
 """
@@ -23,6 +26,9 @@ from gcs.mission import GRIPPER_GRAB, GRIPPER_RELEASE, MAV_CMD_DO_GRIPPER
 
 _RELEASE_RE = re.compile(r"^gripper load releas(ing|ed)\b", re.IGNORECASE)
 _GRAB_RE = re.compile(r"^gripper load grabb(ing|ed)\b", re.IGNORECASE)
+_NO_LOAD_RE = re.compile(r"^gripper: no load", re.IGNORECASE)
+SERVO_CONFIRM_S = 1.5  # vehicle time the servo evidence waits for the STATUSTEXT lines
+SERVO_PWM_TOLERANCE = 50
 # A second release line this long (vehicle time) after the last one starts a new release even
 # without a grab in between; closer than this it is the same release (servo time is 0.5 s).
 SAME_RELEASE_S = 5.0
@@ -44,10 +50,18 @@ class DropDetector:
     """Turns one vehicle's messages into Drop events, each exactly once."""
 
     def __init__(self, autopilot: Autopilot, gripper_seq: int | None = None, *,
-                 sysid: int | None = None) -> None:
+                 sysid: int | None = None, servo_channel: int | None = None,
+                 release_pwm: int = 1100, servo_confirm_s: float = SERVO_CONFIRM_S) -> None:
+        """`servo_channel` (ArduPilot: the SERVOn with SERVOn_FUNCTION 28) turns on the
+        SERVO_OUTPUT_RAW fallback for links that may lose both STATUSTEXT lines."""
         self.autopilot = autopilot
         self.gripper_seq = gripper_seq
         self.sysid = sysid
+        self.servo_channel = servo_channel
+        self.release_pwm = release_pwm
+        self.servo_confirm_s = servo_confirm_s
+        self._servo_released = False
+        self._servo_pending: tuple[int, tuple[float, float, float, float] | None] | None = None
         self.drops: list[Drop] = []
         self._position: tuple[float, float, float, float] | None = None
         self._boot_ms: int | None = None
@@ -73,7 +87,9 @@ class DropDetector:
         if mtype == "GLOBAL_POSITION_INT":
             self._position = (msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0,
                               msg.relative_alt / 1000.0)
-            return None
+            return self._servo_deadline()
+        if mtype == "SERVO_OUTPUT_RAW" and self.servo_channel is not None:
+            return self._on_servo(msg)
         if mtype == "STATUSTEXT":
             return self._on_statustext(statustext(msg))
         if mtype == "MISSION_ITEM_REACHED":
@@ -98,6 +114,7 @@ class DropDetector:
     def rearm(self) -> None:
         """A new payload is on board (e.g. before a second mission)."""
         self._before_gripper = None
+        self._servo_pending = None
         self._releasing = False
         self._release_line_seen = False
         self._mission_drop_done = False
@@ -108,10 +125,15 @@ class DropDetector:
         if _GRAB_RE.match(text):
             self._releasing = False
             self._release_line_seen = False
+            self._servo_pending = None
+            return None
+        if _NO_LOAD_RE.match(text):
+            self._servo_pending = None  # the servo moved, but nothing was held
             return None
         m = _RELEASE_RE.match(text)
         if not m:
             return None  # includes "Gripper Released", printed with or without a gripper
+        self._servo_pending = None  # the lines tell this release: the servo need not
         now_s = self._now_s()
         seen_before, previous = self._release_line_seen, self._last_release_line_s
         self._release_line_seen, self._last_release_line_s = True, now_s
@@ -128,6 +150,30 @@ class DropDetector:
         if was_pending or same_release:
             return None
         return self._emit("statustext", text)
+
+    def _on_servo(self, msg: Message) -> Drop | None:
+        pwm = getattr(msg, f"servo{self.servo_channel}_raw", 0)
+        released = abs(int(pwm) - self.release_pwm) <= SERVO_PWM_TOLERANCE
+        if released and not self._servo_released and self._boot_ms is not None:
+            # Wait for the STATUSTEXT lines a little: they are the better evidence.
+            self._servo_pending = (self._boot_ms, self._position)
+        self._servo_released = released
+        return self._servo_deadline()
+
+    def _servo_deadline(self) -> Drop | None:
+        pending = self._servo_pending
+        if pending is None or self._boot_ms is None:
+            return None
+        if (self._boot_ms - pending[0]) / 1000.0 < self.servo_confirm_s:
+            return None
+        self._servo_pending = None
+        if self._release_line_seen and self._last_release_line_s is not None and (
+                pending[0] / 1000.0 - self._last_release_line_s < SAME_RELEASE_S):
+            return None
+        # Both lines were lost: the servo output is the evidence. Late lines are this drop.
+        self._release_line_seen, self._last_release_line_s = True, pending[0] / 1000.0
+        return self._emit("servo_output", f"servo {self.servo_channel} at release PWM",
+                          boot_ms=pending[0], position=pending[1])
 
     def _on_reached(self, seq: int) -> Drop | None:
         if self.gripper_seq is None or self._mission_drop_done:

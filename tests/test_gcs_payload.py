@@ -120,6 +120,33 @@ def test_px4_direct_command_needs_in_progress_then_accepted_for_a_sent_release()
     assert len(drops) == 1 and drops[0].source == "command_ack"
 
 
+def servo(boot_ms: int, pwm: int, channel: int = 9):
+    pwms = [1500] * 16
+    pwms[channel - 1] = pwm
+    return wire(mavlink.MAVLink_servo_output_raw_message(boot_ms * 1000, 0, *pwms))
+
+
+def test_ardupilot_servo_output_stands_in_when_both_lines_were_lost():
+    det = DropDetector(Autopilot.ARDUPILOT, servo_channel=9)
+    msgs = [servo(1000, 1900), position(1100, 1, 2, 3), servo(1500, 1100),
+            position(2000, 1, 2, 4), servo(2500, 1100), position(3100, 1, 2, 5),
+            servo(3500, 1100), text("Gripper load released"), servo(4000, 1100)]
+    drops = feed_all(det, msgs)
+    assert len(drops) == 1  # the late line is the same release
+    assert drops[0].source == "servo_output" and drops[0].alt == 3  # where the servo moved
+
+
+def test_ardupilot_servo_waits_for_the_lines_and_an_empty_gripper_is_no_drop():
+    det = DropDetector(Autopilot.ARDUPILOT, servo_channel=9)
+    msgs = [servo(1000, 1900), servo(1500, 1100), text("Gripper load releasing"),
+            position(2000, 1, 2, 4), text("Gripper load released"), position(4000, 1, 2, 4)]
+    assert [d.source for d in feed_all(det, msgs)] == ["statustext"]
+    empty = DropDetector(Autopilot.ARDUPILOT, servo_channel=9)
+    msgs = [servo(1000, 1500), servo(1500, 1100), text("Gripper: no load to release"),
+            text("Gripper Released"), position(4000, 1, 2, 4), servo(4500, 1100)]
+    assert feed_all(empty, msgs) == []
+
+
 def test_messages_of_another_vehicle_are_ignored():
     det = DropDetector(Autopilot.ARDUPILOT, sysid=1)
     assert feed_all(det, [text("Gripper load releasing", sysid=2)]) == []
