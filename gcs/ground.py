@@ -116,7 +116,7 @@ class GroundBridge:
         change = RobotChange(robot, alive, time.time())
         self.changes.put(change)
         if self._on_change is not None:
-            self._on_change(robot, alive)
+            self._call_user("on_change", self._on_change, robot, alive)
 
     def _on_pose(self, sample: zenoh.Sample) -> None:
         received = time.time()
@@ -138,7 +138,15 @@ class GroundBridge:
             )
             self._poses[robot] = latest
         if self._on_pose_cb is not None:
-            self._on_pose_cb(latest)
+            self._call_user("on_pose", self._on_pose_cb, latest)
+
+    @staticmethod
+    def _call_user(name: str, callback: Callable[..., None], *args: object) -> None:
+        # A failing GCS callback must not take the Zenoh thread (or later samples) with it.
+        try:
+            callback(*args)
+        except Exception as exc:
+            log.warning("%s callback failed: %s: %s", name, type(exc).__name__, exc)
 
     # Queries -------------------------------------------------------------------------
     def alive(self) -> set[str]:

@@ -198,6 +198,8 @@ def _from_file(config_file: str, endpoint: str | None) -> ZenohSettings:
 def _first_line(exc: BaseException) -> str:
     # Zenoh errors span lines (JSON5 errors put the position first); keep one line.
     text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    # Drop the Rust source locations zenoh appends ("... at /path/file.rs:61.").
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", text).strip()
     return text[:240] if text else type(exc).__name__
 
 
