@@ -1,0 +1,142 @@
+"""AUTO missions and the gripper of the simulated drone, observed as a GCS sees them."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+os.environ["MAVLINK20"] = "1"
+
+import pytest  # noqa: E402
+
+from planner.geo import enu2_to_latlon  # noqa: E402
+from vehicles_sim._drone_testkit import Gcs, M, small_scenario  # noqa: E402
+from vehicles_sim.drone_fleet import DroneFleet, DropReport  # noqa: E402
+
+SPEEDUP = 20.0
+REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+GRIPPER_LINES = ("Gripper load releasing", "Gripper Released", "Gripper load released",
+                 "Gripper: no load to release")
+
+
+def _point(scenario, east: float, north: float) -> tuple[int, int]:
+    lat, lon = enu2_to_latlon((east, north), scenario.origin)
+    return int(lat * 1e7), int(lon * 1e7)
+
+
+def _mission(scenario) -> list[tuple]:
+    ax, ay = _point(scenario, 0.0, -40.0)
+    bx, by = _point(scenario, 0.0, 0.0)
+    return [
+        (REL, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, 0),
+        (REL, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10),
+        (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 1, 8, -1, 0, 0, 0, 0),
+        (REL, M.MAV_CMD_NAV_WAYPOINT, 1, 0, 0, 0, ax, ay, 10),
+        (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_GRIPPER, 1, M.GRIPPER_ACTION_RELEASE, 0, 0, 0, 0, 0),
+        (REL, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, bx, by, 10),
+        (M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0),
+    ]
+
+
+class Drops:
+    def __init__(self) -> None:
+        self.reports: list[DropReport] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, report: DropReport) -> None:
+        with self.lock:
+            self.reports.append(report)
+
+
+def _fly(gcs: Gcs, mission: list[tuple], timeout: float = 15.0) -> list:
+    """Upload, arm in GUIDED, MISSION_START; returns every message until the mission ends."""
+    assert gcs.upload(mission).type == M.MAV_MISSION_ACCEPTED
+    gcs.arm_when_ready()  # in STABILIZE, once the EKF uses GPS
+    assert gcs.set_mode(4).result == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0).result == M.MAV_RESULT_ACCEPTED
+    start = len(gcs.seen)
+    gcs.recv("MISSION_CURRENT", timeout,
+             lambda m: m.seq == 0 and m.mission_state == M.MISSION_STATE_COMPLETE)
+    return gcs.seen[start:]
+
+
+def test_auto_mission_reports_like_arducopter():
+    scenario = small_scenario()
+    drops = Drops()
+    with DroneFleet(scenario, speedup=SPEEDUP, base_port=0, gps_fix_delay_s=1.0,
+                    on_drop=drops) as fleet:
+        gcs = Gcs(fleet.endpoints[0][2])
+        try:
+            gcs.recv("HEARTBEAT")
+            gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_VFR_HUD, 200_000)
+            seen = _fly(gcs, _mission(scenario))
+        finally:
+            gcs.close()
+    reached = [m.seq for m in seen if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == [1, 3, 5, 6]  # NAV items only, RTL after landing
+    currents = [m.seq for m in seen if m.get_type() == "MISSION_CURRENT"]
+    assert 2 not in currents and 4 not in currents  # DO items are skipped
+    assert currents[-1] == 0
+    order = [(m.get_type(), getattr(m, "seq", None), getattr(m, "text", None)) for m in seen
+             if m.get_type() in ("MISSION_ITEM_REACHED", "STATUSTEXT")]
+    i_rtl = order.index(("MISSION_ITEM_REACHED", 6, None))
+    assert order[i_rtl + 1] == ("STATUSTEXT", None, "Disarming motors")
+    texts = [m.text for m in seen if m.get_type() == "STATUSTEXT" and m.text in GRIPPER_LINES]
+    assert texts == ["Gripper load releasing", "Gripper Released", "Gripper load released"]
+    speeds = [m.groundspeed for m in seen if m.get_type() == "VFR_HUD"]
+    assert max(speeds) == pytest.approx(8.0, abs=0.05)  # DO_CHANGE_SPEED, not WPNAV_SPEED
+    assert len(drops.reports) == 1
+    drop = drops.reports[0]
+    assert (drop.drone_id, drop.sysid, drop.sensor_id) == ("drone-1", 1, "sensor-1")
+    # Released at waypoint A (0, -40) after its 1 s hold; it moves on during the 0.5 s.
+    assert drop.enu[0] == pytest.approx(0.0, abs=2.5)
+    assert drop.enu[1] == pytest.approx(-40.0, abs=2.5)
+    assert drop.alt_m == pytest.approx(10.0, abs=0.3)
+    lat, lon = enu2_to_latlon(drop.enu, scenario.origin)
+    assert (drop.lat, drop.lon) == pytest.approx((lat, lon), abs=1e-9)
+
+
+def test_empty_gripper_is_reported_and_drops_nothing():
+    scenario = small_scenario(payload=False)
+    drops = Drops()
+    with DroneFleet(scenario, speedup=SPEEDUP, base_port=0, gps_fix_delay_s=1.0,
+                    on_drop=drops) as fleet:
+        gcs = Gcs(fleet.endpoints[0][2])
+        try:
+            gcs.recv("HEARTBEAT")
+            ack = gcs.command(M.MAV_CMD_DO_GRIPPER, 1, M.GRIPPER_ACTION_RELEASE)
+            assert ack.result == M.MAV_RESULT_ACCEPTED
+            gcs.recv("STATUSTEXT", condition=lambda m: m.text == "Gripper: no load to release")
+            seen = _fly(gcs, _mission(scenario))
+        finally:
+            gcs.close()
+    texts = [m.text for m in seen if m.get_type() == "STATUSTEXT" and m.text in GRIPPER_LINES]
+    # ArduCopter's mission line is printed anyway; the gripper's own lines are not.
+    assert "Gripper Released" in texts
+    assert "Gripper load released" not in texts
+    assert drops.reports == []
+
+
+def test_direct_release_drops_once_and_a_second_release_is_empty():
+    scenario = small_scenario()
+    drops = Drops()
+    with DroneFleet(scenario, speedup=SPEEDUP, base_port=0, gps_fix_delay_s=1.0,
+                    on_drop=drops) as fleet:
+        gcs = Gcs(fleet.endpoints[0][2])
+        try:
+            gcs.recv("HEARTBEAT")
+            assert gcs.command(M.MAV_CMD_DO_GRIPPER, 1, 0).result == M.MAV_RESULT_ACCEPTED
+            t0 = fleet.clock.now()
+            gcs.recv("STATUSTEXT", condition=lambda m: m.text == "Gripper load releasing")
+            gcs.recv("STATUSTEXT", condition=lambda m: m.text == "Gripper load released")
+            assert 0.4 <= fleet.clock.now() - t0 <= 1.2  # 0.5 s of vehicle time
+            gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
+            assert gcs.recv("SERVO_OUTPUT_RAW").servo9_raw == 1100  # GRIP_RELEASE
+            assert gcs.command(M.MAV_CMD_DO_GRIPPER, 1, 0).result == M.MAV_RESULT_ACCEPTED
+            gcs.recv("STATUSTEXT", condition=lambda m: m.text == "Gripper: no load to release")
+            gcs.collect(0.2)
+        finally:
+            gcs.close()
+    assert len(drops.reports) == 1
+    assert drops.reports[0].enu == pytest.approx((-40.0, -40.0))
+    assert drops.reports[0].alt_m == 0.0
