@@ -358,30 +358,38 @@ class RunSpec:
 
     assignment: tuple[tuple[str, Value], ...]
     strategy: str
+    t_final_s: float | None = None  # None: the scenario's control.t_final_s
 
     @property
     def key(self) -> str:
-        return run_key(dict(self.assignment), self.strategy)
+        return run_key(dict(self.assignment), self.strategy, self.t_final_s)
 
     @property
     def params(self) -> dict[str, str]:
         return {k: format_value(v) for k, v in self.assignment}
 
 
-def run_key(assignment: dict[str, Value], strategy: str) -> str:
-    """Stable key of a run: its parameter values (by name) and strategy."""
+def run_key(assignment: dict[str, Value], strategy: str, t_final_s: float | None = None) -> str:
+    """Stable key of a run: its parameter values (by name), strategy and any horizon override
+    (a resumed sweep with another --t-final reruns rather than reuses)."""
     parts = [f"{k}={format_value(assignment[k])}" for k in sorted(assignment)]
-    return ";".join([*parts, f"strategy={strategy}"])
+    parts.append(f"strategy={strategy}")
+    if t_final_s is not None:
+        parts.append(f"t_final_s={format_value(float(t_final_s))}")
+    return ";".join(parts)
 
 
-def plan_runs(axes: Sequence[Axis], strategies: Sequence[str]) -> list[RunSpec]:
+def plan_runs(axes: Sequence[Axis], strategies: Sequence[str],
+              t_final_s: float | None = None) -> list[RunSpec]:
     for s in strategies:
         if s not in STRATEGIES:
             raise SweepError(f"--strategy {s}: unknown (known: {', '.join(STRATEGIES)})")
     grid = itertools.product(*(a.values for a in axes)) if axes else [()]
     names = [a.name for a in axes]
     return [
-        RunSpec(tuple(zip(names, combo, strict=True)), s) for combo in grid for s in strategies
+        RunSpec(tuple(zip(names, combo, strict=True)), s, t_final_s)
+        for combo in grid
+        for s in strategies
     ]
 
 
@@ -429,7 +437,7 @@ def metric_row(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def execute_run(base_json: dict[str, Any], spec: RunSpec, t_final_s: float | None) -> dict:
+def execute_run(base_json: dict[str, Any], spec: RunSpec) -> dict:
     """Worker entry point: vary, simulate, summarise. Returns one result row.
 
     Takes the base scenario as plain JSON so that it travels to worker processes and Dask
@@ -442,7 +450,7 @@ def execute_run(base_json: dict[str, Any], spec: RunSpec, t_final_s: float | Non
         from planner.strategies import simulate
 
         base = scenario_mod.from_dict(base_json, "sweep base")
-        varied = vary_scenario(base, dict(spec.assignment), t_final_s)
+        varied = vary_scenario(base, dict(spec.assignment), spec.t_final_s)
         record = simulate(varied, spec.strategy)
         row.update(summarise_record(record))
         row["error"] = ""
@@ -542,15 +550,14 @@ def run_local(
     specs: Sequence[RunSpec],
     on_result: OnResult,
     workers: int,
-    t_final_s: float | None = None,
 ) -> None:
     """Run specs on local processes (workers <= 1: in this process), results as they end."""
     if workers <= 1:
         for spec in specs:
-            on_result(execute_run(base_json, spec, t_final_s))
+            on_result(execute_run(base_json, spec))
         return
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        pending = {pool.submit(execute_run, base_json, s, t_final_s) for s in specs}
+        pending = {pool.submit(execute_run, base_json, s) for s in specs}
         try:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -581,7 +588,6 @@ def run_dask(
     specs: Sequence[RunSpec],
     on_result: OnResult,
     address: str,
-    t_final_s: float | None = None,
 ) -> None:
     """Run specs on an existing Dask cluster at `address`, results as they end."""
     try:
@@ -596,7 +602,7 @@ def run_dask(
         raise SweepError(f"--dask {address}: cannot reach the scheduler ({exc})") from None
     try:
         futures = [
-            client.submit(execute_run, base_json, s, t_final_s, key=f"sweep-{s.key}", pure=False)
+            client.submit(execute_run, base_json, s, key=f"sweep-{s.key}", pure=False)
             for s in specs
         ]
         for fut in as_completed(futures):

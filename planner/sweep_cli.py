@@ -71,7 +71,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         base = load(args.scenario)
         axes = sweep.parse_axes(args.vary)
         strategies = args.strategy or list(sweep.STRATEGIES)
-        specs = sweep.plan_runs(axes, list(dict.fromkeys(strategies)))
+        specs = sweep.plan_runs(axes, list(dict.fromkeys(strategies)), args.t_final)
         if args.workers is not None and args.workers < 1:
             raise sweep.SweepError(f"--workers {args.workers}: must be at least 1")
         if args.t_final is not None and not args.t_final > 0:
@@ -110,11 +110,9 @@ def run_sweep(args: argparse.Namespace) -> int:
                 advance()
 
             if todo and args.dask:
-                sweep.run_dask(base_json, todo, on_result, args.dask, args.t_final)
+                sweep.run_dask(base_json, todo, on_result, args.dask)
             elif todo:
-                sweep.run_local(
-                    base_json, todo, on_result, _workers(args, len(todo)), args.t_final
-                )
+                sweep.run_local(base_json, todo, on_result, _workers(args, len(todo)))
     except sweep.SweepError as exc:
         return _error(str(exc))
     except KeyboardInterrupt:

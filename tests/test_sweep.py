@@ -240,7 +240,7 @@ def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
                             stderr=subprocess.PIPE)
     jsonl = out / "results.jsonl"
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 240  # a cold numba cache compiles first
         while time.monotonic() < deadline:
             if jsonl.exists() and len(jsonl.read_text().splitlines()) >= 2:
                 break
