@@ -68,11 +68,11 @@ def _coincident_groups(positions):
             if positions[j, 0] != positions[i0, 0] or positions[j, 1] != positions[i0, 1]:
                 break
             end += 1
-        # ranks by ascending index inside the group
-        group = np.sort(order[start:end])
-        for r in range(end - start):
-            rank[group[r]] = r
-            size[group[r]] = end - start
+        if end - start > 1:  # ranks by ascending index inside the group
+            group = np.sort(order[start:end])
+            for r in range(end - start):
+                rank[group[r]] = r
+                size[group[r]] = end - start
         start = end
     return rank, size
 
@@ -121,6 +121,14 @@ def _clip_by(i, j, positions, rank, size, xs, ys, m, tx, ty):
 
 
 @njit(cache=True)
+def _radius2(xs, ys, m):
+    r2 = 0.0
+    for v in range(m):
+        r2 = max(r2, xs[v] * xs[v] + ys[v] * ys[v])
+    return r2
+
+
+@njit(cache=True)
 def bounded_cells_flat(positions, bounds):
     """Cells of all agents: (vertices (V, 2) absolute CCW, offsets (n+1,)).
 
@@ -151,11 +159,9 @@ def bounded_cells_flat(positions, bounds):
         ys[3] = bounds[3] - py
         m = 4
         r = 0
+        # farthest vertex: an agent beyond twice that distance cannot cut the cell
+        rad2 = _radius2(xs, ys, m)
         while m > 0:
-            # farthest vertex: nothing beyond twice that distance can cut the cell
-            rad2 = 0.0
-            for v in range(m):
-                rad2 = max(rad2, xs[v] * xs[v] + ys[v] * ys[v])
             if r >= 2 and (r - 1) * h > 2.0 * math.sqrt(rad2):
                 break
             if r > gnx and r > gny:
@@ -173,6 +179,10 @@ def bounded_cells_flat(positions, bounds):
                             j = items[s]
                             if j == i or m == 0:
                                 continue
+                            dxj = positions[j, 0] - px
+                            dyj = positions[j, 1] - py
+                            if dxj * dxj + dyj * dyj >= 4.0 * rad2:
+                                continue
                             if m + 2 > cap:
                                 cap *= 2
                                 nxs = np.empty(cap)
@@ -186,8 +196,7 @@ def bounded_cells_flat(positions, bounds):
                             m = _clip_by(i, j, positions, rank, size, xs, ys, m, tx, ty)
                             xs, tx = tx, xs
                             ys, ty = ty, ys
-                    if step == 0:
-                        break
+                            rad2 = _radius2(xs, ys, m)
                     gx += step
             r += 1
         # drop repeated vertices (a bisector through a vertex repeats it)

@@ -53,7 +53,7 @@ _V8 = 0.5 * _W8
 
 # Plume contributions below this fraction of the rest of phi are not integrated.
 _NEGLIGIBLE = 1e-16
-_PIECE_RISE = 2.0  # plume length scales a boundary line may rise within one piece
+_PIECE_RISE = 4.0  # plume length scales a boundary line may rise within one piece
 
 
 @njit(cache=True)

@@ -43,7 +43,7 @@ TABLE_MAX_NODES = 200_001
 
 # Plume x breakpoints in units of sigma_x: a fine core, then steps of at most 6 in the
 # exponent z^2/2 so each slab sees a Gaussian that Gauss-Legendre resolves to ~1e-10.
-_CORE_Z = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+_CORE_Z = (0.0, 1.0, 2.0, 3.0)
 _EXPONENT_STEP = 6.0
 _Z_MAX = 40.0  # exp(-800) underflows to zero
 

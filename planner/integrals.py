@@ -108,7 +108,7 @@ def check_inputs(positions: np.ndarray, bounds) -> tuple[np.ndarray, np.ndarray]
 def partition(positions: np.ndarray, bounds, importance: Importance) -> Partition:  # noqa: ANN001
     """Bounded Voronoi cells of the agents and each cell's mass, centroid and loss."""
     pos, b = check_inputs(positions, bounds)
-    if not np.allclose(b, importance.bounds, rtol=0.0, atol=1e-9):
+    if tuple(b) != importance.bounds:
         raise ValueError(f"bounds {tuple(b)} differ from the importance's {importance.bounds}")
     vertices, offsets, masses, centroids, losses = partition_cells_kernel(
         pos, b, importance.params)
