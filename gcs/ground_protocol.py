@@ -108,11 +108,16 @@ class Pose:
     t: float
 
 
-def _finite(obj: dict[str, Any], name: str, lo: float, hi: float) -> float:
-    value = obj[name]
+def _number(name: str, value: Any, lo: float, hi: float) -> float:
+    # Fast path first: this runs for every goal and pose of a 200-robot fleet.
+    if type(value) is float and lo <= value <= hi:  # NaN fails the comparison
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ProtocolError(f"{name} = {json.dumps(value)[:40]}: expected a number")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:
+        raise ProtocolError(f"{name}: an integer too large for a number") from None
     if not math.isfinite(value):
         raise ProtocolError(f"{name} = {value}: not a finite number")
     if not lo <= value <= hi:
@@ -121,23 +126,21 @@ def _finite(obj: dict[str, Any], name: str, lo: float, hi: float) -> float:
 
 
 def _position(obj: dict[str, Any], origin: Origin) -> tuple[tuple[float, float], float, float]:
-    has_enu = "enu" in obj and obj["enu"] is not None
+    raw = obj.get("enu")
     has_lat, has_lon = "lat" in obj, "lon" in obj
     if has_lat != has_lon:
         raise ProtocolError("lat and lon must come together")
     enu: tuple[float, float] | None = None
-    if has_enu:
-        raw = obj["enu"]
-        if not isinstance(raw, list) or len(raw) != 2:
+    if raw is not None:
+        if type(raw) is not list or len(raw) != 2:
             raise ProtocolError(f"enu = {json.dumps(raw)[:40]}: expected [east, north]")
-        pair = {"enu[0]": raw[0], "enu[1]": raw[1]}
         enu = (
-            _finite(pair, "enu[0]", -MAX_ENU_M, MAX_ENU_M),
-            _finite(pair, "enu[1]", -MAX_ENU_M, MAX_ENU_M),
+            _number("enu[0]", raw[0], -MAX_ENU_M, MAX_ENU_M),
+            _number("enu[1]", raw[1], -MAX_ENU_M, MAX_ENU_M),
         )
     if has_lat:
-        lat = _finite(obj, "lat", -90.0, 90.0)
-        lon = _finite(obj, "lon", -180.0, 180.0)
+        lat = _number("lat", obj["lat"], -90.0, 90.0)
+        lon = _number("lon", obj["lon"], -180.0, 180.0)
         if enu is None:
             enu = latlon_to_enu2(lat, lon, origin)
             if not all(abs(c) <= MAX_ENU_M for c in enu):
@@ -149,26 +152,30 @@ def _position(obj: dict[str, Any], origin: Origin) -> tuple[tuple[float, float],
     return enu, lat, lon
 
 
+_DECODER = json.JSONDecoder()
+
+
 def _object(payload: bytes) -> dict[str, Any]:
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
-        obj = json.loads(payload.decode("utf-8"))
+        obj = _DECODER.decode(payload.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ProtocolError(f"not UTF-8 (byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise ProtocolError(f"not JSON: {exc.msg} at char {exc.pos}") from None
     except RecursionError:
         raise ProtocolError("not JSON: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer beyond Python's digit limit
+        raise ProtocolError(f"not JSON: {exc}") from None
     if not isinstance(obj, dict):
         raise ProtocolError(f"expected a JSON object, got {type(obj).__name__}")
     return obj
 
 
 def _optional_speed(obj: dict[str, Any]) -> float | None:
-    if obj.get("speed_mps") is None:
-        return None
-    return _finite(obj, "speed_mps", 0.0, MAX_SPEED_MPS)
+    speed = obj.get("speed_mps")
+    return None if speed is None else _number("speed_mps", speed, 0.0, MAX_SPEED_MPS)
 
 
 def decode_goal(payload: bytes, origin: Origin) -> Goal:
@@ -183,7 +190,7 @@ def decode_goal(payload: bytes, origin: Origin) -> Goal:
         raise ProtocolError(f"seq = {seq}: outside [0, 2^63)")
     enu, lat, lon = _position(obj, origin)
     speed = _optional_speed(obj)
-    t = None if obj.get("t") is None else _finite(obj, "t", -1e12, 1e12)
+    t = None if obj.get("t") is None else _number("t", obj["t"], -1e12, 1e12)
     return Goal(enu, lat, lon, speed, seq, t)
 
 
@@ -192,7 +199,7 @@ def decode_pose(payload: bytes, origin: Origin) -> Pose:
     obj = _object(payload)
     if "t" not in obj:
         raise ProtocolError("t: missing")
-    t = _finite(obj, "t", -1e12, 1e12)
+    t = _number("t", obj["t"], -1e12, 1e12)
     enu, lat, lon = _position(obj, origin)
     return Pose(enu, lat, lon, _optional_speed(obj), t)
 

@@ -11,8 +11,9 @@ to it). It yields one `Drop` per release, whatever repeats the autopilot sends:
 - ArduPilot over a lossy link: with `servo_channel` set, the gripper servo reaching its
   release PWM (SERVO_OUTPUT_RAW, a repeated stream) counts when neither line arrived within
   `servo_confirm_s` of vehicle time.
-The position is the vehicle's latest GLOBAL_POSITION_INT at the moment of the evidence; when
-PX4's report for the gripper item was skipped, the moment the item before it was reached.
+The position is the vehicle's latest GLOBAL_POSITION_INT at the moment of the evidence; for
+PX4 missions, at the first report of the item just before the gripper item (the release runs
+as that item completes, while later repeats of the gripper's own report come 1 s apart).
 """
 
 from __future__ import annotations
@@ -188,14 +189,16 @@ class DropDetector:
         if self.autopilot is Autopilot.ARDUPILOT:
             return None
         self._mission_drop_done = True
-        if seq == self.gripper_seq:
-            return self._emit("mission_item_reached", f"item {seq}")
-        # The gripper's own report was skipped: the release followed the item before it, so
-        # that item's position is the best estimate of where the load left.
-        detail = f"item {self.gripper_seq} (reached {seq}, past the gripper item)"
-        if self._before_gripper is None:
+        detail = f"item {seq}"
+        if seq > self.gripper_seq:
+            detail = f"item {self.gripper_seq} (reached {seq}, past the gripper item)"
+        # The release runs the moment the item before it completes, and reports repeat at
+        # 1 Hz (the first may be lost or skipped): the first report of that item says best
+        # where and when the load left.
+        before = self._before_gripper
+        if before is None or before[0] != self.gripper_seq - 1:
             return self._emit("mission_item_reached", detail)
-        _, boot_ms, position = self._before_gripper
+        _, boot_ms, position = before
         return self._emit("mission_item_reached", detail, boot_ms=boot_ms, position=position)
 
     def _on_gripper_ack(self, result: int) -> Drop | None:

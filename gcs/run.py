@@ -307,6 +307,8 @@ class LiveRun:
         self._ticker: threading.Thread | None = None
         self._tick_stop = threading.Event()
         self._tick_error: str | None = None
+        self._robots_lost: list[str] = []
+        self._finished = False
         self.report.extra["events_file"] = str(options.events_path)
         self.report.extra["run_dir"] = str(options.run_dir)
 
@@ -348,8 +350,8 @@ class LiveRun:
                 self.report.fail(failed)
                 self.emit("error", message=failed)
             self._finish()
-        if failed is not None:
-            raise RunFailed(failed)
+        if self.report.failures:
+            raise RunFailed(failed or self.report.failures[0])
 
     # Ground side -----------------------------------------------------------------------
     def _start_ground(self) -> None:
@@ -385,10 +387,26 @@ class LiveRun:
         except ZenohConfigError as exc:
             raise RunFailed(str(exc)) from None
         self.events.set_publisher(self.bridge.publish_event)
-        expected = {a.id for a in scenario.ground_agents}
-        if self.ground_fleet is not None and not self.bridge.wait_alive(expected, ROBOTS_WAIT_S):
-            missing = sorted(expected - self.bridge.alive())
-            raise RunFailed(f"simulated ground robots {missing} did not announce themselves")
+        self._wait_initial_robots()
+
+    def _wait_initial_robots(self) -> None:
+        """H(0) needs the whole initial ground layer: wait for every scenario robot's pose.
+
+        Simulated robots that do not show up are a failure; on a real Zenoh network the run
+        goes on with whichever robots are there (and says so).
+        """
+        expected = {a.id for a in self.scenario.ground_agents}
+        deadline = time.monotonic() + ROBOTS_WAIT_S
+        while not expected <= set(self._ground_layer_positions()):
+            if time.monotonic() > deadline:
+                missing = sorted(expected - set(self._ground_layer_positions()))
+                if self.ground_fleet is not None:
+                    raise RunFailed(f"simulated ground robots {missing} did not report poses "
+                                    f"within {ROBOTS_WAIT_S:g} s")
+                self.console.info(f"zenoh: no pose yet from {', '.join(missing)}; starting "
+                                  "with the robots that are there")
+                return
+            time.sleep(0.02)
 
     def _shared_sim_clock(self, sim_clock_type: Any) -> Any:
         """The one simulated clock of every simulated vehicle of this process."""
@@ -762,11 +780,13 @@ class LiveRun:
 
     def _on_robot_change(self, robot_id: str, alive: bool) -> None:
         """GroundBridge (Zenoh thread): a robot's liveliness token appeared or went."""
-        if self.clock is None:
-            return  # before the run starts: _start_ticking reports who is there
+        if self.clock is None or self._finished:
+            return  # before the run starts (_start_ticking reports who is there), or after
         if alive:
             self.emit("robot_found", robot_id)
         else:
+            with self._lock:
+                self._robots_lost.append(robot_id)
             self.emit("robot_lost", robot_id)
 
     def _ground_step(self, t: float) -> None:
@@ -864,6 +884,8 @@ class LiveRun:
             self.emit("done", None, completed=not report.failures, failures=report.failures)
             report.completed = not report.failures
             self.console.stop()
+            self._finished = True
+            self.events.set_publisher(None)  # the bridge closes next
             self._close_all()
             self.events.close()
             self._write_plot()
@@ -880,28 +902,25 @@ class LiveRun:
             report.final_loss = cov.final_loss
             report.extra["loss_h0"] = cov.h0
         report.extra["converged_t"] = self._converged_t
-        planned = [d for d in self.plan.drops]
-        done = [d for d in report.drops if d.get("actual")]
-        if planned and len(done) == len(planned):
-            report.stage("dropped")
-        else:
-            missing = [d.drone_id for d in planned
-                       if not any(r["vehicle"] == d.drone_id and r.get("actual")
-                                  for r in report.drops)]
-            if missing and self._launch_t is not None:
-                report.fail(f"no drop from {', '.join(missing)}")
-        if self.drones and all(d.landed for d in self.drones):
-            report.stage("landed")
-        for track in self.drones:
+        report.extra["ground_converged"] = self._converged_t is not None
+        report.extra["robots_lost"] = list(self._robots_lost)
+        report.extra["ground_layer"] = sorted(self._layer)
+        for track in self.drones:  # the cause first: a lost vehicle explains a missing drop
             entry = report.vehicle(track.agent.id)
             if entry is not None:
                 entry.update(landed=track.landed, lost=track.lost, dropped=track.dropped)
             if track.lost:
-                report.fail(f"{track.agent.id} was lost (no HEARTBEAT)")
-        if cov is not None and self._converged_t is None and not self._interrupted:
-            report.extra["ground_converged"] = False
-        else:
-            report.extra["ground_converged"] = self._converged_t is not None
+                report.fail(f"{track.agent.id} was lost (no HEARTBEAT for "
+                            f"{self.links[0].lost_after_s:g} s)")
+        missing = [d.drone_id for d in self.plan.drops
+                   if not any(r["vehicle"] == d.drone_id and r.get("actual")
+                              for r in report.drops)]
+        if self.plan.drops and not missing:
+            report.stage("dropped")
+        elif missing and self._launch_t is not None:
+            report.fail(f"no drop from {', '.join(missing)}")
+        if self.drones and all(d.landed for d in self.drones):
+            report.stage("landed")
 
     def _close_all(self) -> None:
         for unsubscribe in self._unsubscribe:

@@ -74,7 +74,8 @@ def run_gcs(tmp_path: Path, scenario: Path, *extra: str, timeout: float = 120
                           stdin=subprocess.DEVNULL)
 
 
-def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str]) -> dict:
+def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str],
+                       tlog_types: set[str] | None = None) -> dict:
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["completed"] is True and report["failures"] == []
@@ -123,7 +124,8 @@ def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str]) -
     seen = set()
     while (msg := log.recv_match()) is not None:
         seen.add(msg.get_type())
-    assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "STATUSTEXT", "MISSION_REQUEST"} <= seen
+    wanted = tlog_types or {"HEARTBEAT", "GLOBAL_POSITION_INT", "STATUSTEXT", "MISSION_REQUEST"}
+    assert seen >= wanted, wanted - seen
     assert (tmp_path / "run" / "loss.png").stat().st_size > 10_000
     return report
 

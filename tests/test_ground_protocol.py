@@ -68,6 +68,9 @@ def test_goal_with_enu_only_gets_lat_lon_and_with_lat_lon_only_gets_enu():
         (_goal(enu=[1, 2], seq=1, speed_mps=1e9), "speed_mps .*outside"),
         (_goal(enu=[1e9, 2], seq=1), "enu\\[0\\] .*outside"),
         (b"{" * 5000, "exceeds"),
+        (b'{"enu": [1' + b"0" * 400 + b', 0], "seq": 1}', "too large"),
+        (b'{"enu": [1e400, 0], "seq": 1}', "not a finite number"),
+        (b'{"enu": [0, 0], "seq": 1' + b"0" * 30 + b"}", "seq = "),
     ],
 )
 def test_malformed_goals_are_protocol_errors_with_a_reason(payload, reason):

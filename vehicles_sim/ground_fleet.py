@@ -2,7 +2,9 @@
 
 `GroundFleet(scenario, clock=..., zenoh_config=...)` starts every scenario ground agent at
 its start point; `spawn` adds a dropped sensor where a drone released it; `kill` makes a
-robot vanish (its liveliness token goes, as when a robot dies). Poses go out at
+robot vanish (its liveliness token goes, as when a robot dies). Each robot keeps its own
+keys, token and pose publisher; goals come in through one fleet subscriber on
+`hazmat/{incident}/ground/*/goal` and are handed to the robot they are addressed to. Poses go out at
 `scenario.ground.pose_rate_hz` of simulated time.
 
 Run robots in their own process (tests, benchmarks, a fleet on another machine):
@@ -14,6 +16,7 @@ Run robots in their own process (tests, benchmarks, a fleet on another machine):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
@@ -69,7 +72,9 @@ class GroundFleet:
         self._pose_listener = pose_listener
         self._lock = threading.Lock()
         self._robots: dict[str, SimGroundRobot] = {}
+        self._by_goal_key: dict[str, SimGroundRobot] = {}
         self._session: zenoh.Session | None = None
+        self._goal_sub: zenoh.Subscriber | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._specs = [
@@ -83,6 +88,10 @@ class GroundFleet:
             raise RuntimeError("GroundFleet already started")
         self._session = open_session(self.zenoh_config)
         try:
+            # Declared before any robot's token: a GCS that sees a robot can reach it.
+            self._goal_sub = self._session.declare_subscriber(
+                proto.all_tokens_key(self.incident) + "/goal", self._on_goal_sample
+            )
             for spec in self._specs:
                 self._add(spec)
         except Exception:
@@ -101,8 +110,13 @@ class GroundFleet:
         with self._lock:
             robots = list(self._robots.values())
             self._robots.clear()
+            self._by_goal_key.clear()
         for robot in robots:
             robot.detach()
+        if self._goal_sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._goal_sub.undeclare()
+            self._goal_sub = None
         if self._session is not None:
             self._session.close()
             self._session = None
@@ -127,10 +141,21 @@ class GroundFleet:
         g = gain if gain is not None else self.scenario.control.gain
         self._add(RobotSpec(robot_id, robot_type, (float(enu[0]), float(enu[1])), speed_mps, g))
 
+    def _on_goal_sample(self, sample: zenoh.Sample) -> None:
+        received = time.time()
+        key = str(sample.key_expr)
+        with self._lock:
+            robot = self._by_goal_key.get(key)
+        # Goals for robots elsewhere (another fleet, a killed robot) are not ours to judge.
+        if robot is not None:
+            robot.on_goal_payload(sample.payload.to_bytes(), received)
+
     def kill(self, robot_id: str) -> None:
         """Remove a robot at once: its token is dropped, it stops publishing and listening."""
         with self._lock:
             robot = self._robots.pop(robot_id, None)
+            if robot is not None:
+                self._by_goal_key.pop(robot.goal_key, None)
         if robot is None:
             raise KeyError(f"no robot {robot_id!r} in this fleet")
         robot.detach()
@@ -146,7 +171,8 @@ class GroundFleet:
             if spec.robot_id in self._robots:
                 raise ValueError(f"robot id {spec.robot_id!r} is already in the fleet")
             self._robots[spec.robot_id] = robot
-        robot.attach(self._session)
+            self._by_goal_key[robot.goal_key] = robot
+        robot.attach(self._session, own_goal_subscriber=False)
 
     def robot_ids(self) -> list[str]:
         with self._lock:

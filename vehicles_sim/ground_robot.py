@@ -91,12 +91,17 @@ class SimGroundRobot:
         self._token: zenoh.LivelinessToken | None = None
 
     # Zenoh ---------------------------------------------------------------------------
-    def attach(self, session: zenoh.Session) -> None:
-        """Declare this robot's publisher, goal subscriber and liveliness token."""
-        self._publisher = session.declare_publisher(
-            self.pose_key, encoding="application/json"
-        )
-        self._subscriber = session.declare_subscriber(self.goal_key, self._on_sample)
+    def attach(self, session: zenoh.Session, *, own_goal_subscriber: bool = True) -> None:
+        """Declare this robot's pose publisher, goal subscriber and liveliness token.
+
+        A fleet passes own_goal_subscriber=False and feeds `on_goal_payload` from one
+        subscriber for all its robots: per-robot subscribers cost several times more GIL
+        hand-offs when 200 goals arrive at once. The token comes last, so whoever sees it can
+        already reach the goal subscriber.
+        """
+        self._publisher = session.declare_publisher(self.pose_key, encoding="application/json")
+        if own_goal_subscriber:
+            self._subscriber = session.declare_subscriber(self.goal_key, self._on_sample)
         self._token = session.liveliness().declare_token(self.token_key)
 
     def detach(self) -> None:
@@ -109,9 +114,13 @@ class SimGroundRobot:
         self._token = self._subscriber = self._publisher = None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        received = time.time()
+        self.on_goal_payload(sample.payload.to_bytes(), time.time())
+
+    def on_goal_payload(self, payload: bytes, received_wall: float) -> None:
+        """Validate a goal payload from this robot's goal key and take it if it is good."""
+        received = received_wall
         try:
-            goal = proto.decode_goal(sample.payload.to_bytes(), self.origin)
+            goal = proto.decode_goal(payload, self.origin)
         except proto.ProtocolError as exc:
             log.warning("dropped goal on %s: %s", self.goal_key, exc)
             return
