@@ -222,6 +222,9 @@ def main() -> int:
     c_med = float(np.median(call_s)) * 1000
     print(f"robots {len(robots)}, poses at {rate:g} Hz, goals every {replan:g} s, "
           f"{args.seconds:g} s measured; discovery of all robots {discovery_s * 1000:.0f} ms")
+    load1, _, _ = os.getloadavg()
+    print(f"machine: {os.cpu_count()} cores, load average {load1:.2f} at the end of the run "
+          f"(other work on the machine inflates every figure)")
     print(f"baseline, bare zenoh bursts of {len(robots)} puts: median {b_med:.3f} ms, "
           f"p95 {b_p95:.3f} ms (n={b_n})")
     print(f"goal -> robot:  median {g_med:.3f} ms, p95 {g_p95:.3f} ms (n={g_n}, "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -19,10 +20,11 @@ from zenoh_helpers import (
 
 from gcs import ground_protocol as proto
 from gcs.ground import GroundBridge
-from gcs.zenoh_config import loopback_config
+from gcs.zenoh_config import loopback_config, open_session
 from planner.geo import enu2_to_latlon
 from vehicles_sim.clock import SimClock
 from vehicles_sim.ground_fleet import GroundFleet
+from vehicles_sim.ground_robot import RobotSpec, SimGroundRobot
 
 ROBOTS = {"ugv-1", "ugv-2", "ugv-3"}
 
@@ -217,3 +219,27 @@ def test_a_robot_that_restarts_with_a_new_clock_is_followed_again(fleet_and_brid
         assert bridge.poses()["ugv-9"].enu == (2.0, 2.0)
         token.undeclare()
         pub.undeclare()
+
+
+def test_a_standalone_robot_with_its_own_subscriber_takes_goals(scenario):
+    """SimGroundRobot outside a fleet: its own goal subscriber, token and publisher."""
+    port = free_port()
+    spec = RobotSpec("solo", "firefighter", (0.0, 0.0), 1.5, 1.0)
+    robot = SimGroundRobot(spec, scenario.incident, scenario.origin, 0.02)
+    with (
+        contextlib.closing(open_session(loopback_config(listen=[endpoint(port)]))) as session,
+        GroundBridge(
+            scenario.incident, scenario.origin,
+            loopback_config(connect=[endpoint(port)], mode="client"),
+        ) as bridge,
+    ):
+        robot.attach(session)
+        assert bridge.wait_alive({"solo"}, 2.0)
+        bridge.set_goals({"solo": (30.0, 40.0)})
+        assert wait_until(lambda: robot.goal is not None, 2.0)
+        robot.step(10.0)
+        position, speed = robot.state()
+        assert position == pytest.approx((9.0, 12.0))  # 15 m along the line at 1.5 m/s
+        assert speed == pytest.approx(1.5)
+        robot.detach()
+        assert wait_until(lambda: "solo" not in bridge.alive(), 1.0)
