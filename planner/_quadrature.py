@@ -82,8 +82,8 @@ def _slab_lines(vx, vy, m, xa, xb):
 
 
 @njit(cache=True)
-def _table_value(params, block, y):
-    """Quintic Hermite interpolation of table `block` (G_k, with F_k and F'_k)."""
+def _tables_at(params, y):
+    """(G0, G1, G2) at y: quintic Hermite from the tables of G_k, F_k and F'_k."""
     y0 = params[P_TAB_Y0]
     h = params[P_TAB_H]
     n = int(params[P_TAB_N])
@@ -95,22 +95,32 @@ def _table_value(params, block, y):
     elif j > n - 2:
         j = n - 2
     t = s - j
-    g = start + block * n + j
-    f = start + (block + 3) * n + j
-    c = start + (block + 6) * n + j
     t2 = t * t
     t3 = t2 * t
     t4 = t3 * t
     t5 = t4 * t
     h0 = 1.0 - 10.0 * t3 + 15.0 * t4 - 6.0 * t5
-    h1 = t - 6.0 * t3 + 8.0 * t4 - 3.0 * t5
-    h2 = 0.5 * (t2 - 3.0 * t3 + 3.0 * t4 - t5)
-    h3 = 0.5 * (t3 - 2.0 * t4 + t5)
-    h4 = -4.0 * t3 + 7.0 * t4 - 3.0 * t5
+    h1 = h * (t - 6.0 * t3 + 8.0 * t4 - 3.0 * t5)
+    h2 = 0.5 * h * h * (t2 - 3.0 * t3 + 3.0 * t4 - t5)
+    h3 = 0.5 * h * h * (t3 - 2.0 * t4 + t5)
+    h4 = h * (-4.0 * t3 + 7.0 * t4 - 3.0 * t5)
     h5 = 1.0 - h0
-    return (h0 * params[g] + h5 * params[g + 1]
-            + h * (h1 * params[f] + h4 * params[f + 1])
-            + h * h * (h2 * params[c] + h3 * params[c + 1]))
+    g = start + j
+    f = g + 3 * n
+    c = g + 6 * n
+    g0 = (h0 * params[g] + h5 * params[g + 1] + h1 * params[f] + h4 * params[f + 1]
+          + h2 * params[c] + h3 * params[c + 1])
+    g += n
+    f += n
+    c += n
+    g1 = (h0 * params[g] + h5 * params[g + 1] + h1 * params[f] + h4 * params[f + 1]
+          + h2 * params[c] + h3 * params[c + 1])
+    g += n
+    f += n
+    c += n
+    g2 = (h0 * params[g] + h5 * params[g + 1] + h1 * params[f] + h4 * params[f + 1]
+          + h2 * params[c] + h3 * params[c + 1])
+    return g0, g1, g2
 
 
 @njit(cache=True)
@@ -163,9 +173,11 @@ def _plume_piece(params, px, py, xa, xb, ylo_a, ylo_b, yhi_a, yhi_b, acc):
             continue
         ex = x - mux
         gx = math.exp(-ex * ex * inv2sx2) * w * _V8[a]
-        g0 = _table_value(params, 0, hi) - _table_value(params, 0, lo)
-        g1 = _table_value(params, 1, hi) - _table_value(params, 1, lo)
-        g2 = _table_value(params, 2, hi) - _table_value(params, 2, lo)
+        a0, a1, a2 = _tables_at(params, lo)
+        b0, b1, b2 = _tables_at(params, hi)
+        g0 = b0 - a0
+        g1 = b1 - a1
+        g2 = b2 - a2
         # moments of (y - py) from moments of (y - mu_y)
         i1 = g1 + c * g0
         i2 = g2 + 2.0 * c * g1 + c * c * g0
