@@ -28,16 +28,18 @@ DEFAULT_FPS = 12
 
 
 def frame_samples(record: RunRecord, max_frames: int = DEFAULT_FRAMES) -> np.ndarray:
-    """Sample indices to draw: evenly spaced in time, always holding the drop and the end.
+    """Sample indices to draw, always holding the drop instant and the end.
 
-    Even spacing in time (not in sample index) keeps the playback speed constant when the
-    record samples some intervals more finely than others.
+    Frames are evenly spaced in sqrt(t), not in t: the flight, the drop and the regrouping
+    after it happen in the first tenth of a run and get about a third of the frames, while
+    the slow final convergence still plays through. The title shows t on every frame.
     """
     t = record.t
     n = len(t)
     if n <= max_frames:
         return np.arange(n)
-    wanted = np.linspace(t[0], t[-1], max_frames)
+    t0, t1 = float(t[0]), float(t[-1])
+    wanted = t0 + (t1 - t0) * np.linspace(0.0, 1.0, max_frames) ** 2
     idx = np.searchsorted(t, wanted, side="left").clip(0, n - 1)
     extra = [n - 1]
     if record.drop_time_s is not None:
@@ -76,6 +78,10 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
                 closed = np.vstack([cell, cell[:1]])
                 dynamic.extend(ax.plot(closed[:, 0], closed[:, 1], color="white", lw=1.2,
                                        ls=ls))
+        for d in record.drops:  # under the agents, so the landed sensor stays visible
+            if d.t <= record.t[k]:
+                dynamic.append(ax.scatter(*d.position, marker="X", s=90, color="crimson",
+                                          edgecolors="white", zorder=4))
         for i in range(len(record.agent_ids)):
             alive = np.flatnonzero(record.active[: k + 1, i])
             if alive.size == 0 or not record.active[k, i]:
@@ -92,10 +98,6 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
             if np.all(np.isfinite(goal)):
                 dynamic.append(ax.scatter([goal[0]], [goal[1]], marker="+", s=60,
                                           color=colors[i], zorder=6))
-        for d in record.drops:
-            if d.t <= record.t[k]:
-                dynamic.append(ax.scatter(*d.position, marker="X", s=110, color="crimson",
-                                          edgecolors="white", zorder=6))
         title.set_text(f"{scenario.name} ({record.strategy})\nt = {record.t[k]:6.1f} s, "
                        f"sensor loss {record.loss[k]:.1%} of H(0); air cells dashed")
         return dynamic
@@ -111,6 +113,7 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
     background = fig.canvas.copy_from_bbox(fig.bbox)
     gif_path = stem.with_suffix(".gif")
     frames: list[Image.Image] = []
+    palette: Image.Image | None = None
     mp4_writer = None
     written = [gif_path]
     if mp4 and mpl_animation.writers.is_available("ffmpeg"):
@@ -125,8 +128,10 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
                 for artist in [*draw(frame), title]:
                     fig.draw_artist(artist)
                 fig.canvas.blit(fig.bbox)
-                rgba = np.asarray(fig.canvas.buffer_rgba())
-                frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=254))
+                rgb = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+                if palette is None:
+                    palette = _gif_palette(rgb, colors)
+                frames.append(rgb.quantize(palette=palette, dither=Image.Dither.NONE))
                 if mp4_writer is not None:
                     mp4_writer.grab_frame()
                 tick(frame + 1)
@@ -137,6 +142,22 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
     finally:
         plt.close(fig)
     return written
+
+
+def _gif_palette(first: Image.Image, agent_colors: list) -> Image.Image:
+    """One 256-colour palette for every frame: the first frame's colours, plus each agent's
+    colour given as much area as the whole frame, so small markers keep their true colour
+    (a per-frame adaptive palette spends itself on the heatmap's gradient)."""
+    swatches = [*agent_colors, (1.0, 1.0, 1.0), (0.86, 0.08, 0.24), (0.0, 0.0, 0.0)]
+    w, h = first.size
+    strip = np.zeros((h, w, 3), dtype=np.uint8)
+    bands = np.array_split(np.arange(w), len(swatches))
+    for band, color in zip(bands, swatches, strict=True):
+        strip[:, band] = (np.asarray(color[:3]) * 255).round().astype(np.uint8)
+    both = Image.new("RGB", (w * 2, h))
+    both.paste(first, (0, 0))
+    both.paste(Image.fromarray(strip), (w, 0))
+    return both.quantize(colors=256, method=Image.Quantize.MEDIANCUT)
 
 
 class _Progress:

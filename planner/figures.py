@@ -581,10 +581,12 @@ def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
 
 
 def write_comparison_figures(records: Sequence[RunRecord], scenario: Scenario, out_dir, *,
-                             animation: bool = False) -> list[Path]:
-    """The comparison figure, then every record's own figures (animations on request)."""
+                             animation: bool = True) -> list[Path]:
+    """The comparison figure, then every record's own figures; with `animation`, the GIF
+    (and MP4) of the two-layer run only, the one whose drop is worth watching."""
     out = Path(out_dir)
     written = [_save(plot_comparison(records, scenario), out / "comparison.png")]
+    animated = next((r for r in records if r.strategy == "two-layer"), None)
     for rec in records:
-        written += write_run_figures(rec, scenario, out, animation=animation)
+        written += write_run_figures(rec, scenario, out, animation=animation and rec is animated)
     return written
