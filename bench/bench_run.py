@@ -13,7 +13,7 @@ The paper's approach (scipy solve_ivp, RK45 at rtol 1e-6, on that Python right-h
 is timed over the same horizon as a second reference.
 
 Accuracy. Event times (drop, time to 50 % and 18.5 % loss) and the final loss for RK4
-steps of 0.1, 0.05, 0.025 and 0.0125 s; then the same events from solve_ivp (DOP853, rtol
+steps (and sample spacings) of 0.4, 0.2, 0.1 and 0.05 s; then the same events from solve_ivp (DOP853, rtol
 1e-9, atol 1e-9 m) with event location on the Python right-hand side, up to the time
 the 18.5 % loss is reached.
 """
@@ -193,7 +193,7 @@ def run_events(scenario: scenario_mod.Scenario, strategy: str, step: float):  # 
     from planner.metrics import time_to_loss
     from planner.strategies import simulate
 
-    r = simulate(scenario, strategy, max_step=step)
+    r = simulate(scenario, strategy, max_step=step, sample_dt=step)
     return r, {"drop": r.drop_time_s, "0.5": time_to_loss(r.t, r.loss, 0.5),
                "0.185": time_to_loss(r.t, r.loss, 0.185), "final": float(r.loss[-1])}
 
@@ -233,7 +233,7 @@ def speed(args: argparse.Namespace, scenario: scenario_mod.Scenario) -> None:
 
 
 def accuracy(scenario: scenario_mod.Scenario) -> None:
-    steps = (0.1, 0.05, 0.025, 0.0125)
+    steps = (0.4, 0.2, 0.1, 0.05)
     for strategy in STRATEGIES:
         print(f"\n{strategy}: event times (s) and final loss by RK4 step")
         print(f"  {'step':>6} {'drop':>9} {'t 50 %':>9} {'t 18.5 %':>9} {'final':>9}")

@@ -8,8 +8,8 @@ step is used, with the drop (two-layer strategy) located inside the step where i
 
 - drop condition: the mean distance of the active air agents to their centroids is below
   `drop_tolerance`, or every air agent rests inside its deadband;
-- when a step ends with the condition true, the crossing time is interpolated linearly in
-  that step, the step is redone up to it, the drop happens there, and the rest of the step
+- when a step ends with the condition true, the crossing time is interpolated in that
+  step (log-linearly in the distance, exact for the exponential final approach), the step is redone up to it, the drop happens there, and the rest of the step
   is integrated after it; the record gets one sample just before and one just after.
 
 Steps where no agent moves (everyone inside the deadband) are skipped exactly: the
@@ -268,7 +268,13 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
             # The drop falls inside this step: find it, redo the step up to it, drop there.
             frac = 1.0
             if np.isfinite(gap0) and np.isfinite(gap):
-                frac = gap0 / (gap0 - gap)
+                d0 = gap0 + drop_tolerance
+                d1 = gap + drop_tolerance
+                if d1 > 0.0 and d0 > d1:
+                    # The final approach is the exponential d0 exp(-K t): interpolate log d.
+                    frac = np.log(d0 / drop_tolerance) / np.log(d0 / d1)
+                else:
+                    frac = gap0 / (gap0 - gap)
             h_star = frac * h_use
             pos[:] = saved
             _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,

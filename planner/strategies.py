@@ -29,8 +29,8 @@ from planner.record import DropEvent, RunRecord
 from planner.scenario import Scenario
 
 STRATEGIES = ("ground-only", "standard", "two-layer")
-DEFAULT_SAMPLE_DT = 0.1  # s, spacing of the recorded curves
-DEFAULT_MAX_STEP = 0.1  # s, RK4 step (docs/results.md: convergence study)
+DEFAULT_SAMPLE_DT = 0.2  # s, spacing of the recorded curves
+DEFAULT_MAX_STEP = 0.2  # s, RK4 step (docs/results.md: convergence study)
 DEFAULT_STAGING_SPREAD_M = 0.1  # m, see spread_coincident
 AIR, GROUND = 0, 1  # layer codes of planner.dynamics
 
