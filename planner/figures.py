@@ -498,6 +498,7 @@ def plot_sweep_parameter(rows: Sequence[dict[str, Any]], param: str, labels: Seq
         if r.get("time_to_18_5_s") is not None:
             t_cap = max(t_cap, float(r["time_to_18_5_s"]))
     strategies = [s for s in STRATEGY_STYLE if any(r["strategy"] == s for r in rows)]
+    any_missing = False
     for s in strategies:
         style = STRATEGY_STYLE[s]
         med, lo, hi, missing = [], [], [], []
@@ -515,6 +516,7 @@ def plot_sweep_parameter(rows: Sequence[dict[str, Any]], param: str, labels: Seq
         if any(a != b for a, b in zip(lo, hi, strict=True) if not math.isnan(a)):
             ax.fill_between(xs, lo, hi, color=style["color"], alpha=0.15)
         if missing:
+            any_missing = True
             ax.plot(missing, [t_cap * 1.05 or 1.0] * len(missing), "o", mfc="none",
                     color=style["color"], ms=9)
     if not numeric:
@@ -523,7 +525,11 @@ def plot_sweep_parameter(rows: Sequence[dict[str, Any]], param: str, labels: Seq
     ax.set_ylabel("time to 18.5 % sensor loss (s)")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend()
+    handles = ax.get_legend_handles_labels()[0]
+    if any_missing:
+        handles.append(Line2D([], [], marker="o", mfc="none", color="grey", ls="none",
+                              label="18.5 % not reached in t_final"))
+    ax.legend(handles=handles)
     ax.set_title(title or f"sensitivity to {param}")
     return fig
 
