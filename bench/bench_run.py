@@ -5,17 +5,19 @@
 
 Speed. Numba start-up (import, then the first call, which compiles or loads the cache) is
 reported on its own. Each strategy's whole 600 s run is timed warm, median of --repeat
-runs. The baseline, measured in the same process, is the same fixed-step RK4 on the same
-right-hand side stepped from Python through the numpy-facing API (planner.integrals.
-partition, planner.control.velocity), over the first --baseline-horizon seconds; the
-numba integrator is timed over that same horizon, and the ratio of the two is printed.
-The paper's approach (scipy solve_ivp, RK45 at rtol 1e-6, on that Python right-hand side)
-is timed over the same horizon as a second reference.
+runs. Two baselines, both measured in the same process:
+- measured: the paper's integration approach (scipy solve_ivp, RK45 at rtol 1e-6, drop as
+  a terminal event) on the planner's right-hand side called from Python through the
+  numpy-facing API (planner.integrals.partition, planner.control.velocity), then the
+  record's samples from its dense output: the same output over the same 600 s;
+- estimated: that run's count of right-hand sides (plus the samples) times the measured
+  cost of one paper-style partition (bench/naive_paper.py), i.e. the paper's whole method;
+  a full run of it would take minutes, so it is extrapolated, not run.
 
 Accuracy. Event times (drop, time to 50 % and 18.5 % loss) and the final loss for RK4
-steps (and sample spacings) of 0.4, 0.2, 0.1 and 0.05 s; then the same events from solve_ivp (DOP853, rtol
-1e-9, atol 1e-9 m) with event location on the Python right-hand side, up to the time
-the 18.5 % loss is reached.
+steps (and sample spacings) of 0.4, 0.2, 0.1 and 0.05 s; then the same events from
+solve_ivp (DOP853, rtol 1e-9, atol 1e-9 m) with event location on the Python right-hand
+side, up to the time the 18.5 % loss is reached.
 """
 
 from __future__ import annotations
@@ -29,13 +31,13 @@ from pathlib import Path
 
 os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
 from planner import scenario as scenario_mod  # noqa: E402
 from planner.strategies import (  # noqa: E402
     AIR,
-    DEFAULT_MAX_STEP,
     DEFAULT_STAGING_SPREAD_M,
     GROUND,
     STRATEGIES,
@@ -99,47 +101,58 @@ class PythonDynamics:
         return pos
 
 
-def python_rk4(scenario: scenario_mod.Scenario, strategy: str, horizon: float,
-               h: float) -> float:
-    """Wall time of the same RK4 stepped from Python over `horizon` seconds (no drop
-    location: the baseline only has to do the same amount of right-hand-side work)."""
-    team = build_team(scenario, strategy)
-    dyn = PythonDynamics(scenario, team)
-    pos = dyn.starts.copy()
-    tol = scenario.control.drop_tolerance_m
-    start = time.perf_counter()
-    for _ in range(int(round(horizon / h))):
-        k1, goals, _ = dyn.rhs_full(pos)
-        k2 = dyn.rhs_full(pos + 0.5 * h * k1)[0]
-        k3 = dyn.rhs_full(pos + 0.5 * h * k2)[0]
-        k4 = dyn.rhs_full(pos + h * k3)[0]
-        pos = pos + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if team.drop_from.size and dyn.drop_gap(pos, tol) <= 0:
-            pos = dyn.drop(pos)
-            team = team  # layers unchanged; the active mask moved
-    return time.perf_counter() - start
-
-
-def solve_ivp_time(scenario: scenario_mod.Scenario, strategy: str, horizon: float) -> float:
-    """Wall time of the paper's approach (solve_ivp RK45, rtol 1e-6) over `horizon`."""
+def paper_style_run(scenario: scenario_mod.Scenario, strategy: str,
+                    sample_dt: float) -> tuple[float, int]:
+    """The paper's integration approach producing the same record: solve_ivp (RK45, rtol
+    1e-6 as in the paper) on the Python right-hand side with the drop as a terminal event,
+    then every sample of the record (loss, shares, goals) from its dense output.
+    Returns (wall time, right-hand-side evaluations of the integration)."""
     from scipy.integrate import solve_ivp
 
     team = build_team(scenario, strategy)
     dyn = PythonDynamics(scenario, team)
     tol = scenario.control.drop_tolerance_m
+    t_end = scenario.control.t_final_s
+    grid = np.arange(0.0, t_end + 1e-9, sample_dt)
     start = time.perf_counter()
-    t0, y0 = 0.0, dyn.starts.ravel()
-    while t0 < horizon:
+    t0, y0, nfev, pieces = 0.0, dyn.starts.ravel(), 0, []
+    while t0 < t_end:
         def gap(t: float, y: np.ndarray) -> float:
             return dyn.drop_gap(y.reshape(-1, 2), tol)
         gap.terminal = True  # type: ignore[attr-defined]
         events = [gap] if team.drop_from.size and dyn.active[team.drop_from].any() else None
-        sol = solve_ivp(dyn.rhs, (t0, horizon), y0, method="RK45", rtol=1e-6, atol=1e-6,
-                        events=events)
+        sol = solve_ivp(dyn.rhs, (t0, t_end), y0, method="RK45", rtol=1e-6, atol=1e-6,
+                        events=events, dense_output=True)
+        nfev += sol.nfev
+        pieces.append((t0, float(sol.t[-1]), sol.sol, dyn.active.copy()))
         t0, y0 = float(sol.t[-1]), sol.y[:, -1]
-        if sol.status == 1:
-            y0 = dyn.drop(y0.reshape(-1, 2)).ravel()
-    return time.perf_counter() - start
+        if sol.status != 1:
+            break
+        y0 = dyn.drop(y0.reshape(-1, 2)).ravel()
+    for a, b, dense, active in pieces:
+        dyn.active = active
+        for t in grid[(grid >= a) & (grid <= b)]:
+            dyn.rhs_full(dense(t).reshape(-1, 2))
+    return time.perf_counter() - start, nfev
+
+
+def naive_partition_time(scenario: scenario_mod.Scenario, n: int) -> float:
+    """Median time of one partition of n agents the way the paper computes it
+    (bench/naive_paper.py: reflected scipy Voronoi + dblquad), on a spread configuration."""
+    from naive_paper import naive_partition
+
+    from planner import importance
+
+    phi = importance.from_scenario(scenario)
+    rng = np.random.default_rng(1)
+    xmin, xmax, ymin, ymax = scenario.region.bounds
+    pos = np.column_stack([rng.uniform(xmin, xmax, n), rng.uniform(ymin, ymax, n)])
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        naive_partition(pos, scenario.region.bounds, phi)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def reference_events(scenario: scenario_mod.Scenario, strategy: str,
@@ -203,33 +216,35 @@ def fmt(x: float | None, digits: int = 4) -> str:
 
 
 def speed(args: argparse.Namespace, scenario: scenario_mod.Scenario) -> None:
-    from planner.strategies import simulate
+    from planner.strategies import DEFAULT_SAMPLE_DT, simulate
 
     t0 = time.perf_counter()
     import planner.dynamics  # noqa: F401
 
     t_import = time.perf_counter() - t0
     t0 = time.perf_counter()
-    simulate(scenario, "two-layer", sample_dt=0.1)  # first call: compile or load the cache
+    simulate(scenario, "two-layer")  # first call: compile or load the numba cache
     t_first = time.perf_counter() - t0
-    print(f"numba start-up: import planner.dynamics {t_import:.2f} s, "
-          f"first run (compile or cache load + run) {t_first:.2f} s")
-    print(f"\nwhole {scenario.control.t_final_s:.0f} s run, warm, median of {args.repeat}:")
-    horizon = args.baseline_horizon
-    short = scenario.model_copy(update={"control": scenario.control.model_copy(
-        update={"t_final_s": horizon})})
+    print(f"numba start-up (not in the run times below): import planner.dynamics "
+          f"{t_import:.2f} s, first run incl. compile or cache load {t_first:.2f} s")
+    t_naive = naive_partition_time(scenario, 4)
+    print(f"paper-style partition of 4 agents (bench/naive_paper.py): {t_naive * 1e3:.0f} ms")
+    print(f"\nwhole {scenario.control.t_final_s:.0f} s run, record every {DEFAULT_SAMPLE_DT} s, "
+          f"warm, median of {args.repeat} (ratios: baseline / planner)")
+    print(f"  {'strategy':12s} {'planner':>10} {'solve_ivp+record':>18} {'ratio':>7}"
+          f" {'paper-style est.':>17} {'ratio':>7}")
     for strategy in STRATEGIES:
         walls = [simulate(scenario, strategy).wall_time_s for _ in range(args.repeat)]
-        numba_short = statistics.median(
-            simulate(short, strategy).wall_time_s for _ in range(args.repeat))
-        py = statistics.median(python_rk4(scenario, strategy, horizon, DEFAULT_MAX_STEP)
-                               for _ in range(args.baseline_repeat))
-        ivp = solve_ivp_time(scenario, strategy, horizon)
-        print(f"  {strategy:12s} 600 s run {statistics.median(walls) * 1e3:7.1f} ms "
-              f"(min {min(walls) * 1e3:.1f}, max {max(walls) * 1e3:.1f}) | first {horizon:.0f} s:"
-              f" numba {numba_short * 1e3:6.1f} ms, python RK4 {py * 1e3:7.0f} ms "
-              f"(x{py / numba_short:.0f}), solve_ivp RK45 {ivp * 1e3:7.0f} ms "
-              f"(x{ivp / numba_short:.0f})")
+        ours = statistics.median(walls)
+        base, nfev = paper_style_run(scenario, strategy, DEFAULT_SAMPLE_DT)
+        # The paper's run: the same right-hand-side count, each at the naive partition's
+        # cost (air and ground layers alike), plus the recorded samples.
+        n_samples = int(round(scenario.control.t_final_s / DEFAULT_SAMPLE_DT)) + 1
+        layers = 2 if strategy == "two-layer" else 1
+        est = (nfev + n_samples) * layers * t_naive
+        print(f"  {strategy:12s} {ours * 1e3:8.0f} ms {base * 1e3:15.0f} ms {base / ours:6.1f}x"
+              f" {est:15.0f} s {est / ours:6.0f}x   (solve_ivp {nfev} right-hand sides;"
+              f" planner min {min(walls) * 1e3:.0f} ms, max {max(walls) * 1e3:.0f} ms)")
 
 
 def accuracy(scenario: scenario_mod.Scenario) -> None:
@@ -252,8 +267,6 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--baseline-horizon", type=float, default=30.0)
-    ap.add_argument("--baseline-repeat", type=int, default=1)
     ap.add_argument("--accuracy", action="store_true")
     args = ap.parse_args()
     scenario = scenario_mod.load(args.scenario)
