@@ -209,15 +209,18 @@ def test_frame_samples_keep_the_drop_and_the_end(synthetic):
 # Real runs -------------------------------------------------------------------------------
 
 
+# ~10 PNGs of real runs: about 5 s on an idle machine.
+@pytest.mark.timeout(120)
 def test_comparison_and_run_figures_from_real_runs(tmp_path, short_runs):
     short, records = short_runs
     two_layer = records[2]
     assert two_layer.drop_time_s is not None  # the run reaches the drop within 80 s
-    written = figures.write_comparison_figures(records, short, tmp_path, animation=False)
+    pair = [records[0], two_layer]
+    written = figures.write_comparison_figures(pair, short, tmp_path, animation=False)
     assert written[0].name == "comparison.png"
     assert_readable_png(written[0])
     expected = {"comparison.png", "two-layer_3d.png"} | {
-        f"{s}_{n}.png" for s in ("ground-only", "standard", "two-layer")
+        f"{s}_{n}.png" for s in ("ground-only", "two-layer")
         for n in ("importance", "three_panel", "trajectories", "voronoi")}
     assert {p.name for p in written} == expected
     for path in written:

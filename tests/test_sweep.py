@@ -195,6 +195,8 @@ def test_existing_results_need_resume(tmp_path, capsys):
     assert "pass --resume" in capsys.readouterr().err
 
 
+# Starting a LocalCluster (scheduler + one worker process) takes a few seconds.
+@pytest.mark.timeout(120)
 def test_dask_local_cluster_sweep(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     out = tmp_path / "dask"
@@ -228,6 +230,8 @@ def test_unreachable_dask_scheduler_is_a_user_error(tmp_path, capsys):
     assert f"--dask tcp://127.0.0.1:{port}: cannot reach the scheduler" in capsys.readouterr().err
 
 
+# Two sweep subprocesses (20 runs of 150 s in all): several seconds.
+@pytest.mark.timeout(300)
 def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
     out = tmp_path / "resume"
     args = [
