@@ -10,8 +10,9 @@ The list runs once through the local parallel runner (ProcessPoolExecutor, --wor
 default every core) and once serially in this process (the baseline, measured in the same
 run); the script prints both wall times, their ratio, runs per second per core, and the
 median wall time of one run in each mode. Numba start-up (loading the compiled cache) is
-timed on its own first. With --out the parallel rows are kept as results.jsonl/.csv and the
-findings table (time to 18.5 % loss per study value and strategy) is printed.
+timed on its own first. With --out the parallel rows are kept as results.jsonl/.csv, one
+sweep_<param>.png per study is drawn, and the findings table (time to 18.5 % loss per study
+value and strategy) is printed: the numbers of docs/analysis.md.
 """
 
 from __future__ import annotations
@@ -120,7 +121,11 @@ def main() -> int:
         for r in rows:
             store.add({**r, "study": study_of[r["key"]]})
         print(findings(rows, named))
-        print(f"\nrows in {store.jsonl}")
+        from planner import figures
+
+        axes = [sweep.parse_vary(text) for text, _ in STUDIES]
+        pictures = figures.write_sweep_figures(rows, axes, args.out)
+        print(f"\nrows in {store.jsonl}; figures: {', '.join(p.name for p in pictures)}")
     return 1 if failed else 0
 
 
