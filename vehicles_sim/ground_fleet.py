@@ -197,7 +197,10 @@ class GroundFleet:
             if now < next_t:
                 self._stop.wait(self.clock.wall_seconds(next_t - now))
                 continue
-            self._tick(now - last_t, now)
+            try:
+                self._tick(now - last_t, now)
+            except Exception as exc:  # one bad tick must not stop every robot for good
+                log.error("ground fleet tick failed: %s: %s", type(exc).__name__, exc)
             last_t = now
             next_t += self.pose_period_s
             if next_t <= now:  # fell behind (a loaded machine): skip, do not burst
