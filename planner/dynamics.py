@@ -9,11 +9,16 @@ step is used, with the drop (two-layer strategy) located inside the step where i
 - drop condition: the mean distance of the active air agents to their centroids is below
   `drop_tolerance`, or every air agent rests inside its deadband;
 - when a step ends with the condition true, the crossing time is interpolated in that
-  step (log-linearly in the distance, exact for the exponential final approach), the step is redone up to it, the drop happens there, and the rest of the step
-  is integrated after it; the record gets one sample just before and one just after.
+  step (log-linearly in the distance, exact for the exponential final approach), the step
+  is redone up to it, the drop happens there, and the rest of the step is integrated after
+  it; the record gets one sample just before and one just after.
 
 Steps where no agent moves (everyone inside the deadband) are skipped exactly: the
 right-hand side does not depend on time, so nothing changes.
+
+The numba cache of `integrate` embeds the kernels it calls from planner.integrals and
+planner.control, and numba only checks this file's timestamp: after editing those kernels,
+clear NUMBA_CACHE_DIR so this integrator is rebuilt with them.
 """
 
 from __future__ import annotations
