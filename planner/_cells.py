@@ -78,22 +78,29 @@ def _coincident_groups(positions):
 
 
 @njit(cache=True)
-def _bucket_grid(positions, bounds):
+def _bucket_grid(positions):
+    """Counting-sort the agents into a uniform grid over their bounding box (~1 per bucket)."""
     n = positions.shape[0]
-    xmin, xmax, ymin, ymax = bounds[0], bounds[1], bounds[2], bounds[3]
-    h = math.sqrt((xmax - xmin) * (ymax - ymin) / n)
-    gnx = max(1, min(int(math.ceil((xmax - xmin) / h)), 4096))
-    gny = max(1, min(int(math.ceil((ymax - ymin) / h)), 4096))
-    hx = (xmax - xmin) / gnx
-    hy = (ymax - ymin) / gny
+    xmin = positions[:, 0].min()
+    xmax = positions[:, 0].max()
+    ymin = positions[:, 1].min()
+    ymax = positions[:, 1].max()
+    w = max(xmax - xmin, 1e-300)
+    hgt = max(ymax - ymin, 1e-300)
+    side = max(w, hgt)
+    w = max(w, 1e-6 * side)  # collinear agents: a thin box, not a degenerate one
+    hgt = max(hgt, 1e-6 * side)
+    h = max(math.sqrt(w * hgt / n), side / n)  # about one agent per bucket
+    gnx = max(1, min(int(math.ceil(w / h)), 4096))
+    gny = max(1, min(int(math.ceil(hgt / h)), 4096))
+    hx = w / gnx
+    hy = hgt / gny
     bx = np.empty(n, dtype=np.int64)
     by = np.empty(n, dtype=np.int64)
     counts = np.zeros(gnx * gny + 1, dtype=np.int64)
     for i in range(n):
-        ix = int((positions[i, 0] - xmin) / hx)
-        iy = int((positions[i, 1] - ymin) / hy)
-        ix = min(max(ix, 0), gnx - 1)
-        iy = min(max(iy, 0), gny - 1)
+        ix = min(max(int((positions[i, 0] - xmin) / hx), 0), gnx - 1)
+        iy = min(max(int((positions[i, 1] - ymin) / hy), 0), gny - 1)
         bx[i] = ix
         by[i] = iy
         counts[iy * gnx + ix + 1] += 1
@@ -121,6 +128,57 @@ def _clip_by(i, j, positions, rank, size, xs, ys, m, tx, ty):
 
 
 @njit(cache=True)
+def _gather_rings(i, r_lo, r_hi, positions, bx, by, gnx, gny, starts, items, cand, cand_d2):
+    """Agents in the bucket rings r_lo..r_hi around agent i (Chebyshev rings).
+
+    Writes up to len(cand) of them with their squared distances; returns how many exist.
+    """
+    count = 0
+    px = positions[i, 0]
+    py = positions[i, 1]
+    for r in range(r_lo, r_hi + 1):
+        for gy in range(max(by[i] - r, 0), min(by[i] + r, gny - 1) + 1):
+            edge_row = gy == by[i] - r or gy == by[i] + r
+            gx = bx[i] - r
+            while gx <= bx[i] + r:
+                if 0 <= gx < gnx:
+                    b = gy * gnx + gx
+                    for s in range(starts[b], starts[b + 1]):
+                        j = items[s]
+                        if j == i:
+                            continue
+                        if count < cand.shape[0]:
+                            dx = positions[j, 0] - px
+                            dy = positions[j, 1] - py
+                            cand[count] = j
+                            cand_d2[count] = dx * dx + dy * dy
+                        count += 1
+                # inner rows of a ring: only its two end columns
+                gx += 1 if (edge_row or r == 0) else 2 * r
+    return count
+
+
+@njit(cache=True)
+def _sort_by_key(items, keys, count):
+    """Sort items[:count] by keys: insertion sort for short lists, argsort otherwise."""
+    if count > 32:
+        order = np.argsort(keys[:count])
+        items[:count] = items[:count][order]
+        keys[:count] = keys[:count][order]
+        return
+    for a in range(1, count):
+        k = keys[a]
+        v = items[a]
+        b = a - 1
+        while b >= 0 and keys[b] > k:
+            keys[b + 1] = keys[b]
+            items[b + 1] = items[b]
+            b -= 1
+        keys[b + 1] = k
+        items[b + 1] = v
+
+
+@njit(cache=True)
 def _radius2(xs, ys, m):
     r2 = 0.0
     for v in range(m):
@@ -136,8 +194,10 @@ def bounded_cells_flat(positions, bounds):
     """
     n = positions.shape[0]
     rank, size = _coincident_groups(positions)
-    gnx, gny, h, bx, by, starts, items = _bucket_grid(positions, bounds)
+    gnx, gny, h, bx, by, starts, items = _bucket_grid(positions)
     cap = 64
+    cand = np.empty(64, dtype=np.int64)
+    cand_d2 = np.empty(64)
     xs = np.empty(cap)
     ys = np.empty(cap)
     tx = np.empty(cap)
@@ -158,47 +218,42 @@ def bounded_cells_flat(positions, bounds):
         xs[3] = bounds[0] - px
         ys[3] = bounds[3] - py
         m = 4
-        r = 0
         # farthest vertex: an agent beyond twice that distance cannot cut the cell
         rad2 = _radius2(xs, ys, m)
+        r_lo = 0
+        r_hi = 1  # rings 0 and 1 form the first batch
         while m > 0:
-            if r >= 2 and (r - 1) * h > 2.0 * math.sqrt(rad2):
+            if r_lo >= 2 and (r_lo - 1) * h > 2.0 * math.sqrt(rad2):
                 break
-            if r > gnx and r > gny:
+            if r_lo > gnx and r_lo > gny:
                 break
-            for gy in range(by[i] - r, by[i] + r + 1):
-                if gy < 0 or gy >= gny:
-                    continue
-                on_edge_row = gy == by[i] - r or gy == by[i] + r
-                step = 1 if on_edge_row else 2 * r
-                gx = bx[i] - r
-                while gx <= bx[i] + r:
-                    if 0 <= gx < gnx:
-                        b = gy * gnx + gx
-                        for s in range(starts[b], starts[b + 1]):
-                            j = items[s]
-                            if j == i or m == 0:
-                                continue
-                            dxj = positions[j, 0] - px
-                            dyj = positions[j, 1] - py
-                            if dxj * dxj + dyj * dyj >= 4.0 * rad2:
-                                continue
-                            if m + 2 > cap:
-                                cap *= 2
-                                nxs = np.empty(cap)
-                                nys = np.empty(cap)
-                                nxs[:m] = xs[:m]
-                                nys[:m] = ys[:m]
-                                xs = nxs
-                                ys = nys
-                                tx = np.empty(cap)
-                                ty = np.empty(cap)
-                            m = _clip_by(i, j, positions, rank, size, xs, ys, m, tx, ty)
-                            xs, tx = tx, xs
-                            ys, ty = ty, ys
-                            rad2 = _radius2(xs, ys, m)
-                    gx += step
-            r += 1
+            count = _gather_rings(i, r_lo, r_hi, positions, bx, by, gnx, gny, starts, items,
+                                  cand, cand_d2)
+            if count > cand.shape[0]:  # buffer too small: grow and gather again
+                cand = np.empty(2 * count, dtype=np.int64)
+                cand_d2 = np.empty(2 * count)
+                count = _gather_rings(i, r_lo, r_hi, positions, bx, by, gnx, gny, starts,
+                                      items, cand, cand_d2)
+            _sort_by_key(cand, cand_d2, count)  # nearest first: the cell shrinks fastest
+            for c in range(count):
+                if m == 0 or cand_d2[c] >= 4.0 * rad2:
+                    break
+                if m + 2 > cap:
+                    cap *= 2
+                    nxs = np.empty(cap)
+                    nys = np.empty(cap)
+                    nxs[:m] = xs[:m]
+                    nys[:m] = ys[:m]
+                    xs = nxs
+                    ys = nys
+                    tx = np.empty(cap)
+                    ty = np.empty(cap)
+                m = _clip_by(i, cand[c], positions, rank, size, xs, ys, m, tx, ty)
+                xs, tx = tx, xs
+                ys, ty = ty, ys
+                rad2 = _radius2(xs, ys, m)
+            r_lo = r_hi + 1
+            r_hi = r_lo
         # drop repeated vertices (a bisector through a vertex repeats it)
         k = 0
         tol = 1e-12 * scale

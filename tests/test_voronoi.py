@@ -153,3 +153,16 @@ def test_bad_positions_are_rejected():
         voronoi.bounded_cells(np.array([[np.nan, 0.0]]), BOUNDS)
     with pytest.raises(ValueError, match="bounds"):
         voronoi.bounded_cells(np.zeros((1, 2)), (1, 0, 0, 1))
+
+
+def test_tight_cluster_of_many_agents():
+    rng = np.random.default_rng(21)
+    positions = np.array([-220.0, -140.0]) + rng.uniform(-0.5, 0.5, size=(300, 2))
+    positions[:10] = positions[10]  # and a coincident group inside it
+    _check_partition(positions, n_samples=1500)
+
+
+def test_many_collinear_agents():
+    positions = np.column_stack([np.linspace(-224, 324, 200), np.full(200, 17.0)])
+    cells = _check_partition(positions, n_samples=1500)
+    _check_nearest(positions, cells)
