@@ -837,10 +837,11 @@ class LiveRun:
             if not track.airborne and v.armed and in_air:
                 track.airborne = True
                 self.emit("takeoff", name, **self._position_fields(track))
-            on_ground = v.landed_state == 1 or (v.landed_state is None and rel_alt is not None
-                                                and rel_alt < 0.3)
-            if track.airborne and not track.landed and on_ground and (not v.armed
-                                                                    or v.landed_state == 1):
+            # Landed = down and disarmed (both autopilots disarm after an RTL landing); the
+            # landed state alone lags a take-off by up to a stream period.
+            low = rel_alt is not None and rel_alt < 1.0
+            on_ground = v.landed_state == 1 or (v.landed_state is None and low)
+            if track.airborne and not track.landed and not v.armed and (on_ground or low):
                 track.landed = True
                 self.emit("landed", name, **self._position_fields(track))
 

@@ -1,0 +1,178 @@
+"""`gcs plan` when things go wrong, and on a PX4-like vehicle.
+
+Each failure is one line on stderr, exit 1, and a report that says how far the run got.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+sys.path.insert(0, str(Path(__file__).parent))
+from px4_like_vehicle import Px4LikeVehicle, mavlink  # noqa: E402
+from test_gcs_plan_e2e import (  # noqa: E402
+    BIN,
+    SMALL_INCIDENT,
+    SPEEDUP,
+    check_complete_run,
+    free_port,
+    run_gcs,
+)
+
+from gcs.events import read_events  # noqa: E402
+from planner.geo import enu2_to_latlon  # noqa: E402
+from planner.scenario import from_dict  # noqa: E402
+
+
+@pytest.fixture()
+def scenario_file(tmp_path: Path) -> Path:
+    path = tmp_path / "small.yaml"
+    path.write_text(yaml.safe_dump(SMALL_INCIDENT), encoding="utf-8")
+    return path
+
+
+def _staging_home() -> tuple[float, float, float]:
+    scenario = from_dict(SMALL_INCIDENT)
+    lat, lon = enu2_to_latlon(scenario.staging, scenario.origin)
+    return (lat, lon, scenario.origin.alt_m)
+
+
+def _one_error_line(proc: subprocess.CompletedProcess[str]) -> str:
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+def test_port_with_nothing_behind_it(tmp_path, scenario_file):
+    port = free_port()
+    proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}", "--yes")
+    assert proc.returncode == 1
+    line = _one_error_line(proc)
+    assert f"tcp:127.0.0.1:{port}" in line and "refused" in line
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["completed"] is False
+    assert report["stages"]["planned"] is True and report["stages"]["connected"] is False
+    assert any("refused" in f for f in report["failures"])
+    assert report["drops"][0]["planned"] is not None and report["drops"][0]["actual"] is None
+    assert read_events(tmp_path / "events.jsonl")[-1]["type"] == "done"
+
+
+class _RefusesMissions(Px4LikeVehicle):
+    def _on_mission_count(self, msg, gcs):  # type: ignore[no-untyped-def]
+        self._ack(gcs, mavlink.MAV_MISSION_DENIED)
+
+
+def test_vehicle_that_refuses_the_mission(tmp_path, scenario_file):
+    vehicle = _RefusesMissions("tcpin:127.0.0.1:0", sysid=3, speedup=SPEEDUP,
+                               home=_staging_home()).start()
+    try:
+        proc = run_gcs(tmp_path, scenario_file, "--connect",
+                       f"tcp:127.0.0.1:{vehicle.local_port}", "--yes")
+    finally:
+        vehicle.close()
+    assert proc.returncode == 1
+    line = _one_error_line(proc)
+    assert "drone-1" in line and "MAV_MISSION_DENIED" in line
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["stages"]["connected"] is True
+    assert report["stages"]["mission_uploaded"] is False and report["stages"]["armed"] is False
+    assert not vehicle.armed  # nothing was armed after the refusal
+    types = [e["type"] for e in read_events(tmp_path / "events.jsonl")]
+    assert "vehicle_found" in types and "mission_uploaded" not in types and "error" in types
+
+
+def test_px4_like_vehicle_end_to_end(tmp_path, scenario_file):
+    """No home item, DO/RTL items in MAV_FRAME_MISSION, MISSION_START arms, the drop seen
+    only as the gripper item reached (repeated ten times: reported once)."""
+    vehicle = Px4LikeVehicle("tcpin:127.0.0.1:0", sysid=3, speedup=SPEEDUP,
+                             home=_staging_home(), cruise_mps=15.0).start()
+    try:
+        proc = run_gcs(tmp_path, scenario_file, "--connect",
+                       f"tcp:127.0.0.1:{vehicle.local_port}", "--yes")
+    finally:
+        vehicle.close()
+    report = check_complete_run(tmp_path, proc, tlog_types={"HEARTBEAT", "MISSION_REQUEST_INT",
+                                                           "MISSION_ITEM_REACHED"})
+    assert report["drops"][0]["evidence"] == "mission_item_reached"
+    assert report["vehicles"][0]["autopilot"] == "px4"
+    assert vehicle.mission[0].command == 22  # no home item on PX4
+    assert vehicle.reached_sent.count(3) > 1  # the gripper item, repeated by the vehicle
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_ends_cleanly_with_the_report(tmp_path):
+    argv = [str(BIN / "gcs"), "plan", "--scenario", "configs/sarasota.yaml", "--speedup", "20",
+            "--run-dir", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
+    events = tmp_path / "events.jsonl"
+    deadline = time.monotonic() + 60
+    while not (events.exists() and '"mission_started"' in events.read_text()):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline, "the run did not start the mission"
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1
+    assert "interrupted" in err and "Traceback" not in err
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["completed"] is False
+    assert report["failures"][0] == "interrupted by the operator (Ctrl-C)"
+    assert report["stages"]["started"] is True and report["stages"]["landed"] is False
+    assert read_events(events)[-1]["type"] == "done"
+
+
+@pytest.mark.timeout(150)
+def test_vehicle_lost_is_reported_within_3_s(tmp_path, scenario_file):
+    port = free_port()
+    sim = subprocess.Popen(
+        [str(BIN / "vehicles-sim"), "--scenario", str(scenario_file), "--speedup", str(SPEEDUP),
+         "--base-port", str(port), "--gps-delay", "5"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ, MAVLINK20="1"),
+    )
+    events = tmp_path / "events.jsonl"
+    gcs = None
+    try:
+        time.sleep(1.0)
+        argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario_file), "--speedup",
+                str(SPEEDUP), "--run-dir", str(tmp_path / "run"), "--events", str(events),
+                "--report", str(tmp_path / "report.json"), "--connect", f"tcp:127.0.0.1:{port}",
+                "--yes", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+        gcs = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + 60
+        while not (events.exists() and '"takeoff"' in events.read_text()):
+            assert gcs.poll() is None, gcs.stderr.read()
+            assert time.monotonic() < deadline, "no take-off"
+            time.sleep(0.05)
+        sim.kill()  # the vehicle falls silent mid-flight
+        killed = time.monotonic()
+        while '"vehicle_lost"' not in events.read_text():
+            assert time.monotonic() - killed < 3.5, "vehicle_lost not reported within 3 s"
+            time.sleep(0.05)
+        try:
+            out, err = gcs.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            gcs.send_signal(signal.SIGINT)
+            out, err = gcs.communicate(timeout=20)
+            pytest.fail(f"the run did not end after the loss:\n{out[-3000:]}\n{err[-3000:]}")
+    finally:
+        for p in (sim, gcs):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    assert gcs.returncode == 1
+    assert "drone-1 was lost" in err
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["completed"] is False and report["stages"]["landed"] is False
+    lost = [e for e in read_events(events) if e["type"] == "vehicle_lost"]
+    assert len(lost) == 1 and lost[0]["vehicle"] == "drone-1"
