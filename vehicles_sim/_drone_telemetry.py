@@ -60,6 +60,9 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY)
 
 
+CATCH_UP_S = 1.0
+
+
 class StreamScheduler:
     """Per-message intervals (vehicle seconds) and the next time each is due."""
 
@@ -83,14 +86,18 @@ class StreamScheduler:
         return min(self._due.values(), default=None)
 
     def pop_due(self, now: float) -> list[int]:
-        """Messages due at `now`; each is rescheduled one interval on, never bursting."""
+        """Messages due at `now`, each rescheduled one interval on.
+
+        A late loop catches up (one message per call, so the average rate holds under
+        scheduling jitter); beyond CATCH_UP_S of lag the schedule restarts from now.
+        """
         out = []
         for msg_id, due in self._due.items():
             if due <= now:
                 out.append(msg_id)
                 step = self._interval[msg_id]
                 nxt = due + step
-                self._due[msg_id] = nxt if nxt > now - step else now + step
+                self._due[msg_id] = nxt if nxt > now - CATCH_UP_S else now + step
         return out
 
 

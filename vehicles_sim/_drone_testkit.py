@@ -25,7 +25,7 @@ def small_scenario(n_drones: int = 1, *, payload: bool = True, speed_mps: float 
     drones: list[dict[str, Any]] = []
     for i in range(n_drones):
         d: dict[str, Any] = {"id": f"drone-{i + 1}", "type": "drone", "speed_mps": speed_mps,
-                             "start": [-40.0 + 2 * i, -40.0]}
+                             "start": [-40.0 + 2 * (i % 40), -40.0 + 2 * (i // 40)]}
         if sysids is not None:
             d["sysid"] = sysids[i]
         if payload:
