@@ -81,6 +81,25 @@ def test_garbage_bad_crc_other_sysids_and_unknown_messages_are_ignored(fleet):
     assert fleet.drones[0].armed is False
 
 
+def test_absurd_values_in_valid_frames_do_not_stop_the_vehicle(fleet):
+    gcs = Gcs(fleet.endpoints[0][2])
+    nan = float("nan")
+    try:
+        gcs.recv("HEARTBEAT")
+        for command in (M.MAV_CMD_DO_SET_SERVO, M.MAV_CMD_DO_SET_MISSION_CURRENT,
+                        M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_DO_CHANGE_SPEED,
+                        M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_DO_SET_MODE):
+            gcs.mav.command_long_send(1, 1, command, 0, nan, nan, nan, nan, nan, nan, nan)
+        gcs.mav.set_position_target_global_int_send(0, 1, 1, 6, 0, 10, 10, nan, 0, 0, 0, 0,
+                                                    0, 0, 0, 0)
+        gcs.mav.ping_send(77, 3, 0, 0)
+        assert gcs.recv("PING", condition=lambda m: m.seq == 3).time_usec == 77
+        gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+        assert gcs.recv("GLOBAL_POSITION_INT").relative_alt == 0
+    finally:
+        gcs.close()
+
+
 def test_a_reconnecting_client_is_served(fleet):
     url = fleet.endpoints[0][2]
     for _ in range(3):

@@ -309,7 +309,9 @@ def _position_target(d: SimDrone, msg) -> None:
         return  # no position in this target: velocity control is not simulated
     if not (abs(msg.lat_int) <= 900_000_000 and abs(msg.lon_int) <= 1_800_000_000):
         return
-    relative = msg.coordinate_frame != M.MAV_FRAME_GLOBAL_INT
+    if not math.isfinite(msg.alt):
+        return
+    relative = msg.coordinate_frame in _RELATIVE
     d.kin.target = d.location_enu(msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt, relative)
 
 

@@ -20,6 +20,7 @@ thread that drives the drone, so it must be quick.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ from vehicles_sim.mission_store import MissionItem, MissionStore  # noqa: E402
 from vehicles_sim.params import ParamTable, default_params  # noqa: E402
 
 M = mavlink
+log = logging.getLogger(__name__)
 
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND = 0, 2, 3, 4, 5, 6, 9
 MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
@@ -365,8 +367,12 @@ class SimDrone:
             return
         k = self.kin
         lat, lon = geo.enu2_to_latlon((k.east, k.north), self.scenario.origin)
-        self.on_drop(DropReport(self.agent_id, self.sysid, self.sensor_id, t, lat, lon,
-                                k.up, (k.east, k.north)))
+        report = DropReport(self.agent_id, self.sysid, self.sensor_id, t, lat, lon, k.up,
+                            (k.east, k.north))
+        try:
+            self.on_drop(report)
+        except Exception:  # noqa: BLE001 - the embedder's failure must not stop the drones
+            log.exception("on_drop failed for %s", report)
 
     def run_do_item(self, item: MissionItem, t: float) -> None:
         cmd = item.command
@@ -390,9 +396,13 @@ class SimDrone:
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.sysid):
             return
-        if self.missions.handle(msg, self._t):
-            return
-        commands.handle(self, msg)
+        try:
+            if not self.missions.handle(msg, self._t):
+                commands.handle(self, msg)
+        except (ValueError, OverflowError, TypeError, ArithmeticError) as exc:
+            # A well-formed frame with absurd content (NaN where an integer belongs, ...)
+            # is dropped like garbage: the vehicle must keep flying.
+            log.debug("sysid %d ignored %s: %s", self.sysid, kind, exc)
 
     # Simulation --------------------------------------------------------------------
     def update(self) -> float:
