@@ -126,7 +126,7 @@ def _send_and_wait(link: MavLink, sysid: int, compid: int, command: int,
 
 
 def command_long(link: MavLink, sysid: int, compid: int, command: int,
-                 params: Sequence[float] = (), *, timeout: float = 1.0, retries: int = 3,
+                 params: Sequence[float] = (), *, timeout: float = 1.0, retries: int = 5,
                  progress_timeout: float = 10.0) -> CommandAck:
     """COMMAND_LONG with up to 7 params; the ACK (any result) or CommandTimeout."""
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -144,7 +144,7 @@ def command_long(link: MavLink, sysid: int, compid: int, command: int,
 def command_int(link: MavLink, sysid: int, compid: int, command: int,
                 params: Sequence[float] = (), *, frame: int = mavlink.MAV_FRAME_GLOBAL,
                 x: int = 0, y: int = 0, z: float = 0.0, timeout: float = 1.0,
-                retries: int = 3, progress_timeout: float = 10.0) -> CommandAck:
+                retries: int = 5, progress_timeout: float = 10.0) -> CommandAck:
     """COMMAND_INT (params 1-4, x/y as degrees * 1e7); the ACK or CommandTimeout."""
     p = [float(v) for v in params] + [0.0] * (4 - len(params))
     if len(p) != 4:
@@ -161,7 +161,7 @@ def command_int(link: MavLink, sysid: int, compid: int, command: int,
 # Telemetry streams ---------------------------------------------------------------------
 
 def request_message(link: MavLink, sysid: int, compid: int, message_id: int, *,
-                    timeout: float = 1.0, retries: int = 3) -> CommandAck:
+                    timeout: float = 1.0, retries: int = 5) -> CommandAck:
     """MAV_CMD_REQUEST_MESSAGE: ask for one message once (e.g. HOME_POSITION)."""
     return command_long(link, sysid, compid, MAV_CMD_REQUEST_MESSAGE, [message_id],
                         timeout=timeout, retries=retries)
@@ -169,7 +169,7 @@ def request_message(link: MavLink, sysid: int, compid: int, message_id: int, *,
 
 def request_streams(link: MavLink, sysid: int, compid: int,
                     rates_hz: Mapping[str, float] | None = None, *, timeout: float = 1.0,
-                    retries: int = 2, home_position: bool = True) -> dict[str, str]:
+                    retries: int = 4, home_position: bool = True) -> dict[str, str]:
     """Ask for the run's telemetry; what each request got, by message name.
 
     SET_MESSAGE_INTERVAL per message; where that is refused or unanswered, the matching
@@ -218,7 +218,7 @@ def _message_id(name: str) -> int:
 # Modes, arming, mission start, gripper --------------------------------------------------
 
 def set_mode(link: MavLink, vehicle: VehicleState, mode_name: str, *, timeout: float = 1.0,
-             retries: int = 3, confirm_s: float | None = 3.0,
+             retries: int = 5, confirm_s: float | None = 3.0,
              retry_until_s: float = 0.0) -> CommandAck:
     """MAV_CMD_DO_SET_MODE for the vehicle's autopilot; with confirm_s, wait until the
     HEARTBEAT reports the mode. Refusals are retried until `retry_until_s` (wall) has passed
@@ -250,7 +250,12 @@ def _until_accepted(link: MavLink, vehicle: VehicleState, once: Callable[[], Com
     attempts = 0
     while True:
         attempts += 1
-        ack = once()
+        try:
+            ack = once()
+        except CommandTimeout:
+            if time.monotonic() + interval > deadline:
+                raise
+            continue  # a lossy link ate every try: the deadline decides, not one command
         if ack.accepted:
             return ack
         if time.monotonic() + interval > deadline:
@@ -287,7 +292,7 @@ def arm(link: MavLink, vehicle: VehicleState, *, retry_until_s: float = 60.0,
 
     def once() -> CommandAck:
         return command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_COMPONENT_ARM_DISARM,
-                            [1.0, p2], timeout=timeout, retries=2)
+                            [1.0, p2], timeout=timeout, retries=5)
 
     return _until_accepted(link, vehicle, once, retry_until_s, "arming", retry_interval_s)
 
@@ -317,7 +322,7 @@ def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: fl
 
 
 def gripper(link: MavLink, sysid: int, compid: int, *, release: bool = True, instance: int = 1,
-            timeout: float = 1.0, retries: int = 3, progress_timeout: float = 10.0
+            timeout: float = 1.0, retries: int = 5, progress_timeout: float = 10.0
             ) -> CommandAck:
     """MAV_CMD_DO_GRIPPER (p1 instance, p2 0 release / 1 grab); CommandError if refused.
 

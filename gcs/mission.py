@@ -183,6 +183,7 @@ class TransferStats:
     duplicate_requests: int = 0
     out_of_order: int = 0
     request_types: set[str] = field(default_factory=set)
+    invalid_sequence_acks: int = 0
     ack_lost: bool = False  # completed, confirmed by the stored count instead of the ACK
     wall_s: float = 0.0
 
@@ -194,7 +195,10 @@ class _Timing:
         rate = scale if scale is not None else link.clock_rate(sysid)
         self.step = max(MIN_WALL_TIMEOUT_S, TIMEOUT_S / rate)
         whole = (TIMEOUT_S + PER_ITEM_S * max(n_items, 1)) * (RETRIES + 1) / rate
-        self.deadline = time.monotonic() + max(whole, self.step * (RETRIES + 1) + 1.0)
+        # Only a guard against a vehicle that keeps a transfer alive without progress: the
+        # per-step retries end a transfer that fails, so allow every step all its retries.
+        worst = self.step * (RETRIES + 1) * (max(n_items, 1) + 1)
+        self.deadline = time.monotonic() + max(whole, worst)
 
 
 def _for_us(link: MavLink, msg: Message, mission_type: int) -> bool:
@@ -258,6 +262,11 @@ def upload(link: MavLink, sysid: int, compid: int, items: Sequence[MissionItem],
                 stats.sends += 1
                 continue
             if msg.get_type() == "MISSION_ACK":
+                if msg.type == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+                    # ArduPilot's answer to a repeated item (our resend crossed its next
+                    # request); the transfer goes on with its next request.
+                    stats.invalid_sequence_acks += 1
+                    continue
                 if msg.type != mavlink.MAV_MISSION_ACCEPTED:
                     if (len(answered) == n and failures > 0 and _stored_count(
                             link, sysid, compid, mission_type, timing) == n):

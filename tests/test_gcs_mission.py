@@ -182,3 +182,54 @@ def test_upload_rejects_bad_sequence_numbers(px4):
     items = build(Autopilot.PX4)
     with pytest.raises(MissionError, match="seq"):
         mission.upload(link, 9, 1, items[1:], autopilot=Autopilot.PX4)
+
+
+class _ArduStyleSequence(Px4LikeVehicle):
+    """Asks for every item twice and answers the repeated item as ArduPilot does: MISSION_ACK
+    INVALID_SEQUENCE, with the transfer going on."""
+
+    def _request(self, now: float) -> None:
+        super()._request(now)
+        super()._request(now)
+
+    def _on_mission_item_int(self, msg, gcs):
+        up = self._upload
+        if up is not None and msg.seq < up.expected:
+            self._ack(gcs, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        super()._on_mission_item_int(msg, gcs)
+
+
+def test_invalid_sequence_ack_for_a_repeated_item_does_not_end_the_upload(px4):
+    link, start = px4
+    v = start(_ArduStyleSequence, sysid=6)
+    items = build(Autopilot.PX4)
+    stats = mission.upload(link, 6, 1, items, autopilot=Autopilot.PX4)
+    assert stats.invalid_sequence_acks >= len(items) - 1
+    assert [i.command for i in v.mission] == [i.command for i in items]
+
+
+class _LosesFinalAck(Px4LikeVehicle):
+    """Its final MISSION_ACK never arrives and it ignores items after the upload."""
+
+    def _on_mission_item_int(self, msg, gcs):
+        if self._upload is None:
+            return
+        super()._on_mission_item_int(msg, gcs)
+
+    def _ack(self, gcs, result):
+        if result == mavlink.MAV_MISSION_ACCEPTED and self.mission and not getattr(
+                self, "_swallowed", False):
+            self._swallowed = True
+            return
+        super()._ack(gcs, result)
+
+
+def test_a_lost_final_ack_is_settled_by_the_stored_count(px4):
+    link, start = px4
+    v = start(_LosesFinalAck, sysid=7)
+    time.sleep(0.3)  # let the link measure the 20x clock: short retry steps
+    items = build(Autopilot.PX4)
+    stats = mission.upload(link, 7, 1, items, autopilot=Autopilot.PX4)
+    assert stats.ack_lost and stats.timeouts == 6
+    assert len(v.mission) == len(items)
