@@ -22,6 +22,8 @@ from gcs.autopilot import (
 )
 from gcs.link import MavLink
 from gcs.mission import MissionError, MissionItem
+from planner import scenario as scenario_mod
+from vehicles_sim.drone_fleet import DroneFleet
 
 mavlink = mavutil.mavlink
 HOME = (27.3380, -82.5280, 5.0)
@@ -233,3 +235,42 @@ def test_a_lost_final_ack_is_settled_by_the_stored_count(px4):
     stats = mission.upload(link, 7, 1, items, autopilot=Autopilot.PX4)
     assert stats.ack_lost and stats.timeouts == 6
     assert len(v.mission) == len(items)
+
+
+# Protocol against the simulated ArduCopter (real TCP, as SITL serves it) -----------------
+
+@pytest.fixture
+def arducopter():
+    fleet = DroneFleet(scenario_mod.load("configs/sarasota.yaml"), speedup=20,
+                       base_port=0).start()
+    _, sysid, url = fleet.endpoints[0]
+    link = MavLink.open(url, wait_heartbeat_s=3.0)
+    yield link, sysid
+    link.close()
+    fleet.stop()
+
+
+def test_upload_download_clear_arducopter(arducopter):
+    link, sysid = arducopter
+    assert link.vehicle(sysid).autopilot is Autopilot.ARDUPILOT
+    items = build(Autopilot.ARDUPILOT)
+    items[0] = replace(items[0], x=0, y=0, z=0.0)  # home's content is ignored
+    stats = mission.upload(link, sysid, 1, items, autopilot=Autopilot.ARDUPILOT)
+    assert stats.request_types == {"MISSION_REQUEST"}  # never _INT, even on MAVLink 2
+    down = mission.download(link, sysid, 1)
+    assert mission.verify(items, down, Autopilot.ARDUPILOT) == []
+    # Item 0 reads back as the actual home; DO items sent in MAV_FRAME_MISSION come back as 0.
+    assert down[0].frame == MAV_FRAME_GLOBAL and down[0].x != 0
+    assert down[0].lat == pytest.approx(27.3380, abs=0.01)
+    assert [i.frame for i in down if i.is_do] == [MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL]
+    mission.clear(link, sysid, 1)
+    assert [i.seq for i in mission.download(link, sysid, 1)] == [0]  # home stays
+
+
+def test_arducopter_refuses_a_bad_item_with_its_result_name(arducopter):
+    link, sysid = arducopter
+    items = build(Autopilot.ARDUPILOT)
+    items[3] = replace(items[3], x=950_000_000)  # latitude 95 degrees
+    with pytest.raises(MissionError) as exc:
+        mission.upload(link, sysid, 1, items, autopilot=Autopilot.ARDUPILOT)
+    assert exc.value.result == "MAV_MISSION_INVALID_PARAM5_X"
