@@ -179,3 +179,15 @@ def test_clear_is_refused_while_the_mission_runs(gcs):
     assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0).result == M.MAV_RESULT_ACCEPTED
     gcs.mav.mission_clear_all_send(1, 1, 0)
     assert gcs.recv("MISSION_ACK").type == M.MAV_MISSION_ERROR
+
+
+def test_second_uploader_and_reads_during_an_upload_are_refused(gcs):
+    gcs.mav.mission_count_send(1, 1, 2, 0)
+    gcs.recv("MISSION_REQUEST", condition=lambda m: m.seq == 0)
+    intruder = M.MAVLink(gcs.conn, srcSystem=254, srcComponent=190)
+    intruder.mission_count_send(1, 1, 3, 0)
+    ack = gcs.recv("MISSION_ACK", condition=lambda m: m.target_system == 254)
+    assert ack.type == M.MAV_MISSION_DENIED
+    gcs.mav.mission_request_list_send(1, 1, 0)
+    assert gcs.recv("MISSION_ACK").type == M.MAV_MISSION_DENIED
+    assert gcs.upload(MISSION[:2]).type == M.MAV_MISSION_ACCEPTED  # the first one goes on

@@ -7,8 +7,10 @@ MISSION_REQUEST(_INT) / MISSION_CLEAR_ALL / MISSION_ACK. ArduPilot behaviours ke
 - uploads are requested item by item with MISSION_REQUEST (never _INT), re-requested after
   1 s of vehicle time without the item and cancelled (MISSION_ACK OPERATION_CANCELLED) after
   8 s; an item out of sequence gets MISSION_ACK INVALID_SEQUENCE and the transfer goes on;
+  a second uploader, or a download or clear during an upload, is refused (DENIED / ERROR);
   a bad item (unsupported command or frame, coordinates out of range) ends the upload with
-  the matching error ACK and keeps the previous mission;
+  the matching error ACK. Unlike ArduPilot, which overwrites its stored mission item by item,
+  a failed upload keeps the previous mission whole;
 - seq 0 of a mission is home: it must be uploaded, its content is ignored, and it reads back
   as the actual home (frame 0, altitude AMSL); the list always holds home, so an empty
   mission has count 1;
@@ -131,6 +133,9 @@ def item_from_message(msg) -> MissionItem:
     )
 
 
+_READS = frozenset({"MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST"})
+
+
 @dataclass
 class _Upload:
     mission_type: int
@@ -192,6 +197,8 @@ class MissionStore:
             self._start_upload(peer, msg.count, getattr(msg, "mission_type", MISSION), now)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             self._receive_item(peer, msg, now)
+        elif kind in _READS and self._upload is not None:
+            self._ack(peer, mavlink.MAV_MISSION_DENIED, getattr(msg, "mission_type", MISSION))
         elif kind == "MISSION_REQUEST_LIST":
             mtype = getattr(msg, "mission_type", MISSION)
             if mtype in self._lists:
@@ -226,6 +233,9 @@ class MissionStore:
         if mtype not in self._lists:
             self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
             return
+        if self._upload is not None and self._upload.peer != peer:
+            self._ack(peer, mavlink.MAV_MISSION_DENIED, mtype)  # someone else is uploading
+            return
         if count > MAX_ITEMS:
             self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, mtype)
             return
@@ -250,10 +260,11 @@ class MissionStore:
             if self._last_done == (peer, mtype, msg.seq + 1):
                 self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype)
             return
-        if peer != up.peer:
-            return
         if msg.seq != len(up.items):
             self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, up.mission_type)
+            return
+        if peer != up.peer:
+            self._ack(peer, mavlink.MAV_MISSION_DENIED, up.mission_type)
             return
         item = item_from_message(msg)
         result = check_item(item, up.mission_type)
@@ -294,6 +305,9 @@ class MissionStore:
                 *args, item.x / 1e7, item.y / 1e7, item.z, mtype))
 
     def _clear(self, peer: tuple[int, int], mtype: int) -> None:
+        if self._upload is not None:
+            self._ack(peer, mavlink.MAV_MISSION_ERROR, mtype)
+            return
         types = list(self._lists) if mtype == ALL_TYPES else [mtype]
         if any(t not in self._lists for t in types):
             self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
