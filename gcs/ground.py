@@ -76,6 +76,7 @@ class GroundBridge:
         self._alive: set[str] = set()
         self._poses: dict[str, RobotPose] = {}
         self._restarted: set[str] = set()
+        self._send_lock = threading.Lock()
         self._seq_base = time.time_ns() // 1_000_000
         self._seq: dict[str, int] = {}
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -190,23 +191,26 @@ class GroundBridge:
         lats, lons, _ = enu_to_geodetic(
             points[:, 0], points[:, 1], np.zeros(len(points)), self.origin
         )
+        encode = proto.encode_goal
+        speeds = speeds or {}
         sent: dict[str, int] = {}
-        for (robot, key), point, lat, lon in zip(
-            keys.items(), points.tolist(), np.atleast_1d(lats).tolist(),
-            np.atleast_1d(lons).tolist(), strict=True,
-        ):
-            speed = None if speeds is None or robot not in speeds else float(speeds[robot])
-            with self._lock:
+        # Its own lock: pose callbacks (self._lock) must not wait for a whole batch.
+        with self._send_lock:
+            for (robot, key), (east, north), lat, lon in zip(
+                keys.items(), points.tolist(), np.atleast_1d(lats).tolist(),
+                np.atleast_1d(lons).tolist(), strict=True,
+            ):
                 seq = self._seq.get(robot, self._seq_base) + 1
                 self._seq[robot] = seq
                 publisher = self._publishers.get(robot)
                 if publisher is None:
-                    publisher = self._session.declare_publisher(
-                        key, encoding="application/json"
-                    )
+                    publisher = self._session.declare_publisher(key, encoding="application/json")
                     self._publishers[robot] = publisher
-            publisher.put(proto.encode_goal((point[0], point[1]), lat, lon, speed, seq, t))
-            sent[robot] = seq
+                speed = speeds.get(robot)
+                speed = None if speed is None else float(speed)
+                # Put as soon as encoded: the first robots need not wait for the last.
+                publisher.put(encode((east, north), lat, lon, speed, seq, t))
+                sent[robot] = seq
         return sent
 
     def publish_event(self, event: dict[str, Any]) -> None:

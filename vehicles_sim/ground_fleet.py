@@ -46,6 +46,9 @@ from vehicles_sim.ground_robot import GoalListener, RobotSpec, SimGroundRobot
 
 log = logging.getLogger(__name__)
 
+# Robots per tick between GIL pauses (see _tick).
+_YIELD_EVERY = 25
+
 PoseListener = Callable[[str, float, float], None]  # robot id, pose t, wall time sent
 
 
@@ -216,7 +219,9 @@ class GroundFleet:
         enu = np.array([r.state()[0] for r in robots], dtype=float)
         origin = self.scenario.origin
         lat, lon, _ = enu_to_geodetic(enu[:, 0], enu[:, 1], np.zeros(len(robots)), origin)
-        for robot, la, lo in zip(robots, lat.tolist(), lon.tolist(), strict=True):
+        for n, (robot, la, lo) in enumerate(zip(robots, lat.tolist(), lon.tolist(), strict=True)):
+            if n % _YIELD_EVERY == _YIELD_EVERY - 1:
+                time.sleep(0)  # let goal callbacks take the GIL without waiting 5 ms
             if self._pose_listener is not None:
                 self._pose_listener(robot.robot_id, t, time.time())
             robot.publish_pose(la, lo, t)
