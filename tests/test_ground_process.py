@@ -84,6 +84,26 @@ def test_gcs_started_first_finds_robots_that_join_later(tmp_path):
         bridge.close()
 
 
+def test_robots_take_a_zenoh_json5_config_file(tmp_path):
+    scenario, path = isolated_scenario(tmp_path)
+    port = free_port()
+    config = tmp_path / "robots.json5"
+    config.write_text(
+        "{ // robots as a hub peer on a loopback port\n"
+        f'  mode: "peer", listen: {{ endpoints: ["{endpoint(port)}"] }},\n'
+        "  scouting: { multicast: { enabled: false }, gossip: { enabled: false } },\n}\n"
+    )
+    with fleet_process("--scenario", str(path), "--zenoh-config", str(config)) as proc:
+        assert proc.poll() is None
+        with GroundBridge(
+            scenario.incident, scenario.origin,
+            loopback_config(connect=[endpoint(port)], mode="client"),
+        ) as bridge:
+            assert bridge.wait_alive(ROBOTS, 5.0)
+            with pytest.raises(ValueError, match="finite"):
+                bridge.set_goals({"ugv-1": (float("nan"), 0.0)})
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
