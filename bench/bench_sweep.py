@@ -6,13 +6,13 @@ The five studies (every one with all three strategies) make one list of runs:
   drone.speed=2,5,10,15,20   team.drones=1,2   staging_distance=250:1500:6 (t_final 2000 s,
   so that ground-only from 1500 m can reach 18.5 %)   plume.sigma=5x60,10x120,20x240
   team.ground=3:6
-The list runs once through the local parallel runner (ProcessPoolExecutor, --workers,
-default every core) and once serially in this process (the baseline, measured in the same
-run); the script prints both wall times, their ratio, runs per second per core, and the
-median wall time of one run in each mode. Numba start-up (loading the compiled cache) is
-timed on its own first. With --out the parallel rows are kept as results.jsonl/.csv, one
-sweep_<param>.png per study is drawn, and the findings table (time to 18.5 % loss per study
-value and strategy) is printed: the numbers of docs/analysis.md.
+The list runs once serially in this process (the baseline, measured in the same run)
+and then once through the local parallel runner (ProcessPoolExecutor, --workers, default
+every core, worker start-up included). Printed: both wall times, their ratio, runs per
+second per core, and the median wall time of one run in each mode. Numba start-up (loading
+the compiled cache) is timed on its own first. With --out the parallel rows are kept as
+results.jsonl/.csv, one sweep_<param>.png per study is drawn, and the findings table (time
+to 18.5 % loss per study value and strategy) is printed: the numbers of docs/analysis.md.
 """
 
 from __future__ import annotations
@@ -98,6 +98,10 @@ def main() -> int:
     print(f"numba start-up (import + cached kernels, one 5 s run): "
           f"{time.perf_counter() - t0:.2f} s")
 
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"load average before timing (1, 5, 15 min): {load} on {os.cpu_count()} cores")
+    if not args.skip_serial:
+        wall_ser, serial_rows = timed_sweep(base_json, specs, 1)
     wall_par, rows = timed_sweep(base_json, specs, args.workers)
     failed = [r for r in rows if r["error"]]
     per_run_par = statistics.median(r["run_wall_time_s"] for r in rows)
@@ -105,7 +109,6 @@ def main() -> int:
           f"{len(rows) / wall_par / args.workers:.3f} runs/s per core, "
           f"median run {per_run_par:.3f} s, {len(failed)} failed")
     if not args.skip_serial:
-        wall_ser, serial_rows = timed_sweep(base_json, specs, 1)
         per_run_ser = statistics.median(r["run_wall_time_s"] for r in serial_rows)
         print(f"serial baseline (1 process):  {wall_ser:.2f} s wall, "
               f"{len(serial_rows) / wall_ser:.3f} runs/s, median run {per_run_ser:.3f} s")

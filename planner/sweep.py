@@ -18,6 +18,7 @@ import csv
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import socket
 import time
@@ -556,7 +557,13 @@ def run_local(
         for spec in specs:
             on_result(execute_run(base_json, spec))
         return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # Workers fork from a fork server, not from this process: the parent runs a progress-bar
+    # thread, and a fork taken while another thread holds a lock can deadlock the child.
+    # The server imports the planner once, so workers start in well under a second and
+    # only load the compiled kernels from the shared NUMBA_CACHE_DIR.
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["planner.sweep", "planner.strategies", "planner.dynamics"])
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         pending = {pool.submit(execute_run, base_json, s) for s in specs}
         try:
             while pending:
