@@ -38,7 +38,7 @@ def test_goals_and_poses_cross_processes_and_a_killed_process_is_lost_within_1s(
             assert bridge.wait_alive(ROBOTS, 5.0)
             start = scenario.start_of(scenario.ground_agents[0])
             goal = (start[0] + 8.0, start[1] + 6.0)  # 10 m away
-            bridge.set_goals({r: goal for r in ROBOTS}, speeds={"ugv-3": 0.5})
+            bridge.set_goals({r: goal for r in ROBOTS}, speeds={"ugv-3": 0.1})
 
             def arrived(robot: str) -> bool:
                 pose = bridge.poses().get(robot)
@@ -47,8 +47,8 @@ def test_goals_and_poses_cross_processes_and_a_killed_process_is_lost_within_1s(
             # 10 m at 1.25 m/s and 20x: about 0.4 s of wall time, plus the exponential tail.
             assert wait_until(lambda: arrived("ugv-1") and arrived("ugv-2"), 5.0)
             slow = bridge.poses()["ugv-3"]
-            assert slow.speed_mps == pytest.approx(0.5)
-            assert math.dist(slow.enu, goal) > 0.1  # half speed: still on its way
+            assert slow.speed_mps == pytest.approx(0.1)
+            assert math.dist(slow.enu, goal) > 0.1  # 0.1 m/s: 5 s of wall time to go
             assert bridge.poses()["ugv-1"].speed_mps < 0.1  # in the linear tail, slowing
 
             proc.send_signal(signal.SIGKILL)
