@@ -54,7 +54,7 @@ def fleet_and_bridge(scenario):
 
 def test_goals_drive_robots_and_poses_come_back(fleet_and_bridge, scenario):
     fleet, bridge, _ = fleet_and_bridge
-    goal = (-200.0, -130.0)
+    goal = (200.0, 100.0)  # far: both robots are still at their speed limit when checked
     seqs = bridge.set_goals({"ugv-1": goal, "ugv-2": goal}, speeds={"ugv-2": 0.5})
     assert seqs["ugv-1"] > 0
     assert wait_until(lambda: fleet.goals()["ugv-1"] == goal, 2.0)
