@@ -186,8 +186,15 @@ def main() -> int:
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=20)
     rows = [json.loads(line) for line in trace_path.read_text().splitlines()]
-    goal_lat = [row["wall"] - sends[(row["robot"], row["seq"])] for row in rows
-                if row["kind"] == "goal" and (row["robot"], row["seq"]) in sends]
+    goal_lat: list[float] = []
+    per_batch: dict[float, list[float]] = {}
+    for row in rows:
+        sent_at = sends.get((row.get("robot"), row.get("seq"))) if row["kind"] == "goal" else None
+        if sent_at is not None:
+            goal_lat.append(row["wall"] - sent_at)
+            per_batch.setdefault(sent_at, []).append(row["wall"] - sent_at)
+    first_of_batch = [min(v) for v in per_batch.values()]
+    last_of_batch = [max(v) for v in per_batch.values()]
     pose_sent = {(row["robot"], row["t"]): row["wall"] for row in rows if row["kind"] == "pose"}
     with lock:
         pose_lat = [w - pose_sent[(rid, t)] for rid, t, w in received if (rid, t) in pose_sent]
@@ -229,6 +236,8 @@ def main() -> int:
           f"p95 {b_p95:.3f} ms (n={b_n})")
     print(f"goal -> robot:  median {g_med:.3f} ms, p95 {g_p95:.3f} ms (n={g_n}, "
           f"expected {len(sends)}), median/baseline {g_med / b_med:.1f}x")
+    print(f"  first robot of a batch: median {stats_ms(first_of_batch)[0]:.3f} ms; last: median "
+          f"{stats_ms(last_of_batch)[0]:.3f} ms (the spread is the batch's own Python work)")
     print(f"pose -> GCS:    median {p_med:.3f} ms, p95 {p_p95:.3f} ms (n={p_n}), "
           f"median/baseline {p_med / b_med:.1f}x")
     print(f"set_goals for {len(robots)} robots: median {c_med:.2f} ms per call")
