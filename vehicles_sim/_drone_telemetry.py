@@ -60,13 +60,14 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY)
 
 
-CATCH_UP_S = 1.0
+CATCH_UP_WALL_S = 0.5  # a stall of the process shorter than this loses no telemetry
 
 
 class StreamScheduler:
     """Per-message intervals (vehicle seconds) and the next time each is due."""
 
-    def __init__(self) -> None:
+    def __init__(self, catch_up_s: float = 1.0) -> None:
+        self.catch_up_s = catch_up_s
         self._interval: dict[int, float] = {}
         self._due: dict[int, float] = {}
 
@@ -89,7 +90,7 @@ class StreamScheduler:
         """Messages due at `now`, each rescheduled one interval on.
 
         A late loop catches up (one message per call, so the average rate holds under
-        scheduling jitter); beyond CATCH_UP_S of lag the schedule restarts from now.
+        scheduling jitter); beyond `catch_up_s` of lag the schedule restarts from now.
         """
         out = []
         for msg_id, due in self._due.items():
@@ -97,7 +98,7 @@ class StreamScheduler:
                 out.append(msg_id)
                 step = self._interval[msg_id]
                 nxt = due + step
-                self._due[msg_id] = nxt if nxt > now - CATCH_UP_S else now + step
+                self._due[msg_id] = nxt if nxt > now - self.catch_up_s else now + step
         return out
 
 

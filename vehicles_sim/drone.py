@@ -149,7 +149,8 @@ class SimDrone:
                                      lambda: self.mode == AUTO and self.auto.running,
                                      self._mission_changed)
         self.auto = AutoEngine(self)
-        self.streams = telemetry.StreamScheduler()
+        self.streams = telemetry.StreamScheduler(
+            catch_up_s=max(1.0, telemetry.CATCH_UP_WALL_S * clock.speedup))
 
         self.mode = STABILIZE
         self.armed = False
@@ -283,6 +284,8 @@ class SimDrone:
     def set_mode(self, mode: int) -> bool:
         if mode not in MODE_NAMES:
             return False
+        if mode == self.mode:
+            return True  # ArduCopter does not re-enter the mode it is in
         if mode in NEEDS_POSITION and not self.ekf_ok:
             return False
         if mode == AUTO:
@@ -320,6 +323,7 @@ class SimDrone:
             if not armable:
                 return False, f"PreArm: Mode {MODE_NAMES[self.mode]} not armable"
         self.armed = True
+        self.statustext("Arming motors")  # as ArduCopter SITL says
         self._ground_since = self._t
         if self.landed:
             self._set_home()

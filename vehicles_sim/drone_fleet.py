@@ -9,7 +9,8 @@ gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S)` serves drone i (scenario order) on
 tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free ports (tests).
 `outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. `.endpoints`
 lists (agent_id, sysid, url); `.clock` is the shared SimClock (ground robots should use the
-same one); `.drones` are the SimDrone objects. `start()` opens the sockets and starts the one
+same one); `.drones` are the SimDrone objects; `.dropped_packets` counts packets a slow
+TCP client did not read in time. `start()` opens the sockets and starts the one
 thread that runs every drone; `stop()` closes every socket and ends the thread.
 `on_drop(DropReport)` is called on that thread once per released load.
 """
@@ -56,6 +57,11 @@ class DroneFleet:
     def endpoints(self) -> list[tuple[str, int, str]]:
         """(agent_id, sysid, "tcp:127.0.0.1:PORT") per drone; empty before start()."""
         return [(link.drone.agent_id, link.drone.sysid, link.url) for link in self._tcp]
+
+    @property
+    def dropped_packets(self) -> int:
+        """Packets the TCP clients did not read in time (dropped whole, never split)."""
+        return sum(link.dropped_packets for link in self._tcp)
 
     def start(self) -> DroneFleet:
         if self._loop is not None:

@@ -62,6 +62,7 @@ class TcpServerLink:
         self.listener.setblocking(False)
         self.port = self.listener.getsockname()[1]
         self.client: socket.socket | None = None
+        self.dropped_packets = 0  # not delivered because the client stopped reading
         self._backlog = bytearray()
         self._parser = _parser()
         self._selector: selectors.BaseSelector | None = None
@@ -123,6 +124,8 @@ class TcpServerLink:
         if self._backlog:
             if len(self._backlog) < MAX_BACKLOG:
                 self._backlog += data
+            else:
+                self.dropped_packets += 1
             return
         try:
             sent = self.client.send(data)
