@@ -19,6 +19,7 @@ as that item completes, while later repeats of the gripper's own report come 1 s
 from __future__ import annotations
 
 import re
+import threading
 from dataclasses import dataclass
 
 from gcs.autopilot import Autopilot
@@ -64,6 +65,7 @@ class DropDetector:
         self._servo_released = False
         self._servo_pending: tuple[int, tuple[float, float, float, float] | None] | None = None
         self.drops: list[Drop] = []
+        self._lock = threading.Lock()
         self._position: tuple[float, float, float, float] | None = None
         self._boot_ms: int | None = None
         self._releasing = False  # a "releasing" line is waiting for its "released"
@@ -77,6 +79,10 @@ class DropDetector:
     # Inputs ----------------------------------------------------------------------------
     def feed(self, msg: Message) -> Drop | None:
         """One received message of this vehicle; a Drop the first time a release shows."""
+        with self._lock:  # feed (reader thread) and feed_sent (sender) may run at once
+            return self._feed(msg)
+
+    def _feed(self, msg: Message) -> Drop | None:
         if self.sysid is None:
             self.sysid = msg.get_srcSystem()
         elif msg.get_srcSystem() != self.sysid:
@@ -101,6 +107,10 @@ class DropDetector:
 
     def feed_sent(self, msg: Message) -> None:
         """A message sent to this vehicle: a direct DO_GRIPPER tells how to read its ACK."""
+        with self._lock:
+            self._feed_sent(msg)
+
+    def _feed_sent(self, msg: Message) -> None:
         if msg.get_type() not in ("COMMAND_LONG", "COMMAND_INT"):
             return
         if msg.command != MAV_CMD_DO_GRIPPER or msg.target_system != self.sysid:

@@ -255,3 +255,56 @@ def test_tcp_link_reports_closed_peer_and_reconnects(vehicles):
         assert any(e.kind == "link_restored" for e in events)
     finally:
         link.close()
+
+
+def test_a_mavlink1_only_vehicle_is_named_as_such(gcs_link):
+    from pymavlink.dialects.v10 import ardupilotmega as v1
+
+    port = gcs_link.local_address[1]
+    enc = v1.MAVLink(None, srcSystem=9, srcComponent=1)
+    frame = v1.MAVLink_heartbeat_message(2, 3, 81, 0, 3, 3).pack(enc)
+    assert frame[0] == 0xFE  # a MAVLink 1 frame
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for _ in range(3):
+            tx.sendto(frame, ("127.0.0.1", port))
+            time.sleep(0.05)
+        with pytest.raises(LinkError, match="MAVLink 1 only"):
+            gcs_link.wait_vehicle(9, timeout=0.3)
+    assert not gcs_link.vehicle(9).mavlink2
+
+
+def test_serial_link_over_a_pseudo_terminal():
+    import pty
+    import tty
+
+    master, slave = pty.openpty()
+    tty.setraw(master)
+    path = os.ttyname(slave)
+    link = MavLink.open(f"serial:{path}:115200")
+    try:
+        enc = mavlink.MAVLink(None, srcSystem=14, srcComponent=1)
+        frame = mavlink.MAVLink_heartbeat_message(2, 3, 81, 4, 3, 3).pack(enc)
+        for _ in range(3):
+            os.write(master, frame)
+            time.sleep(0.05)
+        state = link.wait_vehicle(14, timeout=2.0)
+        assert state.autopilot is Autopilot.ARDUPILOT and state.mode == "GUIDED"
+        # And the GCS heartbeat goes out on the serial line as MAVLink 2.
+        os.set_blocking(master, False)
+        deadline = time.monotonic() + 2.0
+        parser = mavlink.MAVLink(None)
+        heard = []
+        while time.monotonic() < deadline and not heard:
+            try:
+                data = os.read(master, 512)
+            except BlockingIOError:
+                time.sleep(0.05)
+                continue
+            heard = [m for m in parser.parse_buffer(data) or []
+                     if m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS]
+            assert data[0] == 0xFD
+        assert heard
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
