@@ -52,39 +52,16 @@ def _clip(xs, ys, m, nx, ny, c, out_x, out_y):
 
 
 @njit(cache=True)
-def _coincident_groups(positions):
-    """Rank of each agent among agents at exactly its position, and the group size."""
-    n = positions.shape[0]
-    order = np.argsort(positions[:, 1], kind="mergesort")
-    order = order[np.argsort(positions[order, 0], kind="mergesort")]
-    rank = np.zeros(n, dtype=np.int64)
-    size = np.ones(n, dtype=np.int64)
-    start = 0
-    while start < n:
-        end = start + 1
-        i0 = order[start]
-        while end < n:
-            j = order[end]
-            if positions[j, 0] != positions[i0, 0] or positions[j, 1] != positions[i0, 1]:
-                break
-            end += 1
-        if end - start > 1:  # ranks by ascending index inside the group
-            group = np.sort(order[start:end])
-            for r in range(end - start):
-                rank[group[r]] = r
-                size[group[r]] = end - start
-        start = end
-    return rank, size
-
-
-@njit(cache=True)
 def _bucket_grid(positions):
     """Counting-sort the agents into a uniform grid over their bounding box (~1 per bucket)."""
     n = positions.shape[0]
-    xmin = positions[:, 0].min()
-    xmax = positions[:, 0].max()
-    ymin = positions[:, 1].min()
-    ymax = positions[:, 1].max()
+    xmin = xmax = positions[0, 0]
+    ymin = ymax = positions[0, 1]
+    for i in range(1, n):
+        xmin = min(xmin, positions[i, 0])
+        xmax = max(xmax, positions[i, 0])
+        ymin = min(ymin, positions[i, 1])
+        ymax = max(ymax, positions[i, 1])
     w = max(xmax - xmin, 1e-300)
     hgt = max(ymax - ymin, 1e-300)
     side = max(w, hgt)
@@ -104,14 +81,44 @@ def _bucket_grid(positions):
         bx[i] = ix
         by[i] = iy
         counts[iy * gnx + ix + 1] += 1
-    starts = np.cumsum(counts)
-    fill = starts[:-1].copy()
+    starts = counts  # prefix sums in place: bucket b holds items[starts[b]:starts[b+1]]
+    for b in range(1, starts.shape[0]):
+        starts[b] += starts[b - 1]
+    fill = np.empty(gnx * gny, dtype=np.int64)
+    for b in range(gnx * gny):
+        fill[b] = starts[b]
     items = np.empty(n, dtype=np.int64)
     for i in range(n):
         b = by[i] * gnx + bx[i]
         items[fill[b]] = i
         fill[b] += 1
     return gnx, gny, min(hx, hy), bx, by, starts, items
+
+
+@njit(cache=True)
+def _coincident_groups(positions, starts, items):
+    """Rank of each agent among agents at exactly its position (by index), and group size.
+
+    Equal positions fall into the same bucket, so only bucket mates are compared.
+    """
+    n = positions.shape[0]
+    rank = np.zeros(n, dtype=np.int64)
+    size = np.ones(n, dtype=np.int64)
+    for b in range(starts.shape[0] - 1):
+        lo = starts[b]
+        hi = starts[b + 1]
+        if hi - lo < 2:
+            continue
+        for s in range(lo, hi):
+            i = items[s]
+            for t in range(lo, hi):
+                j = items[t]
+                if j != i and positions[j, 0] == positions[i, 0] \
+                        and positions[j, 1] == positions[i, 1]:
+                    size[i] += 1
+                    if j < i:
+                        rank[i] += 1
+    return rank, size
 
 
 @njit(cache=True)
@@ -160,22 +167,28 @@ def _gather_rings(i, r_lo, r_hi, positions, bx, by, gnx, gny, starts, items, can
 
 @njit(cache=True)
 def _sort_by_key(items, keys, count):
-    """Sort items[:count] by keys: insertion sort for short lists, argsort otherwise."""
-    if count > 32:
-        order = np.argsort(keys[:count])
-        items[:count] = items[:count][order]
-        keys[:count] = keys[:count][order]
-        return
-    for a in range(1, count):
-        k = keys[a]
-        v = items[a]
-        b = a - 1
-        while b >= 0 and keys[b] > k:
-            keys[b + 1] = keys[b]
-            items[b + 1] = items[b]
-            b -= 1
-        keys[b + 1] = k
-        items[b + 1] = v
+    """Heapsort items[:count] by keys (in place, ascending)."""
+    for start in range(count // 2 - 1, -1, -1):
+        _sift_down(items, keys, start, count)
+    for end in range(count - 1, 0, -1):
+        keys[0], keys[end] = keys[end], keys[0]
+        items[0], items[end] = items[end], items[0]
+        _sift_down(items, keys, 0, end)
+
+
+@njit(cache=True)
+def _sift_down(items, keys, root, end):
+    while True:
+        child = 2 * root + 1
+        if child >= end:
+            return
+        if child + 1 < end and keys[child + 1] > keys[child]:
+            child += 1
+        if keys[root] >= keys[child]:
+            return
+        keys[root], keys[child] = keys[child], keys[root]
+        items[root], items[child] = items[child], items[root]
+        root = child
 
 
 @njit(cache=True)
@@ -193,8 +206,8 @@ def bounded_cells_flat(positions, bounds):
     Cell i is vertices[offsets[i]:offsets[i+1]]; an empty slice is an empty cell.
     """
     n = positions.shape[0]
-    rank, size = _coincident_groups(positions)
     gnx, gny, h, bx, by, starts, items = _bucket_grid(positions)
+    rank, size = _coincident_groups(positions, starts, items)
     cap = 64
     cand = np.empty(64, dtype=np.int64)
     cand_d2 = np.empty(64)

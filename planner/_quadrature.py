@@ -227,12 +227,33 @@ def _plume_window(params, xmin, xmax, ymin, ymax):
 
 
 @njit(cache=True)
+def _first_above(values, n, x):
+    """Index of the first of the sorted values[:n] that is > x (n if none)."""
+    lo = 0
+    hi = n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if values[mid] > x:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@njit(cache=True)
 def polygon_integrals(vx, vy, m, px, py, params, acc):
     """Unnormalised integrals of phi over the polygon, about p: acc = mass, mx, my, loss."""
     acc[:] = 0.0
     if m < 3:
         return
-    xs = np.sort(vx[:m].copy())
+    xs = np.empty(m)
+    for v in range(m):  # insertion sort of the vertex x-coordinates
+        x = vx[v]
+        k = v - 1
+        while k >= 0 and xs[k] > x:
+            xs[k + 1] = xs[k]
+            k -= 1
+        xs[k + 1] = x
     ymin = vy[0]
     ymax = vy[0]
     for v in range(m):
@@ -258,7 +279,7 @@ def polygon_integrals(vx, vy, m, px, py, params, acc):
         if ub <= ua:
             continue
         # pieces between plume breakpoints inside [ua, ub]
-        k = np.searchsorted(breaks, ua, side="right")
+        k = _first_above(breaks, nxb, ua)
         left = ua
         while left < ub:
             right = ub
