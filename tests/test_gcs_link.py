@@ -302,8 +302,7 @@ def test_serial_link_over_a_pseudo_terminal():
                 continue
             heard = [m for m in parser.parse_buffer(data) or []
                      if m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS]
-            assert data[0] == 0xFD
-        assert heard
+        assert heard and heard[0].get_msgbuf()[0] == 0xFD
     finally:
         link.close()
         os.close(master)
