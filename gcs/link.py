@@ -121,7 +121,7 @@ class _Tcp(mavutil.mavtcp):
         super().__init__(device, retries=0, **ids)
 
     def do_connect(self) -> None:
-        self.eof = False
+        self.eof = True  # until connected: the reader keeps trying to reconnect
         self.port = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.port.settimeout(self.connect_timeout_s)
         try:
@@ -130,6 +130,7 @@ class _Tcp(mavutil.mavtcp):
             self.port.close()
             self.port = None
             raise
+        self.eof = False
         self.port.setblocking(False)
         self.port.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
         if hasattr(self, "fd"):

@@ -247,6 +247,11 @@ def test_tcp_link_reports_closed_peer_and_reconnects(vehicles):
         while time.monotonic() < deadline and not any(e.kind == "link_closed" for e in events):
             time.sleep(0.02)
         assert any(e.kind == "link_closed" for e in events)
+        # Nobody listens for a while: reconnect attempts fail without spinning the CPU.
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        time.sleep(1.5)
+        assert time.process_time() - cpu0 < 0.5 * (time.monotonic() - wall0)
+        assert not any(e.kind == "link_restored" for e in events)
         # A new vehicle on the same port: the link connects again by itself.
         vehicles(f"tcpin:127.0.0.1:{port}", sysid=6, speedup=10)
         deadline = time.monotonic() + 4.0
