@@ -13,8 +13,8 @@ import pytest
 from px4_like_vehicle import Px4LikeVehicle
 from pymavlink import mavutil
 
-from gcs import mission
-from gcs.autopilot import Autopilot
+from gcs import commands, mission
+from gcs.autopilot import Autopilot, px4_custom_mode
 from gcs.link import LinkError, MavLink, VehicleNotFound, parse_url
 
 mavlink = mavutil.mavlink
@@ -210,6 +210,11 @@ def test_two_vehicles_on_one_link_never_mix(gcs_link, vehicles):
     assert {m.get_type() for m in a.received} >= {"MISSION_COUNT", "MISSION_ITEM_INT"}
     assert all(m.target_system == 11 for m in a.received)
     assert all(m.target_system == 12 for m in b.received)
+    # A mode change for one of them changes that one only.
+    commands.set_mode(gcs_link, gcs_link.vehicle(12), "POSCTL")
+    assert gcs_link.vehicle(12).mode == "POSCTL" and b.custom_mode == px4_custom_mode(3, 0)
+    time.sleep(0.2)
+    assert gcs_link.vehicle(11).mode == "AUTO.LOITER" and a.custom_mode == px4_custom_mode(4, 3)
 
 
 def test_tlog_holds_every_received_message(tmp_path, vehicles):
