@@ -225,8 +225,13 @@ def speed(args: argparse.Namespace, scenario: scenario_mod.Scenario) -> None:
     t0 = time.perf_counter()
     simulate(scenario, "two-layer")  # first call: compile or load the numba cache
     t_first = time.perf_counter() - t0
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"numba start-up (not in the run times below): import planner.dynamics "
           f"{t_import:.2f} s, first run incl. compile or cache load {t_first:.2f} s")
+    # Warm the Python path too (its partition kernel compiles or loads on first use).
+    warm = scenario.model_copy(update={"control": scenario.control.model_copy(
+        update={"t_final_s": 1.0})})
+    paper_style_run(warm, "two-layer", DEFAULT_SAMPLE_DT)
     t_naive = naive_partition_time(scenario, 4)
     print(f"paper-style partition of 4 agents (bench/naive_paper.py): {t_naive * 1e3:.0f} ms")
     print(f"\nwhole {scenario.control.t_final_s:.0f} s run, record every {DEFAULT_SAMPLE_DT} s, "
@@ -234,9 +239,15 @@ def speed(args: argparse.Namespace, scenario: scenario_mod.Scenario) -> None:
     print(f"  {'strategy':12s} {'planner':>10} {'solve_ivp+record':>18} {'ratio':>7}"
           f" {'paper-style est.':>17} {'ratio':>7}")
     for strategy in STRATEGIES:
-        walls = [simulate(scenario, strategy).wall_time_s for _ in range(args.repeat)]
+        walls, cpus = [], []
+        for _ in range(args.repeat):
+            c0 = time.process_time()
+            walls.append(simulate(scenario, strategy).wall_time_s)
+            cpus.append(time.process_time() - c0)
         ours = statistics.median(walls)
+        c0 = time.process_time()
         base, nfev = paper_style_run(scenario, strategy, DEFAULT_SAMPLE_DT)
+        base_cpu = time.process_time() - c0
         # The paper's run: the same right-hand-side count, each at the naive partition's
         # cost (air and ground layers alike), plus the recorded samples.
         n_samples = int(round(scenario.control.t_final_s / DEFAULT_SAMPLE_DT)) + 1
@@ -245,6 +256,9 @@ def speed(args: argparse.Namespace, scenario: scenario_mod.Scenario) -> None:
         print(f"  {strategy:12s} {ours * 1e3:8.0f} ms {base * 1e3:15.0f} ms {base / ours:6.1f}x"
               f" {est:15.0f} s {est / ours:6.0f}x   (solve_ivp {nfev} right-hand sides;"
               f" planner min {min(walls) * 1e3:.0f} ms, max {max(walls) * 1e3:.0f} ms)")
+        print(f"  {'':12s} CPU time: planner {statistics.median(cpus) * 1e3:.0f} ms, "
+              f"solve_ivp+record {base_cpu * 1e3:.0f} ms "
+              f"({base_cpu / statistics.median(cpus):.1f}x)")
 
 
 def accuracy(scenario: scenario_mod.Scenario) -> None:
