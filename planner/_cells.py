@@ -1,11 +1,12 @@
 """Numba kernel: bounded Voronoi cells by half-plane clipping of the rectangle.
 
 Each cell starts as the rectangle and is clipped by the bisector half-plane of every agent
-that could still cut it. Candidates come from a uniform bucket grid, ring by ring; the ring
-search stops once the nearest unvisited ring is farther than twice the cell's radius
-(a point farther than 2R from the agent cannot cut a cell of radius R), so the cost is
-about O(n) for well-spread agents. Cells are computed in coordinates relative to their
-agent, which keeps bisectors of close agents accurate.
+that could still cut it. Candidates come from a uniform bucket grid over the agents'
+bounding box (about one agent per bucket), ring by ring, nearest first within each batch
+of rings; an agent farther than twice the cell's radius R (farthest vertex) cannot cut
+the cell, so it is skipped, and the search stops once the nearest unvisited ring is
+farther than 2R. The cost is about O(n) for well-spread agents. Cells are computed in
+coordinates relative to their agent, which keeps bisectors of close agents accurate.
 
 Coincident agents (exactly equal positions, e.g. the whole team at the staging point): a
 group of m agents at point c gets the Voronoi cell of c split into m angular sectors
@@ -206,6 +207,8 @@ def bounded_cells_flat(positions, bounds):
     Cell i is vertices[offsets[i]:offsets[i+1]]; an empty slice is an empty cell.
     """
     n = positions.shape[0]
+    if n == 0:
+        return np.empty((0, 2)), np.zeros(1, dtype=np.int64)
     gnx, gny, h, bx, by, starts, items = _bucket_grid(positions)
     rank, size = _coincident_groups(positions, starts, items)
     cap = 64

@@ -91,7 +91,8 @@ def test_cells_cutting_the_narrow_plume(sarasota):
     # bisectors crossing the 10 m wide plume at every angle, cells a few sigma wide
     pos = [[262.0, 30.0], [271.0, 35.0], [266.0, -20.0], [290.0, 100.0], [250.0, 150.0],
            [266.5, 80.0], [240.0, 20.0]]
-    _compare(sarasota, pos)
+    _, worst = _compare(sarasota, pos)
+    assert worst < 1e-9  # converged far below the requirement, not just inside it
 
 
 def test_nearly_vertical_bisector_through_the_plume(sarasota):
@@ -101,7 +102,8 @@ def test_nearly_vertical_bisector_through_the_plume(sarasota):
 
 def test_converged_layout_has_kinks_resolved(sarasota):
     pos = _lloyd(sarasota, np.repeat([[-220.0, -140.0]], 4, axis=0), 400)
-    part, _ = _compare(sarasota, pos)
+    part, worst = _compare(sarasota, pos)
+    assert worst < 1e-9
     # the converged cells meet along nearly vertical edges
     steep = 0
     for cell in part.cells:
@@ -149,7 +151,7 @@ def test_total_loss_matches_reference(sarasota):
     assert part.total_loss == pytest.approx(ref, rel=1e-9)
 
 
-@njit
+@njit(cache=True)
 def _loss_inside_njit(positions, bounds, params):
     masses, centroids, losses = integrals.partition_kernel(positions, bounds, params)
     return losses.sum(), centroids
