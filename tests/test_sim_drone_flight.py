@@ -140,3 +140,40 @@ def test_direct_release_drops_once_and_a_second_release_is_empty():
     assert len(drops.reports) == 1
     assert drops.reports[0].enu == pytest.approx((-40.0, -40.0))
     assert drops.reports[0].alt_m == 0.0
+
+
+def test_loiter_time_and_land_items_and_the_climb_rate():
+    scenario = small_scenario()
+    px, py = _point(scenario, -20.0, -40.0)
+    mission = [
+        (REL, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, 0),
+        (REL, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 15),
+        (REL, M.MAV_CMD_NAV_LOITER_TIME, 3, 0, 0, 0, px, py, 15),
+        (REL, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0),
+    ]
+    with DroneFleet(scenario, speedup=SPEEDUP, base_port=0, gps_fix_delay_s=1.0) as fleet:
+        gcs = Gcs(fleet.endpoints[0][2])
+        try:
+            gcs.recv("HEARTBEAT")
+            gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_VFR_HUD, 100_000)
+            gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                        100_000)
+            seen = _fly(gcs, mission)
+            gcs.collect(0.1)
+            landed = gcs.recv("GLOBAL_POSITION_INT")
+        finally:
+            gcs.close()
+    assert [m.seq for m in seen if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 3]
+    climbs = [m.climb for m in seen if m.get_type() == "VFR_HUD"]
+    assert max(climbs) == pytest.approx(scenario.flight.climb_mps, abs=0.05)
+    assert min(climbs) == pytest.approx(-scenario.flight.descent_mps, abs=0.05)
+    # The loiter: from arriving over the point until item 2 is reached takes 3 s.
+    positions = [m for m in seen if m.get_type() == "GLOBAL_POSITION_INT"]
+    arrived = next(m.time_boot_ms for m in positions
+                   if abs(m.lat - px) < 5 and abs(m.lon - py) < 5)
+    reached_at = next(m for m in positions if m.time_boot_ms >= arrived + 2900)
+    assert abs(reached_at.lat - px) < 5 and abs(reached_at.lon - py) < 5
+    assert landed.relative_alt == 0
+    assert abs(landed.lat - px) < 5 and abs(landed.lon - py) < 5  # landed where it loitered
+    texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
+    assert texts.index("Reached command #3") < texts.index("Disarming motors")
