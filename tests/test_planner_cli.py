@@ -133,32 +133,51 @@ def one_line_error(res: subprocess.CompletedProcess[str], *needles: str) -> None
         assert n in lines[0]
 
 
-def test_user_errors_are_one_line_and_exit_2(tmp_path: Path) -> None:
-    one_line_error(planner("simulate", "--scenario", tmp_path / "nope.yaml", "--strategy",
-                           "standard"), "nope.yaml", "no such file")
-    bad_yaml = tmp_path / "bad.yaml"
-    bad_yaml.write_text("name: [unclosed\n", encoding="utf-8")
-    one_line_error(planner("compare", "--scenario", bad_yaml), "bad.yaml", "not valid YAML")
-    bad_field = write_yaml(tmp_path / "field.yaml", {**SMALL, "region": {
-        "xmin": -60, "xmax": 60, "ymin": -40, "ymax": "north"}})
-    one_line_error(planner("compare", "--scenario", bad_field), "field.yaml", "region.ymax",
-                   "north")
-    scenario = write_yaml(tmp_path / "small.yaml", SMALL)
-    one_line_error(planner("simulate", "--scenario", scenario, "--strategy", "teleport"),
-                   "--strategy", "teleport", "ground-only")
-    one_line_error(planner("simulate", "--scenario", scenario), "--strategy")
-    one_line_error(planner("compare", "--scenario", scenario, "--frobnicate"), "--frobnicate")
-    one_line_error(planner("simulate", "--scenario", scenario, "--strategy", "standard",
-                           "--out", scenario), "--out", "not a directory")
-    paper = tmp_path / "paper.json"
+def _bad_paper(tmp_path: Path) -> Path:
     bad = json.loads(json.dumps(APPENDIX))
     bad["all_experiments"]["experiment_name"]["vel_max"] = [0.5, "fast", 5.0]
-    paper.write_text(json.dumps(bad), encoding="utf-8")
-    one_line_error(planner("compare", "--scenario", paper), "paper.json",
-                   "all_experiments.experiment_name.vel_max[1]")
-    drones_only = write_yaml(tmp_path / "drones.yaml", {**SMALL, "agents": SMALL["agents"][:1]})
-    one_line_error(planner("simulate", "--scenario", drones_only, "--strategy", "two-layer"),
-                   "drones.yaml", "no ground agents")
+    path = tmp_path / "paper.json"
+    path.write_text(json.dumps(bad), encoding="utf-8")
+    return path
+
+
+def _bad_yaml(tmp_path: Path) -> Path:
+    path = tmp_path / "bad.yaml"
+    path.write_text("name: [unclosed\n", encoding="utf-8")
+    return path
+
+
+# (name, scenario file maker, extra arguments, words the one error line must contain)
+USER_ERRORS = [
+    ("missing file", lambda d: d / "nope.yaml", ["simulate", "--strategy", "standard"],
+     ["nope.yaml", "no such file"]),
+    ("bad yaml", _bad_yaml, ["compare"], ["bad.yaml", "not valid YAML"]),
+    ("bad field", lambda d: write_yaml(d / "field.yaml", {**SMALL, "region": {
+        "xmin": -60, "xmax": 60, "ymin": -40, "ymax": "north"}}), ["compare"],
+     ["field.yaml", "region.ymax", "north"]),
+    ("bad strategy", lambda d: write_yaml(d / "s.yaml", SMALL),
+     ["simulate", "--strategy", "teleport"], ["--strategy", "teleport", "ground-only"]),
+    ("no strategy", lambda d: write_yaml(d / "s.yaml", SMALL), ["simulate"], ["--strategy"]),
+    ("unknown flag", lambda d: write_yaml(d / "s.yaml", SMALL), ["compare", "--frobnicate"],
+     ["--frobnicate"]),
+    ("out is a file", lambda d: write_yaml(d / "s.yaml", SMALL),
+     ["simulate", "--strategy", "standard", "--out", "s.yaml"], ["--out", "not a directory"]),
+    ("bad paper field", _bad_paper, ["compare"],
+     ["paper.json", "all_experiments.experiment_name.vel_max[1]"]),
+    ("two-layer without ground agents",
+     lambda d: write_yaml(d / "drones.yaml", {**SMALL, "agents": SMALL["agents"][:1]}),
+     ["simulate", "--strategy", "two-layer"], ["drones.yaml", "no ground agents"]),
+]
+
+
+@pytest.mark.parametrize(("make", "args", "needles"), [e[1:] for e in USER_ERRORS],
+                         ids=[e[0] for e in USER_ERRORS])
+def test_user_errors_are_one_line_and_exit_2(tmp_path: Path, make, args: list[str],  # noqa: ANN001
+                                            needles: list[str]) -> None:
+    scenario = make(tmp_path)
+    command, *rest = args
+    rest = [str(tmp_path / r) if r == "s.yaml" else r for r in rest]
+    one_line_error(planner(command, "--scenario", scenario, *rest), *needles)
 
 
 def test_help_and_errors_do_not_load_numba() -> None:
