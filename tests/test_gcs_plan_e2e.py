@@ -56,8 +56,20 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+@pytest.fixture(scope="session")
+def warm_kernels() -> None:
+    """Compile (or load) the planner's numba kernels here, not inside a timed subprocess."""
+    from gcs.live_coverage import LiveCoverage
+    from gcs.plan_drops import plan_air_layer
+    from planner.scenario import from_dict
+
+    scenario = from_dict(SMALL_INCIDENT)
+    plan_air_layer(scenario)
+    LiveCoverage(scenario).warm_up()
+
+
 @pytest.fixture()
-def scenario_file(tmp_path: Path) -> Path:
+def scenario_file(tmp_path: Path, warm_kernels: None) -> Path:
     path = tmp_path / "small.yaml"
     path.write_text(yaml.safe_dump(SMALL_INCIDENT), encoding="utf-8")
     return path
@@ -130,14 +142,16 @@ def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str],
     return report
 
 
-@pytest.mark.timeout(150)
+# slow: a whole mission at 40x in subprocesses, ~6 s (longer while numba compiles cold)
+@pytest.mark.timeout(300)
 def test_embedded_default_end_to_end(tmp_path, scenario_file):
     proc = run_gcs(tmp_path, scenario_file, "--plan-out", str(tmp_path / "drop.plan"))
     check_complete_run(tmp_path, proc)
     assert json.loads((tmp_path / "drop.plan").read_text())["fileType"] == "Plan"
 
 
-@pytest.mark.timeout(150)
+# slow: a whole mission at 40x against a vehicles-sim process, ~6 s
+@pytest.mark.timeout(300)
 def test_against_a_separate_vehicles_sim(tmp_path, scenario_file):
     port = free_port()
     sim = subprocess.Popen(

@@ -25,6 +25,7 @@ from test_gcs_plan_e2e import (  # noqa: E402
     check_complete_run,
     free_port,
     run_gcs,
+    warm_kernels,  # noqa: F401 - a fixture
 )
 
 from gcs.events import read_events  # noqa: E402
@@ -33,7 +34,7 @@ from planner.scenario import from_dict  # noqa: E402
 
 
 @pytest.fixture()
-def scenario_file(tmp_path: Path) -> Path:
+def scenario_file(tmp_path: Path, warm_kernels: None) -> Path:  # noqa: F811
     path = tmp_path / "small.yaml"
     path.write_text(yaml.safe_dump(SMALL_INCIDENT), encoding="utf-8")
     return path
@@ -90,6 +91,8 @@ def test_vehicle_that_refuses_the_mission(tmp_path, scenario_file):
     assert "vehicle_found" in types and "mission_uploaded" not in types and "error" in types
 
 
+# slow: a whole mission at 40x on the PX4-like vehicle, ~6 s
+@pytest.mark.timeout(300)
 def test_px4_like_vehicle_end_to_end(tmp_path, scenario_file):
     """No home item, DO/RTL items in MAV_FRAME_MISSION, MISSION_START arms, the drop seen
     only as the gripper item reached (repeated ten times: reported once)."""
@@ -108,8 +111,9 @@ def test_px4_like_vehicle_end_to_end(tmp_path, scenario_file):
     assert vehicle.reached_sent.count(3) > 1  # the gripper item, repeated by the vehicle
 
 
-@pytest.mark.timeout(120)
-def test_ctrl_c_ends_cleanly_with_the_report(tmp_path):
+# slow: the Sarasota mission until its start, then SIGINT, ~6 s
+@pytest.mark.timeout(300)
+def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, warm_kernels):  # noqa: F811
     argv = [str(BIN / "gcs"), "plan", "--scenario", "configs/sarasota.yaml", "--speedup", "20",
             "--run-dir", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -131,7 +135,8 @@ def test_ctrl_c_ends_cleanly_with_the_report(tmp_path):
     assert read_events(events)[-1]["type"] == "done"
 
 
-@pytest.mark.timeout(150)
+# slow: a mission at 40x whose vehicle dies in flight, ~10 s
+@pytest.mark.timeout(300)
 def test_vehicle_lost_is_reported_within_3_s(tmp_path, scenario_file):
     port = free_port()
     sim = subprocess.Popen(

@@ -1,0 +1,156 @@
+"""`gcs plan` on networks it does not own: robots on someone else's Zenoh, a lossy radio.
+
+The vehicles run in this test process (a DroneFleet and a GroundFleet on one simulated
+clock), the GCS in its own process joins them with --connect and --zenoh, like a GCS
+joining real vehicles.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from lossy_udp_proxy import LossyUdpProxy  # noqa: E402
+from test_gcs_plan_e2e import (  # noqa: E402
+    BIN,
+    SMALL_INCIDENT,
+    SPEEDUP,
+    free_port,
+    warm_kernels,  # noqa: F401 - a fixture
+)
+
+from gcs.events import read_events  # noqa: E402
+from gcs.zenoh_config import loopback_config  # noqa: E402
+from planner.scenario import from_dict  # noqa: E402
+from vehicles_sim.clock import SimClock  # noqa: E402
+from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402
+
+
+class Vehicles:
+    """Drones and ground robots of the small incident, as another party would run them."""
+
+    def __init__(self, outputs: tuple[str, ...] = (), speedup: float = SPEEDUP) -> None:
+        self.scenario = from_dict(SMALL_INCIDENT)
+        self.clock = SimClock(speedup)
+        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.ground = GroundFleet(self.scenario, clock=self.clock,
+                                  zenoh_config=loopback_config(listen=[self.zenoh_endpoint]))
+        self.drones = DroneFleet(self.scenario, speedup=speedup, base_port=0, clock=self.clock,
+                                 outputs=outputs, on_drop=self._on_drop, gps_fix_delay_s=5.0)
+        self.drops = []
+
+    def _on_drop(self, drop) -> None:  # type: ignore[no-untyped-def]
+        self.drops.append(drop)
+        self.ground.spawn(drop.sensor_id, "dropped_sensor", drop.enu, 5.0)
+
+    def __enter__(self) -> Vehicles:
+        self.ground.start()
+        self.drones.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.drones.stop()
+        self.ground.stop()
+
+
+def start_gcs(tmp_path: Path, connect: str, zenoh: str, *extra: str,
+              speedup: float = SPEEDUP) -> subprocess.Popen[str]:
+    path = tmp_path / "small.json"
+    path.write_text(json.dumps(SMALL_INCIDENT), encoding="utf-8")
+    argv = [str(BIN / "gcs"), "plan", "--scenario", str(path), "--speedup", str(speedup),
+            "--run-dir", str(tmp_path / "run"), "--events", str(tmp_path / "events.jsonl"),
+            "--report", str(tmp_path / "report.json"), "--connect", connect, "--zenoh", zenoh,
+            "--yes", *extra]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
+
+
+def wait_for_event(path: Path, proc: subprocess.Popen[str], predicate, timeout: float = 60):  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while True:
+        if path.exists():
+            for ev in read_events(path):
+                if predicate(ev):
+                    return ev
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < deadline, "event never came"
+        time.sleep(0.05)
+
+
+def finish(proc: subprocess.Popen[str], timeout: float = 90) -> tuple[str, str]:
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"gcs did not finish:\n{out[-3000:]}\n{err[-3000:]}")
+
+
+# slow: a whole mission at 40x with a robot killed after the drop, ~8 s
+@pytest.mark.timeout(300)
+def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path, warm_kernels):  # noqa: F811
+    with Vehicles() as vehicles:
+        url = vehicles.drones.endpoints[0][2]
+        gcs = start_gcs(tmp_path, url, vehicles.zenoh_endpoint)
+        events = tmp_path / "events.jsonl"
+        try:
+            wait_for_event(events, gcs, lambda e: e["type"] == "layer_joined"
+                           and e["vehicle"] == "sensor-1")
+            vehicles.ground.kill("ugv-2")  # its liveliness token goes, as when a robot dies
+            killed = time.monotonic()
+            wait_for_event(events, gcs, lambda e: e["type"] == "robot_lost"
+                           and e["vehicle"] == "ugv-2", timeout=5)
+            assert time.monotonic() - killed < 1.5
+            out, err = finish(gcs)
+        finally:
+            if gcs.poll() is None:
+                gcs.kill()
+                gcs.wait()
+    assert gcs.returncode == 0, err
+    log = read_events(events)
+    lost_at = next(i for i, e in enumerate(log) if e["type"] == "layer_left")
+    assert log[lost_at]["vehicle"] == "ugv-2" and log[lost_at]["layer_size"] == 3
+    after = {e["vehicle"] for e in log[lost_at:] if e["type"] == "ground_goal"}
+    assert "ugv-2" not in after and after >= {"ugv-1", "ugv-3", "sensor-1"}  # new goals
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["robots_lost"] == ["ugv-2"]
+    assert report["ground_layer"] == ["sensor-1", "ugv-1", "ugv-3"]
+    assert report["ground_converged"] is True  # the three re-partitioned and settled
+    # Three robots cover worse than four: the loss ends above the offline four-robot loss.
+    assert report["final_loss"] > report["offline"]["final_loss"] * 1.05
+    assert len(vehicles.drops) == 1 and report["drops"][0]["error_m"] < 2.0
+
+
+# slow: a mission at 5x through a UDP proxy dropping 20 % each way, ~20 s. At 5x, not 40x:
+# retried commands take wall seconds, and ArduPilot disarms 10 s of vehicle time after an
+# arm without take-off, as a radio link at a high speedup would never allow.
+@pytest.mark.timeout(300)
+def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path, warm_kernels):  # noqa: F811
+    gcs_port = free_port()
+    speedup = 5
+    with LossyUdpProxy(("127.0.0.1", gcs_port), 0.2, seed=7) as proxy, \
+            Vehicles(outputs=(f"udpout:127.0.0.1:{proxy.port}",), speedup=speedup) as vehicles:
+        # The run ends once the drone has landed: convergence is not what this tests.
+        gcs = start_gcs(tmp_path, f"udpin:127.0.0.1:{gcs_port}", vehicles.zenoh_endpoint,
+                        "--t-final", "30", speedup=speedup)
+        try:
+            out, err = finish(gcs)
+        finally:
+            if gcs.poll() is None:
+                gcs.kill()
+                gcs.wait()
+        assert proxy.dropped["up"] > 0 and proxy.dropped["down"] > 0
+    assert gcs.returncode == 0, err
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["stages"]["mission_verified"] and report["stages"]["dropped"]
+    log = read_events(tmp_path / "events.jsonl")
+    assert [e["type"] for e in log].count("drop") == 1
+    assert len(vehicles.drops) == 1 and report["drops"][0]["error_m"] < 2.0
