@@ -87,25 +87,30 @@ def main() -> int:
         "converged": np.array([[201.16, 111.49], [-65.53, 111.89], [-61.78, -106.46],
                                [195.47, -112.99]]),
     }
-    print("\none partition of 4 agents (median per call):")
-    print(f"  {'layout':26s} {'ours us':>9s} {'paper-style ms':>15s} {'ratio':>8s} "
-          f"{'max rel diff mass/loss':>23s} {'centroid diff m':>16s}")
+    print("\none partition of 4 agents (median per call; 'ours' is partition(), 'kernel' is")
+    print("partition_kernel() as the numba integrator calls it):")
+    print(f"  {'layout':26s} {'ours us':>8s} {'kernel us':>9s} {'paper-style ms':>15s} "
+          f"{'ratio':>7s} {'max rel diff mass/loss':>23s} {'centroid diff m':>16s}")
+    b = np.array(imp.bounds)
     for name, pos in layouts.items():
         integrals.partition(pos, imp.bounds, imp)
         ours = _median_time(lambda p=pos: integrals.partition(p, imp.bounds, imp), 2000)
+        kern = _median_time(lambda p=pos: integrals.partition_kernel(p, b, imp.params), 2000)
         base = _median_time(lambda p=pos: naive_partition(p, imp.bounds, imp),
                             args.baseline_repeat)
         part = integrals.partition(pos, imp.bounds, imp)
         _, m, c, loss = naive_partition(pos, imp.bounds, imp)
         rel = max(np.max(np.abs(m / part.masses - 1)), np.max(np.abs(loss / part.losses - 1)))
         dc = np.max(np.abs(c - part.centroids))
-        print(f"  {name:26s} {ours * 1e6:9.1f} {base * 1e3:15.2f} {base / ours:8.0f} "
-              f"{rel:23.1e} {dc:16.1e}")
+        print(f"  {name:26s} {ours * 1e6:8.1f} {kern * 1e6:9.1f} {base * 1e3:15.2f} "
+              f"{base / ours:7.0f} {rel:23.1e} {dc:16.1e}")
+    print("  (diff = paper-style minus ours; ours matches the converged reference of the tests to")
+    print("  ~1e-12. The paper-style cells are wrong for coincident agents, which Qhull merges,")
+    print("  and its outer integral is not split at the vertices of the converged cells.)")
 
     print("\nscaling, uniform random agents (median per call):")
     print(f"  {'agents':>7s} {'partition ms':>13s} {'cells only ms':>14s} {'us/agent':>9s}")
     rng = np.random.default_rng(0)
-    b = np.array(imp.bounds)
     from planner import voronoi
     for n in (10, 100, 1000, 10000):
         pos = np.column_stack([rng.uniform(b[0], b[1], n), rng.uniform(b[2], b[3], n)])
