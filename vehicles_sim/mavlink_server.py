@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import logging
 import os
 import selectors
 import socket
@@ -27,6 +28,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from vehicles_sim.clock import SimClock  # noqa: E402
 from vehicles_sim.drone import SimDrone  # noqa: E402
+
+log = logging.getLogger(__name__)
 
 MAX_BACKLOG = 256 * 1024
 MAX_WAIT_S = 0.05  # wall-clock cap on one sleep: keeps every drone's state fresh
@@ -236,7 +239,6 @@ class ServerLoop:
             link.register(self._selector)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="drone-fleet", daemon=True)
@@ -259,14 +261,26 @@ class ServerLoop:
             self._wake_r.recv(4096)
 
     def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                deadline = min((d.update() for d in self.drones), default=self.clock.now() + 1)
-                wait = (deadline - self.clock.now()) / self.clock.speedup
-                wait = min(MAX_WAIT_S, max(0.0, wait))
-                for key, mask in self._selector.select(wait):
-                    key.data(mask)
-        except OSError as exc:
-            if exc.errno != errno.EBADF or not self._stop.is_set():
-                self.error = exc
+        failed: set[int] = set()
+        while not self._stop.is_set():
+            deadline = self.clock.now() + 1.0
+            for drone in self.drones:
+                try:
+                    deadline = min(deadline, drone.update())
+                except Exception:  # noqa: BLE001 - one broken vehicle must not stop the rest
+                    if drone.sysid not in failed:
+                        failed.add(drone.sysid)
+                        log.exception("simulated drone sysid %d failed", drone.sysid)
+            wait = (deadline - self.clock.now()) / self.clock.speedup
+            wait = min(MAX_WAIT_S, max(0.0, wait))
+            try:
+                events = self._selector.select(wait)
+            except OSError as exc:
+                if self._stop.is_set() or exc.errno == errno.EBADF:
+                    return
                 raise
+            for key, mask in events:
+                try:
+                    key.data(mask)
+                except Exception:  # noqa: BLE001 - same: log it and keep serving
+                    log.exception("error serving a MAVLink link")
