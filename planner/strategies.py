@@ -166,6 +166,9 @@ def simulate(
     bounds = np.array(scenario.region.bounds, dtype=np.float64)
     # RK4 on u = K (C - P) near the goal: keep h K <= 0.5 so the exponential approach is
     # resolved (the step is otherwise far below the time constants of the motion).
+    # Samples land exactly on t_final: the spacing is the nearest that divides the horizon.
+    t_final = float(scenario.control.t_final_s)
+    sample_dt = t_final / max(1, round(t_final / sample_dt))
     step = min(max_step, sample_dt, 0.5 / float(team.gains.max()))
     ctl = scenario.control
     union = drones_sense and strategy == "two-layer"
@@ -185,7 +188,7 @@ def simulate(
         integrate(*args, float(sample_dt), float(sample_dt), float(step), first_step, *events)
     start = time.perf_counter()
     rows, t, pos, goals, speeds, active, masses, loss_raw, drop_row = integrate(
-        *args, float(ctl.t_final_s), float(sample_dt), float(step), first_step, *events
+        *args, t_final, float(sample_dt), float(step), first_step, *events
     )
     wall = time.perf_counter() - start
 
