@@ -34,6 +34,7 @@ from vehicles_sim import _drone_commands as commands  # noqa: E402
 from vehicles_sim import _drone_telemetry as telemetry  # noqa: E402
 from vehicles_sim._drone_auto import AutoEngine, LandHere, ReturnHome  # noqa: E402
 from vehicles_sim._drone_flight import Kinematics  # noqa: E402
+from vehicles_sim._drone_geo import LocalGeodetic  # noqa: E402
 from vehicles_sim._drone_gripper import Gripper, GripperEvent  # noqa: E402
 from vehicles_sim.clock import SimClock  # noqa: E402
 from vehicles_sim.mission_store import MissionItem, MissionStore  # noqa: E402
@@ -98,12 +99,24 @@ class Battery:
 
 
 class _Sink:
-    """File-like target for pymavlink's encoder: fans the packed bytes out to the links."""
+    """File-like target for pymavlink's encoder: collects packed bytes for the links.
+
+    `flush()` hands everything collected to every link in one write, so a burst of
+    telemetry costs one system call per link instead of one per message.
+    """
 
     def __init__(self) -> None:
         self.writers: list[Callable[[bytes], None]] = []
+        self._pending = bytearray()
 
     def write(self, data: bytes) -> None:
+        self._pending += data
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        data = bytes(self._pending)
+        self._pending.clear()
         for w in list(self.writers):
             w(data)
 
@@ -166,6 +179,7 @@ class SimDrone:
         self._behaviour: ReturnHome | LandHere | None = None
         self._next_heartbeat = self._t
         self._next_timesync = self._t + TIMESYNC_S
+        self._geodetic = LocalGeodetic(scenario.origin)
         self._geo_cache: tuple[float, tuple[float, float, float]] | None = None
         self._item_enu: dict[MissionItem, tuple[float, float, float]] = {}
         self.statustext("ArduCopter V4.7.0-dev (simulated)")
@@ -180,8 +194,12 @@ class SimDrone:
             self._sink.writers.remove(write)
 
     def emit(self, msg) -> None:
+        """Queue a message for the links; it leaves at the end of handle() / update()."""
         if msg is not None and self._sink.writers:
             self.mav.send(msg)
+
+    def flush(self) -> None:
+        self._sink.flush()
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
         self.emit(self.mav.statustext_encode(severity, text.encode()[:50]))
@@ -200,8 +218,7 @@ class SimDrone:
         """(lat, lon, alt AMSL) now, converted once per vehicle instant."""
         if self._geo_cache is None or self._geo_cache[0] != self._t:
             k = self.kin
-            lat, lon, alt = geo.enu_to_geodetic(k.east, k.north, k.up, self.scenario.origin)
-            self._geo_cache = (self._t, (float(lat), float(lon), float(alt)))
+            self._geo_cache = (self._t, self._geodetic.to_geodetic(k.east, k.north, k.up))
         return self._geo_cache[1]
 
     def home_geodetic(self) -> tuple[float, float, float]:
@@ -407,6 +424,7 @@ class SimDrone:
             # A well-formed frame with absurd content (NaN where an integer belongs, ...)
             # is dropped like garbage: the vehicle must keep flying.
             log.debug("sysid %d ignored %s: %s", self.sysid, kind, exc)
+        self.flush()
 
     # Simulation --------------------------------------------------------------------
     def update(self) -> float:
@@ -422,6 +440,7 @@ class SimDrone:
                 dt, self._t = now - self._t, now
                 self._tick(dt)
         self._send_due()
+        self.flush()
         nxt = min(self._next_heartbeat, self._next_timesync)
         due = self.streams.next_due()
         if due is not None:
