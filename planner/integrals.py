@@ -73,8 +73,8 @@ def partition_cells_kernel(positions, bounds, params):
 @njit(cache=True)
 def partition_kernel(positions, bounds, params):
     """(masses, centroids, losses) of the bounded Voronoi partition; see the module docstring."""
-    vertices, offsets = bounded_cells_flat(positions, bounds)
-    return _integrate_cells(positions, params, vertices, offsets)
+    _, _, masses, centroids, losses = partition_cells_kernel(positions, bounds, params)
+    return masses, centroids, losses
 
 
 @dataclass(frozen=True)
