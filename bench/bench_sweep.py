@@ -1,6 +1,6 @@
 """Sweep benchmark: the paper's five sensitivity studies together, on the local cores.
 
-    python bench/bench_sweep.py [--workers N] [--out DIR] [--skip-serial]
+    python bench/bench_sweep.py [--workers N] [--repeat N] [--out DIR] [--skip-serial]
 
 The five studies (every one with all three strategies) make one list of runs:
   drone.speed=2,5,10,15,20   team.drones=1,2   staging_distance=250:1500:6 (t_final 2000 s,
@@ -84,6 +84,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", type=Path, help="keep the parallel rows and print the findings")
     ap.add_argument("--skip-serial", action="store_true", help="parallel pass only")
+    ap.add_argument("--repeat", type=int, default=1, help="timed passes (medians printed)")
     args = ap.parse_args()
 
     base = scenario_mod.load(args.scenario)
@@ -98,22 +99,33 @@ def main() -> int:
     print(f"numba start-up (import + cached kernels, one 5 s run): "
           f"{time.perf_counter() - t0:.2f} s")
 
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    print(f"load average before timing (1, 5, 15 min): {load} on {os.cpu_count()} cores")
-    if not args.skip_serial:
-        wall_ser, serial_rows = timed_sweep(base_json, specs, 1)
-    wall_par, rows = timed_sweep(base_json, specs, args.workers)
+    walls_ser: list[float] = []
+    walls_par: list[float] = []
+    for rep in range(args.repeat):
+        load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+        print(f"[{rep + 1}/{args.repeat}] load average (1, 5, 15 min): {load} on "
+              f"{os.cpu_count()} cores")
+        if not args.skip_serial:
+            wall_ser, serial_rows = timed_sweep(base_json, specs, 1)
+            walls_ser.append(wall_ser)
+            per_run_ser = statistics.median(r["run_wall_time_s"] for r in serial_rows)
+            print(f"  serial baseline (1 process): {wall_ser:.2f} s wall, "
+                  f"{len(serial_rows) / wall_ser:.3f} runs/s, median run {per_run_ser:.3f} s")
+        wall_par, rows = timed_sweep(base_json, specs, args.workers)
+        walls_par.append(wall_par)
+        per_run_par = statistics.median(r["run_wall_time_s"] for r in rows)
+        print(f"  parallel ({args.workers} workers): {wall_par:.2f} s wall, "
+              f"{len(rows) / wall_par / args.workers:.3f} runs/s per core, "
+              f"median run {per_run_par:.3f} s")
     failed = [r for r in rows if r["error"]]
-    per_run_par = statistics.median(r["run_wall_time_s"] for r in rows)
-    print(f"parallel ({args.workers} workers): {wall_par:.2f} s wall for {len(rows)} runs, "
-          f"{len(rows) / wall_par / args.workers:.3f} runs/s per core, "
-          f"median run {per_run_par:.3f} s, {len(failed)} failed")
-    if not args.skip_serial:
-        per_run_ser = statistics.median(r["run_wall_time_s"] for r in serial_rows)
-        print(f"serial baseline (1 process):  {wall_ser:.2f} s wall, "
-              f"{len(serial_rows) / wall_ser:.3f} runs/s, median run {per_run_ser:.3f} s")
-        print(f"parallel speed-up over serial: {wall_ser / wall_par:.2f}x on "
-              f"{args.workers} workers")
+    wall_par = statistics.median(walls_par)
+    print(f"median over {args.repeat}: parallel {wall_par:.2f} s for {len(rows)} runs = "
+          f"{len(rows) / wall_par / args.workers:.3f} runs/s per core, {len(failed)} failed")
+    if walls_ser:
+        wall_ser = statistics.median(walls_ser)
+        print(f"median over {args.repeat}: serial {wall_ser:.2f} s = "
+              f"{len(rows) / wall_ser:.3f} runs/s on one core; parallel speed-up "
+              f"{wall_ser / wall_par:.2f}x on {args.workers} workers")
     target = "under" if wall_par < 60.0 else "OVER"
     print(f"five studies together: {wall_par:.1f} s ({target} the one-minute target)")
 

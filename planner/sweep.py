@@ -546,25 +546,40 @@ def _csv_cells(row: dict[str, Any]) -> dict[str, Any]:
 OnResult = Callable[[dict[str, Any]], None]
 
 
+def warm_up(base_json: dict[str, Any]) -> None:
+    """Load the planner's compiled kernels in this process (a 0.5 s run), so that forked
+    workers inherit them instead of each loading the numba cache again."""
+    row = execute_run(base_json, RunSpec((), "two-layer", 0.5))
+    if row["error"]:
+        raise SweepError(f"sweep: the base scenario does not run: {row['error']}")
+
+
 def run_local(
     base_json: dict[str, Any],
     specs: Sequence[RunSpec],
     on_result: OnResult,
     workers: int,
+    on_start: Callable[[], None] | None = None,
 ) -> None:
-    """Run specs on local processes (workers <= 1: in this process), results as they end."""
+    """Run specs on local processes (workers <= 1: in this process), results as they end.
+
+    `on_start` is called once the workers exist: start threads (a progress bar) there, not
+    before, because the workers are forks of this process, and a fork taken while another
+    thread holds a lock can leave that lock held forever in the child.
+    """
     if workers <= 1:
+        if on_start is not None:
+            on_start()
         for spec in specs:
             on_result(execute_run(base_json, spec))
         return
-    # Workers fork from a fork server, not from this process: the parent runs a progress-bar
-    # thread, and a fork taken while another thread holds a lock can deadlock the child.
-    # The server imports the planner once, so workers start in well under a second and
-    # only load the compiled kernels from the shared NUMBA_CACHE_DIR.
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["planner.sweep", "planner.strategies", "planner.dynamics"])
+    warm_up(base_json)
+    context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        # With fork, the pool starts every worker at the first submit, before its own thread.
         pending = {pool.submit(execute_run, base_json, s) for s in specs}
+        if on_start is not None:
+            on_start()
         try:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)

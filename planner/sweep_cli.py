@@ -98,30 +98,35 @@ def run_sweep(args: argparse.Namespace) -> int:
     )
     base_json = base.model_dump(mode="json")
     failed = 0
+    bar = _Progress(len(todo))
     try:
-        with _progress(len(todo)) as advance:
 
-            def on_result(row: dict) -> None:
-                nonlocal failed
-                store.add(row)
-                if row.get("error"):
-                    failed += 1
-                    print(f"sweep: run {row['key']} failed: {row['error']}", file=sys.stderr)
-                advance()
+        def on_result(row: dict) -> None:
+            nonlocal failed
+            store.add(row)
+            if row.get("error"):
+                failed += 1
+                bar.console_print(f"sweep: run {row['key']} failed: {row['error']}")
+            bar.advance()
 
-            if todo and args.dask:
-                sweep.run_dask(base_json, todo, on_result, args.dask)
-            elif todo:
-                sweep.run_local(base_json, todo, on_result, _workers(args, len(todo)))
+        if todo and args.dask:
+            bar.start()
+            sweep.run_dask(base_json, todo, on_result, args.dask)
+        elif todo:
+            workers = _workers(args, len(todo))
+            sweep.run_local(base_json, todo, on_result, workers, on_start=bar.start)
     except sweep.SweepError as exc:
         return _error(str(exc))
     except KeyboardInterrupt:
+        bar.stop()
         print(
             f"sweep: interrupted; {len(store.rows)} of {len(specs)} runs kept in "
             f"{store.jsonl}; rerun with --resume to finish",
             file=sys.stderr,
         )
         return 130
+    finally:
+        bar.stop()
 
     table = sweep.markdown_table(store.rows, names)
     (out / "summary.md").write_text(table, encoding="utf-8")
@@ -143,14 +148,17 @@ def _workers(args: argparse.Namespace, n_runs: int) -> int:
     return max(1, min(wanted, n_runs))
 
 
-class _progress:
-    """A rich progress bar on stderr; a no-op callable when there is nothing to run."""
+class _Progress:
+    """A rich progress bar on stderr, started on demand (after the workers are forked)."""
 
     def __init__(self, total: int) -> None:
         self.total = total
         self._bar = None
+        self._task = None
 
-    def __enter__(self):
+    def start(self) -> None:
+        if self._bar is not None:
+            return
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
@@ -160,13 +168,21 @@ class _progress:
             MofNCompleteColumn(),
             TimeElapsedColumn(),
             console=Console(stderr=True),
-            transient=False,
         )
         self._bar.start()
-        task = self._bar.add_task("sweep", total=self.total)
-        return lambda: self._bar.advance(task)
+        self._task = self._bar.add_task("sweep", total=self.total)
 
-    def __exit__(self, *exc: object) -> None:
+    def advance(self) -> None:
+        self.start()
+        self._bar.advance(self._task)
+
+    def console_print(self, message: str) -> None:
+        if self._bar is not None:
+            self._bar.console.print(message, markup=False, highlight=False)
+        else:
+            print(message, file=sys.stderr)
+
+    def stop(self) -> None:
         if self._bar is not None:
             self._bar.stop()
 

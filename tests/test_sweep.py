@@ -161,14 +161,18 @@ def test_plume_sigma_sets_both_axes(base):
 # Running ---------------------------------------------------------------------------------
 
 
-def test_local_sweep_on_a_tiny_grid(tmp_path, capsys):
+def test_local_sweep_on_a_tiny_grid(tmp_path):
+    # In a subprocess, as users run it: the workers fork from a process with no threads
+    # (a pytest-xdist worker has some).
     out = tmp_path / "sweep"
-    code = sweep_cli.main([
+    done = subprocess.run([
+        sys.executable, "-m", "planner.sweep_cli",
         "--scenario", str(SARASOTA), "--vary", "drone.speed=10,15",
         "--strategy", "two-layer", "--strategy", "ground-only",
         "--t-final", "60", "--workers", "2", "--out", str(out),
-    ])
-    assert code == 0, capsys.readouterr().err
+    ], cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    assert "on 2 local worker(s)" in done.stderr
     rows = read_jsonl(out / "results.jsonl")
     assert len(rows) == 4 and not any(r["error"] for r in rows)
     by = {(r["drone.speed"], r["strategy"]): r for r in rows}
