@@ -8,7 +8,7 @@ Python API: `partition(positions, bounds, importance) -> Partition`.
 Numba API, for time integrators compiled with numba (call it inside your own @njit code):
 
     partition_kernel(positions, bounds, params) -> (masses, centroids, losses)
-        positions  (n, 2) float64, n >= 1, agent positions (ENU metres)
+        positions  (n, 2) float64, agent positions (ENU metres); n = 0 gives empty arrays
         bounds     (4,) float64, (xmin, xmax, ymin, ymax); must be the region that
                    `params` was built for (the importance function's bounds)
         params     (k,) float64, `Importance.params` (planner.importance)
