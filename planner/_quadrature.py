@@ -6,11 +6,11 @@ bottom and top boundaries are single straight lines (no kink is ever integrated 
 - Attraction + offset (a degree-6 polynomial; degree 8 with the loss weight): 5 x 5
   Gauss-Legendre per slab in (x, t), y = y_bottom(x) + t (y_top(x) - y_bottom(x)). The
   mapped integrand has degree <= 9 in x and <= 8 in t, so this is exact.
-- Plume: the y factor (Gaussian times logistic) is integrated exactly through tabulated
-  antiderivatives G_k(y) = int (t - mu_y)^k g(t) dt (cubic Hermite, built in
-  planner.importance), which leaves a 1-D integral in x. Each slab is split further at the
-  plume's x breakpoints (a fine core around mu_x, then steps of 6 in the Gaussian's
-  exponent) and so that no boundary line rises more than 2 plume length scales per piece;
+- Plume: the y factor (Gaussian times logistic) is integrated through tabulated
+  antiderivatives G_k(y) = int (t - mu_y)^k g(t) dt (quintic Hermite, error ~1e-13, built
+  in planner.importance), which leaves a 1-D integral in x. Each slab is split further at
+  the plume's x breakpoints (1 sigma_x steps out to 3 sigma_x, then steps of 6 in the
+  Gaussian's exponent) and so that no boundary line rises more than 4 plume length scales per piece;
   each piece gets 8-point Gauss-Legendre in x. Where the plume is below 1e-16 of the
   attraction + offset over the whole cell it is left out (relative effect < 1e-16).
 
