@@ -1,0 +1,293 @@
+"""Benchmarks of `gcs plan`, each against a baseline measured in the same run.
+
+1. The Sarasota mission end to end at 20x (`gcs plan` in its own process, embedded
+   simulators): wall time and CPU, against the ideal wall time (vehicle time / speedup).
+2. The GCS loop's own time per step with 10 drones and 100 ground robots (real Zenoh
+   robots, synthetic drone states): partition + goals over Zenoh + events + console,
+   against the bare partition of the same 100 positions and against the step budget.
+3. Release to drop line: from the simulated drone sending "Gripper load releasing" to the
+   DROP line written by the console (plain and live), over MAVLink TCP, target < 100 ms.
+
+Prints medians. Short by design: the machine is shared. `--skip-mission` skips part 1.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import resource
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ["MAVLINK20"] = "1"
+os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+
+from gcs import commands  # noqa: E402
+from gcs.autopilot import Autopilot  # noqa: E402
+from gcs.console import RunConsole  # noqa: E402
+from gcs.events import EventLog  # noqa: E402
+from gcs.ground import GroundBridge  # noqa: E402
+from gcs.link import MavLink  # noqa: E402
+from gcs.live_coverage import LiveCoverage  # noqa: E402
+from gcs.payload import DropDetector  # noqa: E402
+from gcs.plan_drops import AirPlan, PlannedDrop, home_of  # noqa: E402
+from gcs.report import RunReport  # noqa: E402
+from gcs.run import DroneTrack, LiveRun, RunClock, RunOptions  # noqa: E402
+from gcs.vehicle_state import Position, VehicleState  # noqa: E402
+from gcs.zenoh_config import loopback_config  # noqa: E402
+from planner.importance import from_scenario  # noqa: E402
+from planner.integrals import partition  # noqa: E402
+from planner.scenario import Scenario, from_dict, load, read_mapping  # noqa: E402
+from vehicles_sim import drone as sim_drone  # noqa: E402
+from vehicles_sim.clock import SimClock  # noqa: E402
+from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402
+
+SARASOTA = ROOT / "configs" / "sarasota.yaml"
+STEPS = 150
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def big_team(n_drones: int, n_ground: int, seed: int = 1) -> Scenario:
+    """Sarasota with n drones (sysid 1..n) and n ground robots spread over the region."""
+    data = read_mapping(SARASOTA)
+    rng = np.random.default_rng(seed)
+    r = data["region"]
+    agents = [{"id": f"drone-{i + 1}", "type": "drone", "speed_mps": 15, "sysid": i + 1,
+               "altitude_m": 30, "payload": {"id": f"sensor-{i + 1}", "speed_mps": 1.25}}
+              for i in range(n_drones)]
+    for i in range(n_ground):
+        start = [float(rng.uniform(r["xmin"], r["xmax"])), float(rng.uniform(r["ymin"], r["ymax"]))]
+        agents.append({"id": f"ugv-{i + 1}", "type": "ground_robot", "speed_mps": 1.25,
+                       "start": start})
+    data["agents"] = agents
+    data["incident"] = "bench-gcs-plan"
+    return from_dict(data)
+
+
+def live_run(scenario: Scenario, tmp: Path, console: RunConsole) -> LiveRun:
+    """A LiveRun whose parts the benchmark wires up itself (no planning, no fleets)."""
+    drops = []
+    for d in scenario.drones:
+        home = home_of(scenario, d)
+        drops.append(PlannedDrop(d.id, scenario.sysid_of(d), scenario.payload_id(d), 1.25, 1.0,
+                                 home.enu, home.lat, home.lon, d.altitude_m, d.speed_mps))
+    homes = {a.id: home_of(scenario, a) for a in scenario.agents}
+    plan = AirPlan(drops=drops, homes=homes, offline=None, converged=True)  # type: ignore[arg-type]
+    options = RunOptions(
+        scenario=scenario, scenario_path="bench", connect=[], zenoh=None,
+        zenoh_listen="tcp/127.0.0.1:0", speedup=1.0, run_dir=tmp, events_path=tmp / "ev.jsonl",
+        report_path=tmp / "report.json", plan_out=None, dry_run=False, yes=True,
+        t_final=scenario.control.t_final_s,
+    )
+    run = LiveRun(options, plan, RunReport("bench", "embedded"))
+    run.console = console
+    run.events = EventLog(options.events_path)
+    run.events.add_listener(console.on_event)
+    return run
+
+
+# 1 ------------------------------------------------------------------------------------------
+def bench_mission(speedup: float = 20.0) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = [str(Path(sys.executable).parent / "gcs"), "plan", "--scenario", str(SARASOTA),
+                "--speedup", f"{speedup:g}", "--yes", "--run-dir", tmp,
+                "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        proc = subprocess.run(argv, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if proc.returncode != 0:
+            print(f"   mission failed: {proc.stderr.strip()}")
+            return
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        text = Path(tmp, "events.jsonl").read_text(encoding="utf-8")
+        events = [json.loads(line) for line in text.splitlines() if line]
+        report = json.loads(Path(tmp, "report.json").read_text())
+    vehicle_s = events[-1]["t"]
+    ideal = vehicle_s / speedup
+    drop = report["drops"][0]
+    print(f"1. Sarasota end to end at {speedup:g}x: wall {wall:.1f} s for {vehicle_s:.0f} s of "
+          f"vehicle time (ideal {ideal:.1f} s, ratio {wall / ideal:.2f}); CPU {cpu:.1f} s = "
+          f"{100 * cpu / wall:.0f} % of one core")
+    print(f"   drop error {drop['error_m']:.3f} m at t = {drop['t']:.1f} s; time to 0.5 / 0.185: "
+          f"{report['time_to_loss_s']['0.5']:.1f} / {report['time_to_loss_s']['0.185']:.1f} s "
+          f"(offline {report['offline']['time_to_loss_s']['0.5']:.1f} / "
+          f"{report['offline']['time_to_loss_s']['0.185']:.1f} s); final loss "
+          f"{report['final_loss']:.4f} (offline {report['offline']['final_loss']:.4f})")
+
+
+# 2 ------------------------------------------------------------------------------------------
+class _StateLink:
+    """A synthetic link: fixed vehicle states, as gcs.link hands them out."""
+
+    url = "synthetic"
+
+    def __init__(self, states: dict[int, VehicleState]) -> None:
+        self._states = states
+
+    def vehicle(self, sysid: int, compid: int | None = None) -> VehicleState:
+        return self._states[sysid]
+
+
+def bench_loop_step(n_drones: int = 10, n_ground: int = 100) -> None:
+    scenario = big_team(n_drones, n_ground)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    clock = SimClock(1.0)
+    fleet = GroundFleet(scenario, clock=clock, zenoh_config=loopback_config(listen=[endpoint]))
+    fleet.start()
+    with tempfile.TemporaryDirectory() as tmp:
+        run = live_run(scenario, Path(tmp), RunConsole(Console(file=io.StringIO(), width=200)))
+        try:
+            run.bridge = GroundBridge(scenario.incident, scenario.origin,
+                                      loopback_config(connect=[endpoint]), clock=run.now)
+            run.events.set_publisher(run.bridge.publish_event)
+            run.clock = RunClock(clock.now)
+            run.coverage = LiveCoverage(scenario)
+            run.coverage.warm_up()
+            ids = {a.id for a in scenario.ground_agents}
+            deadline = time.monotonic() + 30
+            while not ids <= set(run._ground_layer_positions()):
+                if time.monotonic() > deadline:
+                    raise SystemExit("   the 100 robots did not report in 30 s")
+                time.sleep(0.05)
+            states = {}
+            for i, d in enumerate(scenario.drones):
+                sysid = scenario.sysid_of(d)
+                states[sysid] = VehicleState(
+                    sysid=sysid, compid=1, autopilot=Autopilot.ARDUPILOT, mav_type=2,
+                    mode="AUTO", armed=True, ground_speed_mps=15.0, battery_pct=90,
+                    position=Position(27.338 + 1e-4 * i, -82.528, 35.0, 30.0, 1000))
+            link = _StateLink(states)
+            run.drones = [DroneTrack(d, None, link, scenario.sysid_of(d), 1, Autopilot.ARDUPILOT,
+                                     armed=True, airborne=True) for d in scenario.drones]
+            step_s, part_s = [], []
+            positions = run._ground_layer_positions()
+            pts = np.array(list(positions.values()))
+            phi = from_scenario(scenario)
+            for _ in range(STEPS):
+                t0 = time.perf_counter()
+                run._watch_drones()
+                run._update_console()
+                run._ground_step(run.now())
+                step_s.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                partition(pts, scenario.region.bounds, phi)
+                part_s.append(time.perf_counter() - t0)
+                time.sleep(0.01)
+        finally:
+            if run.bridge is not None:
+                run.bridge.close()
+            run.events.close()
+            fleet.stop()
+    step = statistics.median(step_s)
+    part = statistics.median(part_s)
+    budget = scenario.ground.replan_period_s / 20.0
+    print(f"2. GCS loop step, {n_drones} drones + {n_ground} ground robots: median "
+          f"{1e3 * step:.2f} ms (p90 {1e3 * np.percentile(step_s, 90):.2f} ms); bare partition "
+          f"{1e3 * part:.2f} ms (ratio {step / part:.1f}); budget at 20x "
+          f"{1e3 * budget:.0f} ms per step ({100 * step / budget:.0f} % used)")
+
+
+# 3 ------------------------------------------------------------------------------------------
+class _StampedFile(io.StringIO):
+    """Console output that notes when each drone's DROP line was written."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: dict[str, float] = {}
+
+    def write(self, s: str) -> int:
+        now = time.perf_counter()
+        if "DROP " in s:
+            name = s.split("DROP ", 1)[1].split()[0]
+            self.seen.setdefault(name, now)
+        return super().write(s)
+
+
+def bench_drop_latency(n_drones: int = 8) -> None:
+    scenario = big_team(n_drones, 0)
+    released: dict[int, float] = {}
+    original = sim_drone.SimDrone.statustext
+
+    def stamped(self, text, *args, **kwargs):  # type: ignore[no-untyped-def]
+        if text.startswith("Gripper load releasing"):
+            released.setdefault(self.sysid, time.perf_counter())
+        return original(self, text, *args, **kwargs)
+
+    sim_drone.SimDrone.statustext = stamped  # type: ignore[method-assign]
+    fleet = DroneFleet(scenario, speedup=20.0, base_port=0, gps_fix_delay_s=1.0).start()
+    plain, live = _StampedFile(), _StampedFile()
+    links: list[MavLink] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        run = live_run(scenario, Path(tmp), RunConsole(Console(file=plain, width=200),
+                                                      live=False))
+        live_console = RunConsole(Console(file=live, width=200, force_terminal=True), live=True)
+        run.events.add_listener(live_console.on_event)
+        live_console.start("bench")
+        run.clock = RunClock(fleet.clock.now)
+        try:
+            for agent, sysid, url in fleet.endpoints:
+                link = MavLink.open(url, wait_heartbeat_s=10)
+                links.append(link)
+                drone = next(d for d in scenario.drones if d.id == agent)
+                track = DroneTrack(drone, run.plan.drop_of(agent), link, sysid, 1,
+                                   Autopilot.ARDUPILOT)
+                run.drones.append(track)
+                commands.request_streams(link, sysid, 1)
+                run._watch_drops(track, DropDetector(Autopilot.ARDUPILOT, None, sysid=sysid))
+            time.sleep(0.3)  # positions streaming
+            for track in run.drones:
+                commands.gripper(track.link, track.sysid, 1, release=True)
+                time.sleep(0.15)
+            deadline = time.monotonic() + 5
+            names = {d.id for d in scenario.drones}
+            while not names <= plain.seen.keys() and time.monotonic() < deadline:
+                time.sleep(0.02)
+        finally:
+            live_console.stop()
+            for link in links:
+                link.close()
+            fleet.stop()
+            run.events.close()
+            sim_drone.SimDrone.statustext = original  # type: ignore[method-assign]
+    for label, out in (("plain", plain), ("live", live)):
+        lat = [out.seen[d.id] - released[scenario.sysid_of(d)] for d in scenario.drones
+               if d.id in out.seen and scenario.sysid_of(d) in released]
+        if not lat:
+            print(f"3. release to DROP line ({label}): no drop line seen")
+            continue
+        print(f"3. release to DROP line ({label} console, {len(lat)} drops over MAVLink TCP): "
+              f"median {1e3 * statistics.median(lat):.1f} ms, max {1e3 * max(lat):.1f} ms "
+              f"(target < 100 ms: {'met' if max(lat) < 0.1 else 'MISSED'})")
+
+
+def main() -> None:
+    load(SARASOTA)  # fail early on a broken scenario
+    if "--skip-mission" not in sys.argv:
+        bench_mission()
+    bench_loop_step()
+    bench_drop_latency()
+
+
+if __name__ == "__main__":
+    threading.current_thread().name = "bench"
+    main()
