@@ -28,6 +28,7 @@ SPARK_CHARS = "▁▂▃▄▅▆▇█"
 QUIET_EVENT_TYPES = frozenset({"ground_goal"})
 EVENT_LOG_LINES = 12
 SPARK_WIDTH = 40
+MAX_GROUND_ROWS = 12  # a fleet of 100 robots is summarised, not listed
 STATUS_EVERY_S = 10.0  # vehicle time between plain status lines
 
 
@@ -189,7 +190,10 @@ class RunConsole:
         now = time.monotonic()
         with self._lock:
             vehicles = list(self._vehicles.values())
-        for v in vehicles:
+        drones = sorted((v for v in vehicles if v.type == "drone"), key=lambda v: v.id)
+        ground = sorted((v for v in vehicles if v.type != "drone"), key=lambda v: v.id)
+        hidden = ground[MAX_GROUND_ROWS:]
+        for v in drones + ground[:MAX_GROUND_ROWS]:
             if v.lat is not None and v.lon is not None:
                 pos = f"{v.lat:.6f},{v.lon:.6f}"
             elif v.enu is not None:
@@ -211,6 +215,10 @@ class RunConsole:
                 _fmt(age, ".1f", " s"),
                 style="red" if v.lost else None,
             )
+        if hidden:
+            lost = sum(v.lost for v in hidden)
+            table.add_row(f"+{len(hidden)} more", "", "ground", "", "", f"{lost} lost", "", "",
+                          "", "", style="dim")
         return table
 
     def loss_panel(self) -> Panel:

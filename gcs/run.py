@@ -873,7 +873,7 @@ class LiveRun:
                 id=rid, type=types.get(rid, "ground_robot"), lat=pose.lat, lon=pose.lon,
                 enu=pose.enu, speed=pose.speed_mps,
                 last_seen=now_wall - max(0.0, wall - pose.received_wall),
-                lost=rid not in alive, mode="goal" if rid in self._layer else None,
+                lost=rid not in alive, mode="layer" if rid in self._layer else None,
             ))
 
     # The end -------------------------------------------------------------------------------

@@ -95,3 +95,18 @@ def test_lost_vehicle_and_sparkline_edges():
     assert sparkline([2.0, 2.0]) == "▁▁"
     assert sparkline([0.0, 1.0]) == "▁█"
     assert event_line(make_event(1, "done", None)) == "[    1.0s] DONE"
+
+
+def test_a_big_fleet_is_summarised_drones_first():
+    con = _recorded(width=200)
+    view = RunConsole(con, live=True)
+    for i in range(30):
+        view.update_vehicle(VehicleStatus(id=f"ugv-{i:02d}", type="ground_robot",
+                                          enu=(float(i), 0.0), lost=i < 4))
+    view.update_vehicle(_status(id="drone-9"))
+    con.print(view.vehicle_table())
+    text = con.export_text()
+    rows = [line for line in text.splitlines() if "ugv-" in line or "drone-" in line]
+    assert "drone-9" in rows[0]
+    assert sum("ugv-" in r for r in rows) == 12
+    assert "+18 more" in text and "0 lost" in text  # the 4 lost ones are listed (ugv-00..03)
