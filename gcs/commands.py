@@ -305,20 +305,40 @@ def disarm(link: MavLink, vehicle: VehicleState, *, timeout: float = 1.0,
 
 
 def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: float = 60.0,
-                  timeout: float = 1.0) -> CommandAck:
+                  timeout: float | None = None) -> CommandAck:
     """Start the uploaded mission the way the vehicle's autopilot needs.
 
     ArduPilot: GUIDED, arm (both retried until accepted: it refuses them until its EKF has
-    a GPS position), then MISSION_START with p1 = p2 = 0 (it switches to AUTO).
+    a GPS position), then MISSION_START with p1 = p2 = 0 (it switches to AUTO); then the
+    HEARTBEAT must show it armed in AUTO. ArduPilot disarms a vehicle that sits armed for
+    10 s of vehicle time (0.25 s of wall time at 40x), which a lost ACK on a lossy link can
+    cost, so the sequence is repeated until it holds or `arm_retry_until_s` has passed.
     PX4: MISSION_START alone switches to mission mode and arms.
+
+    `timeout` per command attempt defaults to 1 s of vehicle time (at least 0.1 s of wall).
     """
-    if rules(vehicle.autopilot).start_needs_guided_arm:
-        deadline = time.monotonic() + arm_retry_until_s
-        set_mode(link, vehicle, "GUIDED", timeout=timeout, retry_until_s=arm_retry_until_s)
+    if timeout is None:
+        timeout = max(0.1, min(1.0, 1.0 / link.clock_rate(vehicle.sysid)))
+    if not rules(vehicle.autopilot).start_needs_guided_arm:
+        return command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_MISSION_START,
+                            [0.0, 0.0], timeout=timeout).check("MISSION_START")
+    deadline = time.monotonic() + arm_retry_until_s
+    auto = custom_mode_of(vehicle.autopilot, "AUTO")
+    settle_s = max(0.3, 3.0 / link.clock_rate(vehicle.sysid))
+    while True:
+        left = max(0.0, deadline - time.monotonic())
+        set_mode(link, vehicle, "GUIDED", timeout=timeout, retry_until_s=left)
         arm(link, vehicle, retry_until_s=max(0.0, deadline - time.monotonic()),
             timeout=timeout)
-    return command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_MISSION_START, [0.0, 0.0],
-                        timeout=timeout).check("MISSION_START")
+        ack = command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_MISSION_START,
+                           [0.0, 0.0], timeout=timeout).check("MISSION_START")
+        if _wait_state(link, vehicle, lambda v: v.armed and v.custom_mode == auto, settle_s):
+            return ack
+        if time.monotonic() >= deadline:
+            state = link.vehicle(vehicle.sysid, vehicle.compid)
+            raise CommandError(f"vehicle {vehicle.sysid} accepted MISSION_START but is "
+                               f"{'armed' if state.armed else 'disarmed'} in {state.mode}, "
+                               f"not armed in AUTO")
 
 
 def gripper(link: MavLink, sysid: int, compid: int, *, release: bool = True, instance: int = 1,

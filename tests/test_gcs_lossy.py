@@ -84,14 +84,14 @@ def test_arducopter_upload_and_drop_through_20_percent_loss():
     link = MavLink.open("udpin:127.0.0.1:0")
     proxy = LossyUdpProxy(link.local_address, LOSS, seed=7).start()
     fleet_drops: list = []
-    fleet = DroneFleet(scen, speedup=20, base_port=0, gps_fix_delay_s=10.0,
+    fleet = DroneFleet(scen, speedup=40, base_port=0, gps_fix_delay_s=10.0,
                        outputs=[f"udpout:127.0.0.1:{proxy.port}"],
                        on_drop=fleet_drops.append).start()
     try:
         drone = scen.drones[0]
         sysid = scen.sysid_of(drone)
         state = link.wait_vehicle(sysid, timeout=3.0)
-        outcome = commands.request_streams(link, sysid, state.compid, timeout=0.3)
+        outcome = commands.request_streams(link, sysid, state.compid, timeout=0.15)
         assert outcome["GLOBAL_POSITION_INT"] != "refused (NO_ACK)"
         assert _wait(lambda: link.vehicle(sysid).position is not None, 3.0)
         pos = link.vehicle(sysid).position
@@ -108,7 +108,7 @@ def test_arducopter_upload_and_drop_through_20_percent_loss():
         drops = _track_drops(link, sysid, det)
         texts: list[str] = []
         link.subscribe(lambda m, _s: m.get_type() == "STATUSTEXT" and texts.append(m.text))
-        commands.start_mission(link, link.vehicle(sysid), arm_retry_until_s=5.0, timeout=0.3)
+        commands.start_mission(link, link.vehicle(sysid), arm_retry_until_s=5.0)
         assert _wait(lambda: len(fleet_drops) == 1, 15.0), (texts, link.vehicle(sysid))
         # Let every late repeat and the servo window pass before counting.
         assert _wait(lambda: len(drops) == 1, 2.0)

@@ -208,7 +208,7 @@ def test_arducopter_drop_once_at_the_planned_point(with_payload):
         data["agents"][0]["payload"] = None
         scen = scenario_mod.from_dict(data)
     fleet_drops: list = []
-    fleet = DroneFleet(scen, speedup=25, base_port=0, gps_fix_delay_s=10.0,
+    fleet = DroneFleet(scen, speedup=40, base_port=0, gps_fix_delay_s=10.0,
                        on_drop=fleet_drops.append).start()
     _, sysid, url = fleet.endpoints[0]
     link = MavLink.open(url, wait_heartbeat_s=3.0)
@@ -229,8 +229,10 @@ def test_arducopter_drop_once_at_the_planned_point(with_payload):
         det = DropDetector(Autopilot.ARDUPILOT, mission.gripper_seq(items), sysid=sysid)
         drops = _collect(link, sysid, det)
         commands.start_mission(link, link.vehicle(sysid), arm_retry_until_s=5.0)
-        _wait(lambda: any("Disarming" in t for t in texts), 15.0)
+        # Past the gripper item, plus 2 s of vehicle time for any late line.
+        _wait(lambda: any("Gripper Released" in t for t in texts), 15.0)
         assert any("Gripper Released" in t for t in texts)
+        time.sleep(2.0 / 40 + 0.2)
         if not with_payload:
             assert drops == [] and fleet_drops == []
             return
