@@ -191,7 +191,9 @@ class RunConsole:
         with self._lock:
             vehicles = list(self._vehicles.values())
         drones = sorted((v for v in vehicles if v.type == "drone"), key=lambda v: v.id)
-        ground = sorted((v for v in vehicles if v.type != "drone"), key=lambda v: v.id)
+        # Lost robots first: they are what the operator must see.
+        ground = sorted((v for v in vehicles if v.type != "drone"),
+                        key=lambda v: (not v.lost, v.id))
         hidden = ground[MAX_GROUND_ROWS:]
         for v in drones + ground[:MAX_GROUND_ROWS]:
             if v.lat is not None and v.lon is not None:

@@ -181,3 +181,29 @@ def test_vehicle_lost_is_reported_within_3_s(tmp_path, scenario_file):
     assert report["completed"] is False and report["stages"]["landed"] is False
     lost = [e for e in read_events(events) if e["type"] == "vehicle_lost"]
     assert len(lost) == 1 and lost[0]["vehicle"] == "drone-1"
+
+
+def test_real_endpoint_asks_before_arming_and_a_no_arms_nothing(tmp_path, scenario_file):
+    from gcs.run import RunFailed, RunOptions, execute
+    from planner.scenario import load
+
+    vehicle = Px4LikeVehicle("tcpin:127.0.0.1:0", sysid=3, speedup=SPEEDUP,
+                             home=_staging_home()).start()
+    asked: list[str] = []
+    url = f"tcp:127.0.0.1:{vehicle.local_port}"
+    options = RunOptions(
+        scenario=load(scenario_file), scenario_path=str(scenario_file), connect=[url],
+        zenoh=None, zenoh_listen=f"tcp/127.0.0.1:{free_port()}", speedup=SPEEDUP,
+        run_dir=tmp_path, events_path=tmp_path / "events.jsonl",
+        report_path=tmp_path / "report.json", plan_out=None, dry_run=False, yes=False,
+        t_final=60.0, confirm=lambda question: asked.append(question) or False,
+    )
+    try:
+        with pytest.raises(RunFailed, match="did not confirm"):
+            execute(options)
+    finally:
+        vehicle.close()
+    assert len(asked) == 1 and "drone-1 (sysid 3" in asked[0] and url in asked[0]
+    assert not vehicle.armed
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["stages"]["mission_verified"] is True and report["stages"]["armed"] is False

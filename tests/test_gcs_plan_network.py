@@ -27,7 +27,8 @@ from test_gcs_plan_e2e import (  # noqa: E402
 )
 
 from gcs.events import read_events  # noqa: E402
-from gcs.zenoh_config import loopback_config  # noqa: E402
+from gcs.ground_protocol import events_key  # noqa: E402
+from gcs.zenoh_config import loopback_config, open_session  # noqa: E402
 from planner.scenario import from_dict  # noqa: E402
 from vehicles_sim.clock import SimClock  # noqa: E402
 from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
@@ -97,7 +98,11 @@ def finish(proc: subprocess.Popen[str], timeout: float = 90) -> tuple[str, str]:
 # slow: a whole mission at 40x with a robot killed after the drop, ~8 s
 @pytest.mark.timeout(300)
 def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path, warm_kernels):  # noqa: F811
+    published: list[dict] = []
     with Vehicles() as vehicles:
+        watcher = open_session(loopback_config(connect=[vehicles.zenoh_endpoint]))
+        watcher.declare_subscriber(events_key(SMALL_INCIDENT["incident"]),
+                                   lambda s: published.append(json.loads(s.payload.to_bytes())))
         url = vehicles.drones.endpoints[0][2]
         gcs = start_gcs(tmp_path, url, vehicles.zenoh_endpoint)
         events = tmp_path / "events.jsonl"
@@ -114,8 +119,12 @@ def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path, warm
             if gcs.poll() is None:
                 gcs.kill()
                 gcs.wait()
+            watcher.close()
     assert gcs.returncode == 0, err
     log = read_events(events)
+    # The same events went out on hazmat/{incident}/events for anyone watching.
+    assert [e for e in published if e["type"] == "drop"] == [e for e in log if e["type"] == "drop"]
+    assert {e["type"] for e in published} >= {"robot_lost", "layer_left", "drop", "ground_goal"}
     lost_at = next(i for i, e in enumerate(log) if e["type"] == "layer_left")
     assert log[lost_at]["vehicle"] == "ugv-2" and log[lost_at]["layer_size"] == 3
     after = {e["vehicle"] for e in log[lost_at:] if e["type"] == "ground_goal"}
