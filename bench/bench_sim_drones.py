@@ -213,7 +213,8 @@ def main() -> int:
 
     print("Part 2: drones one core sustains at 1x (airborne, same streams)")
     best = None
-    steps = (25, 50, 100) if args.quick else (25, 50, 100, 200, 400)
+    # 254 is MAVLink's last system id: the most drones one process can serve.
+    steps = (25, 50, 100) if args.quick else (25, 50, 100, 200, 254)
     for n in steps:
         r = _run(n, 1.0, 4.0 if args.quick else 6.0, fly=True)
         _print(r)
@@ -223,7 +224,8 @@ def main() -> int:
     if best is not None:
         per_core = best["n"] / max(best["cpu_share"], 1e-9)
         print(f"  sustained: {best['n']} drones at {100 * best['cpu_share']:.1f} % of a core "
-              f"(largest step measured); about {per_core:.0f} drones per core by CPU share")
+              f"(largest step measured); about {per_core:.0f} drones per core by CPU share "
+              f"(several processes, as sysids stop at 254)")
     return 0 if part1_ok else 1
 
 

@@ -206,3 +206,8 @@ def test_cli_serves_until_sigterm(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_more_drones_than_mavlink_sysids_is_a_clear_error():
+    with pytest.raises(ValueError, match="sysid 255"):
+        DroneFleet(small_scenario(255), base_port=0)

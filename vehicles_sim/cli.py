@@ -74,8 +74,12 @@ def main(argv: list[str] | None = None) -> int:
         # GROUND ROBOTS: hand the drop to the ground fleet here (spawn drop.sensor_id at
         # drop.enu), e.g. ground_fleet.spawn_dropped(drop).
 
-    fleet = DroneFleet(scenario, speedup=args.speedup, base_port=args.base_port,
-                       outputs=args.out, on_drop=on_drop, gps_fix_delay_s=args.gps_delay)
+    try:
+        fleet = DroneFleet(scenario, speedup=args.speedup, base_port=args.base_port,
+                           outputs=args.out, on_drop=on_drop, gps_fix_delay_s=args.gps_delay)
+    except ValueError as exc:
+        print(f"vehicles-sim: {args.scenario}: {exc}", file=sys.stderr)
+        return 2
     try:
         fleet.start()
     except OSError as exc:

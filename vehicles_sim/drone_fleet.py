@@ -45,6 +45,11 @@ class DroneFleet:
         self.outputs = list(outputs)
         for url in self.outputs:
             parse_output(url)  # fail before any socket opens
+        for agent in scenario.drones:
+            if not 1 <= scenario.sysid_of(agent) <= 254:
+                raise ValueError(f"drone {agent.id!r} would get sysid "
+                                 f"{scenario.sysid_of(agent)}: MAVLink has 1-254 "
+                                 f"(give sysids in the scenario or use fewer drones)")
         self.drones = [
             SimDrone(scenario, agent, clock=self.clock, gps_fix_delay_s=gps_fix_delay_s,
                      on_drop=on_drop)
