@@ -5,9 +5,10 @@ to it). It yields one `Drop` per release, whatever repeats the autopilot sends:
 - ArduPilot: STATUSTEXT "Gripper load releasing" (at once) / "Gripper load released" (0.5 s
   later) are one release. "Gripper Released" from the mission engine is printed even with no
   gripper fitted, so it proves nothing and is ignored.
-- PX4: inside a mission the only evidence is MISSION_ITEM_REACHED for the DO_GRIPPER item,
+- PX4: inside a mission the evidence is MISSION_ITEM_REACHED for the DO_GRIPPER item,
   repeated about ten times and sometimes skipped at speed, so "reached N" counts as every item
-  up to N reached. A direct DO_GRIPPER release is COMMAND_ACK IN_PROGRESS then ACCEPTED.
+  up to N reached; MISSION_CURRENT past the gripper item says the same. A direct DO_GRIPPER
+  release is COMMAND_ACK IN_PROGRESS then ACCEPTED.
 - ArduPilot over a lossy link: with `servo_channel` set, the gripper servo reaching its
   release PWM (SERVO_OUTPUT_RAW, a repeated stream) counts when neither line arrived within
   `servo_confirm_s` of vehicle time.
@@ -43,7 +44,7 @@ class Drop:
     lat: float | None
     lon: float | None
     alt: float | None  # metres AMSL
-    source: str  # what proved it: statustext | mission_item_reached | command_ack
+    source: str  # statustext | servo_output | mission_item_reached | mission_current | command_ack
     relative_alt: float | None = None
     detail: str = ""
 
@@ -101,6 +102,8 @@ class DropDetector:
             return self._on_statustext(statustext(msg))
         if mtype == "MISSION_ITEM_REACHED":
             return self._on_reached(int(msg.seq))
+        if mtype == "MISSION_CURRENT":
+            return self._on_current(int(msg.seq))
         if mtype == "COMMAND_ACK" and msg.command == MAV_CMD_DO_GRIPPER:
             return self._on_gripper_ack(int(msg.result))
         return None
@@ -210,6 +213,21 @@ class DropDetector:
             return self._emit("mission_item_reached", detail)
         _, boot_ms, position = before
         return self._emit("mission_item_reached", detail, boot_ms=boot_ms, position=position)
+
+    def _on_current(self, seq: int) -> Drop | None:
+        # PX4 only: MISSION_CURRENT past the gripper item means it ran. This stream repeats,
+        # so it still tells when every report of the gripper item was lost or skipped and the
+        # next item is RTL (never reported). ArduPilot runs DO_GRIPPER without a load too.
+        if (self.autopilot is Autopilot.ARDUPILOT or self.gripper_seq is None
+                or self._mission_drop_done or seq <= self.gripper_seq):
+            return None
+        self._mission_drop_done = True
+        detail = f"item {self.gripper_seq} (mission current {seq}, past the gripper item)"
+        before = self._before_gripper
+        if before is None or before[0] != self.gripper_seq - 1:
+            return self._emit("mission_current", detail)
+        _, boot_ms, position = before
+        return self._emit("mission_current", detail, boot_ms=boot_ms, position=position)
 
     def _on_gripper_ack(self, result: int) -> Drop | None:
         if self.autopilot is Autopilot.ARDUPILOT or not self._direct_release_pending:

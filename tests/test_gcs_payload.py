@@ -103,6 +103,25 @@ def test_px4_reached_past_the_gripper_item_counts_once_when_its_own_was_skipped(
     assert len(drops) == 1 and "reached 4" in drops[0].detail
 
 
+def current(seq: int):
+    return wire(mavlink.MAVLink_mission_current_message(seq, 5, 0, 0))
+
+
+def test_px4_mission_current_past_the_gripper_item_is_the_drop_when_no_report_came():
+    det = DropDetector(Autopilot.PX4, gripper_seq=3)
+    reached_2 = wire(mavlink.MAVLink_mission_item_reached_message(2))
+    msgs = [current(2), position(7000, 1, 2, 3), reached_2, position(8000, 1, 2.1, 3),
+            current(4), current(4), current(0)]
+    drops = feed_all(det, msgs)
+    assert len(drops) == 1 and drops[0].source == "mission_current"
+    assert (drops[0].t_boot_s, drops[0].lon) == (7.0, 2)  # as the item before it completed
+    both = DropDetector(Autopilot.PX4, gripper_seq=3)
+    msgs = [current(3), wire(mavlink.MAVLink_mission_item_reached_message(3)), current(4)]
+    assert [d.source for d in feed_all(both, msgs)] == ["mission_item_reached"]
+    ardu = DropDetector(Autopilot.ARDUPILOT, gripper_seq=4)
+    assert feed_all(ardu, [current(5), current(5)]) == []  # ArduPilot skips DO items anyway
+
+
 def test_px4_direct_command_needs_in_progress_then_accepted_for_a_sent_release():
     det = DropDetector(Autopilot.PX4, sysid=1)
 
@@ -195,6 +214,30 @@ def test_px4_mission_drop_reported_once_even_with_the_gripper_report_skipped():
         assert len(drops) == 1
         d = drops[0][1]
         assert d.lat == pytest.approx(lat, abs=2e-6) and d.lon == pytest.approx(lon, abs=2e-6)
+    finally:
+        v.close()
+        link.close()
+
+
+def test_px4_gripper_reports_all_skipped_before_rtl_still_one_drop():
+    link = MavLink.open("udpin:127.0.0.1:0")
+    v = Px4LikeVehicle(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=9, speedup=25,
+                       skip_reached=frozenset({3})).start()
+    try:
+        link.wait_vehicle(9, timeout=3.0)
+        commands.request_streams(link, 9, 1)  # MISSION_CURRENT among them
+        lat, lon = v.home[0] + 2e-4, v.home[1]
+        items = mission.drop_mission(Autopilot.PX4, home=v.home, takeoff_alt_m=10, drop_lat=lat,
+                                     drop_lon=lon, drop_alt_m=10, speed_mps=10, hold_s=1.0)
+        mission.upload(link, 9, 1, items, autopilot=Autopilot.PX4)
+        det = DropDetector(Autopilot.PX4, mission.gripper_seq(items), sysid=9)
+        drops = _collect(link, 9, det)
+        commands.start_mission(link, link.vehicle(9))
+        _wait(lambda: not v._running and v.gripper_released_at is not None, 8.0)
+        time.sleep(0.2)
+        assert 3 not in v.reached_sent and 4 not in v.reached_sent  # gripper skipped, RTL never
+        assert [d.source for _, d in drops] == ["mission_current"]
+        assert drops[0][1].lat == pytest.approx(lat, abs=2e-6)
     finally:
         v.close()
         link.close()
