@@ -306,9 +306,19 @@ def plot_three_panel(record: RunRecord, scenario: Scenario) -> Figure:
         ticks = [t for t in (0, 0.5, 1, 2, 5, 10, 15, 20, 50, 100) if t <= top * 1.2]
         speed.set_yticks(ticks, [f"{t:g}" for t in ticks])
     speed.set_ylim(0, max(top * 1.25, 0.1))
+    labelled: set[str] = set()
+    for ev in record.trapping:
+        # Shade where a fast agent was held back by slower neighbours (planner.metrics rule).
+        if ev.agent_id in record.agent_ids:
+            color = colors[record.agent_ids.index(ev.agent_id)]
+            label = None if ev.agent_id in labelled else f"{ev.agent_id} trapped"
+            labelled.add(ev.agent_id)
+            speed.axvspan(ev.t_start, ev.t_end, color=color, alpha=0.15, lw=0, label=label)
     for ax in axes:
         _mark_drops(ax, record, label=ax is loss)
         ax.grid(alpha=0.3)
+    if record.trapping:
+        speed.legend(fontsize=8, loc="upper right")
     loss.legend(fontsize=8, loc="upper right")
     axes[0].set_title(_title(record, scenario, "coverage over time"))
     fig.tight_layout()
