@@ -273,3 +273,19 @@ def test_sweep_summary_figure(tmp_path):
     np.testing.assert_array_equal(lines["two-layer"].get_ydata(), [62.0, 30.0, 20.0])
     np.testing.assert_array_equal(lines["two-layer"].get_xdata(), [2.0, 5.0, 10.0])
     figures.plt.close(fig)
+
+
+def test_three_panel_shades_trapping(synthetic, sarasota):
+    import dataclasses
+
+    from planner.record import TrappingEvent
+
+    trapped = dataclasses.replace(
+        synthetic, trapping=[TrappingEvent("drone-1", 5.0, 20.0, 0.1, 300.0)])
+    fig = figures.plot_three_panel(trapped, sarasota)
+    speed = fig.axes[2]
+    spans = [p for p in speed.patches if p.get_label() == "drone-1 trapped"]
+    assert len(spans) == 1
+    x0, width = spans[0].get_x(), spans[0].get_width()  # a Rectangle in data x
+    assert (x0, x0 + width) == pytest.approx((5.0, 20.0))
+    figures.plt.close(fig)
