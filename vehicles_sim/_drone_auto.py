@@ -32,11 +32,13 @@ BELOW_GROUND = -1.0  # a landing target under the ground: descend until touchdow
 class LandHere:
     """Descend at (east, north) until touchdown."""
 
-    def __init__(self, d: SimDrone, east: float | None = None, north: float | None = None):
+    def __init__(self, d: SimDrone, east: float | None = None, north: float | None = None,
+                 *, overhead: bool = False) -> None:
         self.d = d
         self.east = d.kin.east if east is None else east
         self.north = d.kin.north if north is None else north
-        self._descending = east is None  # landing at another point: go there first
+        # Landing at another point flies there first, unless already `overhead`.
+        self._descending = east is None or overhead
 
     def step(self, t: float) -> bool:
         k = self.d.kin
@@ -78,8 +80,7 @@ class ReturnHome:
                 self.phase = "land"
         if self.phase == "land":
             if self._land is None:
-                self._land = LandHere(d, he, hn)
-                self._land._descending = True
+                self._land = LandHere(d, he, hn, overhead=True)
             return self._land.step(t)
         return False
 

@@ -484,7 +484,10 @@ class SimDrone:
         elif self._behaviour is not None and self._behaviour.step(t):
             self.disarm("landed")
             return
-        self.kin.advance(dt)
+        k = self.kin
+        if self.landed and k.target is not None and k.target[2] <= 0:
+            k.target = None  # on the ground and not climbing: a copter does not taxi
+        k.advance(dt)
         self._touchdown_or_liftoff(t)
         if self.armed and self.landed:
             climbing = self.kin.target is not None and self.kin.target[2] > 0
