@@ -161,7 +161,8 @@ def _gif_palette(first: Image.Image, agent_colors: list) -> Image.Image:
 
 
 class _Progress:
-    """rich progress bar on stderr (silent when disabled or stderr is not a terminal)."""
+    """A rich progress bar on stderr while frames render (rich draws nothing when stderr is
+    not a terminal); a no-op when disabled."""
 
     def __init__(self, total: int, description: str, enabled: bool) -> None:
         self.total, self.description, self.enabled = total, description, enabled
