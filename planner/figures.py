@@ -566,7 +566,11 @@ def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out
     out = Path(out_dir)
     written = []
     for axis in axes:
-        fig = plot_sweep_parameter(rows, axis.name, axis.labels())
+        others = [a.name for a in axes if a.name != axis.name]
+        title = f"sensitivity to {axis.name}"
+        if others:
+            title += f"\nline: median over {', '.join(others)}; band: min to max"
+        fig = plot_sweep_parameter(rows, axis.name, axis.labels(), title=title)
         written.append(_save(fig, out / f"sweep_{axis.name.replace('.', '_')}.png"))
     return written
 
