@@ -277,3 +277,13 @@ def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
         assert by_key[r["key"]]["run_wall_time_s"] == r["run_wall_time_s"]
     with (out / "results.csv").open() as fh:
         assert len(list(csv.DictReader(fh))) == 20
+
+
+def test_planner_cli_routes_the_sweep_subcommand(capsys, tmp_path):
+    from planner import cli
+
+    code = cli.main(["sweep", "--scenario", str(SARASOTA), "--vary", "team.ground=3:x",
+                     "--out", str(tmp_path / "s")])
+    assert code == 2
+    assert capsys.readouterr().err.strip() == (
+        "planner sweep: --vary team.ground: 'x' is not an integer")
