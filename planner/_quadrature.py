@@ -40,6 +40,8 @@ from planner.importance import (
     P_TAB_N,
     P_TAB_START,
     P_TAB_Y0,
+    P_W_ATTR,
+    P_W_PLUME,
     P_XB_START,
     P_Y0,
 )
@@ -128,6 +130,7 @@ def _polynomial_part(params, px, py, xa, xb, ylo_a, ylo_b, yhi_a, yhi_b, acc):
     """Attraction + offset over one slab, exact (acc: mass, mx, my, loss about p)."""
     off = params[P_OFFSET]
     has_attr = params[P_HAS_ATTR] != 0.0
+    w_attr = params[P_W_ATTR]
     mux = params[P_MUX]
     muy = params[P_MUY]
     inv_d2 = 1.0 / (params[P_D] * params[P_D])
@@ -148,7 +151,7 @@ def _polynomial_part(params, px, py, xa, xb, ylo_a, ylo_b, yhi_a, yhi_b, acc):
             if has_attr:
                 ey = y - muy
                 r2 = (ex * ex + ey * ey) * inv_d2
-                phi += 1.0 - r2 * r2 * r2
+                phi += w_attr * (1.0 - r2 * r2 * r2)
             dy = y - py
             v = wt * phi
             acc[0] += v
@@ -164,6 +167,7 @@ def _plume_piece(params, px, py, xa, xb, ylo_a, ylo_b, yhi_a, yhi_b, acc):
     muy = params[P_MUY]
     inv2sx2 = 0.5 / (params[P_SX] * params[P_SX])
     w = xb - xa
+    w_plume = params[P_W_PLUME]
     c = muy - py
     for a in range(8):
         x = xa + w * _U8[a]
@@ -172,7 +176,7 @@ def _plume_piece(params, px, py, xa, xb, ylo_a, ylo_b, yhi_a, yhi_b, acc):
         if hi <= lo:
             continue
         ex = x - mux
-        gx = math.exp(-ex * ex * inv2sx2) * w * _V8[a]
+        gx = w_plume * math.exp(-ex * ex * inv2sx2) * w * _V8[a]
         a0, a1, a2 = _tables_at(params, lo)
         b0, b1, b2 = _tables_at(params, hi)
         g0 = b0 - a0
@@ -214,8 +218,8 @@ def _plume_window(params, xmin, xmax, ymin, ymax):
         fx = max(abs(xmin - mux), abs(xmax - mux))
         fy = max(abs(ymin - muy), abs(ymax - muy))
         r2 = (fx * fx + fy * fy) / (params[P_D] * params[P_D])
-        floor += max(0.0, 1.0 - r2 * r2 * r2)
-    gy = _plume_y_bound(params, ymin, ymax)
+        floor += params[P_W_ATTR] * max(0.0, 1.0 - r2 * r2 * r2)
+    gy = params[P_W_PLUME] * _plume_y_bound(params, ymin, ymax)
     if gy <= 0.0:
         return -1.0
     if floor <= 0.0:

@@ -5,6 +5,12 @@
     phi_attraction(x, y) = 1 - (|q - q_spill| / D)^6,  D = farthest corner of Q from the spill
     phi                  = (phi_plume + phi_attraction + phi_offset) / Z,   integral over Q = 1
 
+The paper writes the composite as a plain sum, which is the default. Its offset section
+(the offset "contributes only 2.48e-7 of total normalized importance": 1e-12 x |Q| with a
+plume that integrates to 1) suggests the terms may have been normalised before they were
+added; `normalise_terms=True` reads it that way: plume and attraction each integrate to 1
+over Q before the sum, so the plume carries half of the importance instead of ~2 %.
+
 Kind "plume" is the paper's composite function. Kind "gaussian" is the plain Gaussian of the
 velocity-limit experiments: the Gaussian plus the offset, with the wind term only when the
 scenario gives one and the attraction only when the scenario asks for it explicitly.
@@ -31,6 +37,7 @@ P_OFFSET, P_SCALE = 9, 10
 P_HY = 11  # length scale of the plume's y factor (sigma_y, or 1/k with wind if shorter)
 P_NXB, P_XB_START = 12, 13  # x breakpoints of the plume's Gaussian in x
 P_TAB_Y0, P_TAB_H, P_TAB_N, P_TAB_START = 14, 15, 16, 17
+P_W_PLUME, P_W_ATTR = 18, 19  # weights of the plume and attraction terms in the sum
 HEADER_SIZE = 20
 
 # y antiderivative tables: G_k(y) = int_{ymin}^{y} (t - mu_y)^k g(t) dt, k = 0, 1, 2, with
@@ -95,7 +102,10 @@ class Importance:
     attraction: bool = True
     offset: float = 1e-12
     kind: str = "plume"
+    normalise_terms: bool = False
     d: float = field(init=False)
+    w_plume: float = field(init=False)
+    w_attraction: float = field(init=False)
     normaliser: float = field(init=False)
     params: np.ndarray = field(init=False, repr=False)
 
@@ -117,11 +127,11 @@ class Importance:
         """phi before normalisation: plume (x wind) + attraction + offset."""
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
-        val = plume(x, y, self.spill, self.sigma_x, self.sigma_y)
+        val = self.w_plume * plume(x, y, self.spill, self.sigma_x, self.sigma_y)
         if self.wind is not None:
             val = val * wind(y, *self.wind)
         if self.attraction:
-            val = val + attraction(x, y, self.spill, self.d)
+            val = val + self.w_attraction * attraction(x, y, self.spill, self.d)
         return val + self.offset
 
     def evaluate(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -142,7 +152,7 @@ def from_scenario(scenario) -> Importance:  # noqa: ANN001 (planner.scenario.Sce
     return Importance(
         bounds=scenario.region.bounds, spill=tuple(imp.spill), sigma_x=imp.sigma_x,
         sigma_y=imp.sigma_y, wind=wind_term, attraction=use_attraction, offset=imp.offset,
-        kind=imp.kind,
+        kind=imp.kind, normalise_terms=imp.normalise_terms,
     )
 
 
@@ -221,9 +231,12 @@ def _build_params(imp: Importance) -> np.ndarray:
     sx2 = math.sqrt(2.0) * imp.sigma_x
     gx_int = 0.5 * math.sqrt(math.pi) * sx2 * (
         erf((xmax - imp.spill[0]) / sx2) - erf((xmin - imp.spill[0]) / sx2))
-    z_total = gx_int * tables[0, -1] + imp.offset * (xmax - xmin) * (ymax - ymin)
-    if imp.attraction:
-        z_total += _attraction_integral(imp)
+    plume_int = gx_int * tables[0, -1]
+    attr_int = _attraction_integral(imp) if imp.attraction else 0.0
+    imp.w_plume = 1.0 / plume_int if imp.normalise_terms and plume_int > 0 else 1.0
+    imp.w_attraction = 1.0 / attr_int if imp.normalise_terms and attr_int > 0 else 1.0
+    z_total = (imp.w_plume * plume_int + imp.w_attraction * attr_int
+               + imp.offset * (xmax - xmin) * (ymax - ymin))
     if not z_total > 0:
         raise ValueError("importance integrates to zero over the region")
 
@@ -241,4 +254,5 @@ def _build_params(imp: Importance) -> np.ndarray:
     header[P_XB_START] = HEADER_SIZE
     header[P_TAB_Y0], header[P_TAB_H], header[P_TAB_N] = tab_y0, tab_h, tables.shape[1]
     header[P_TAB_START] = HEADER_SIZE + len(xb)
+    header[P_W_PLUME], header[P_W_ATTR] = imp.w_plume, imp.w_attraction
     return np.concatenate([header, xb, tables.ravel()])

@@ -88,6 +88,9 @@ class Importance(_Model):
     wind: Wind | None = None
     attraction: bool = True
     offset: Annotated[float, Field(ge=0)] = 1e-12
+    # False: the paper's plain sum. True: plume and attraction each integrate to 1 over Q
+    # before they are added (see planner.importance).
+    normalise_terms: bool = False
 
 
 class Control(_Model):

@@ -26,6 +26,8 @@ class RawPhi:
     attraction: bool
     offset: float
     bounds: tuple[float, float, float, float]
+    w_plume: float = 1.0  # term weights (1, 1 for the paper's plain sum)
+    w_attraction: float = 1.0
 
     def __call__(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         mx, my = self.spill
@@ -34,11 +36,12 @@ class RawPhi:
         if self.wind is not None:
             k, y0 = self.wind
             val = val / (1.0 + np.exp(np.clip(-k * (y - y0), -700, 700)))
+        val = self.w_plume * val
         if self.attraction:
             xmin, xmax, ymin, ymax = self.bounds
             corners = [(xmin, ymin), (xmin, ymax), (xmax, ymin), (xmax, ymax)]
             d = max(math.dist(self.spill, c) for c in corners)
-            val = val + 1.0 - (np.hypot(x - mx, y - my) / d) ** 6
+            val = val + self.w_attraction * (1.0 - (np.hypot(x - mx, y - my) / d) ** 6)
         return val + self.offset
 
 

@@ -29,7 +29,7 @@ def gaussian():
 
 def _raw(imp):
     return RawPhi(imp.spill, imp.sigma_x, imp.sigma_y, imp.wind, imp.attraction, imp.offset,
-                  imp.bounds)
+                  imp.bounds, w_plume=imp.w_plume, w_attraction=imp.w_attraction)
 
 
 _Z_CACHE: dict[int, float] = {}
@@ -125,6 +125,28 @@ def test_plume_without_attraction_or_offset():
                                 attraction=False, offset=0.0)
     # cells where the plume alone is everything, some of them far down its tails
     _compare(imp, [[262.0, 30.0], [271.0, 60.0], [230.0, -60.0], [200.0, 150.0]])
+
+
+def test_normalised_terms_reading(sarasota):
+    """Plume and attraction each normalised to 1 before the sum (planner.importance)."""
+    imp = importance.Importance(bounds=sarasota.bounds, spill=sarasota.spill,
+                                sigma_x=sarasota.sigma_x, sigma_y=sarasota.sigma_y,
+                                wind=sarasota.wind, attraction=True, offset=1e-12,
+                                normalise_terms=True)
+    # the weights, found independently from the reference's own region integrals
+    plume_only = RawPhi(imp.spill, imp.sigma_x, imp.sigma_y, imp.wind, False, 0.0, imp.bounds)
+    attr_only = RawPhi(imp.spill, imp.sigma_x, imp.sigma_y, imp.wind, True, 0.0, imp.bounds,
+                       w_plume=0.0)
+    w_plume = 1.0 / region_mass(plume_only, levels=7)
+    w_attr = 1.0 / region_mass(attr_only, levels=7)
+    assert imp.w_plume == pytest.approx(w_plume, rel=1e-9)
+    assert imp.w_attraction == pytest.approx(w_attr, rel=1e-9)
+    raw = RawPhi(imp.spill, imp.sigma_x, imp.sigma_y, imp.wind, True, 1e-12, imp.bounds,
+                 w_plume=w_plume, w_attraction=w_attr)
+    _Z_CACHE[id(imp)] = region_mass(raw, levels=7)
+    assert _Z_CACHE[id(imp)] == pytest.approx(2.0, rel=1e-6)  # two unit terms + tiny offset
+    _compare(imp, [[262.0, 30.0], [271.0, 60.0], [230.0, -60.0], [-220.0, -140.0]])
+    _compare(imp, _lloyd(imp, [[262.0, 30.0], [271.0, 60.0], [230.0, -60.0], [0.0, 0.0]], 30))
 
 
 def test_reference_is_converged(sarasota):

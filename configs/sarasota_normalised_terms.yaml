@@ -1,0 +1,40 @@
+# The paper's Sarasota scenario under the other reading of its importance function: the plume
+# and the attraction each integrate to 1 over Q before they are summed (planner.importance).
+# Everything else is configs/sarasota.yaml.
+# Local ENU frame: x east, y north, metres. The origin is a plausible point on the CSX line
+# east of downtown Sarasota, Florida, near Fruitville Road (27.3380 N, 82.5280 W); it is
+# not a surveyed incident position.
+name: Sarasota railcar derailment (terms normalised before the sum)
+incident: sarasota
+origin: {lat: 27.3380, lon: -82.5280, alt_m: 5.0}
+region: {xmin: -225, xmax: 325, ymin: -225, ymax: 225}
+importance:
+  kind: plume
+  spill: [266.5, 30.0]
+  sigma_x: 10
+  sigma_y: 120
+  wind: {k: 0.1, y0: 20}
+  attraction: true
+  offset: 1.0e-12
+  normalise_terms: true
+control:
+  gain: 1.0
+  deadband_m: 0.02
+  t_final_s: 600
+  drop_tolerance_m: 0.1
+staging: [-220, -140]
+agents:
+  - {id: drone-1, type: drone, speed_mps: 15, sysid: 1, altitude_m: 30,
+     payload: {id: sensor-1, speed_mps: 1.25}}
+  - {id: ugv-1, type: ground_robot, speed_mps: 1.25}
+  - {id: ugv-2, type: ground_robot, speed_mps: 1.25}
+  - {id: ugv-3, type: ground_robot, speed_mps: 1.25}
+flight:
+  climb_mps: 2.5
+  descent_mps: 1.5
+  accel_mps2: 5.0
+  acceptance_radius_m: 0.5
+  hold_s: 1.0
+ground:
+  pose_rate_hz: 5
+  replan_period_s: 0.2
