@@ -68,7 +68,7 @@ def _error(message: str) -> int:
 def run_sweep(args: argparse.Namespace) -> int:
     """Run the sweep described by parsed arguments; returns the exit code."""
     try:
-        base = load(args.scenario)
+        base = _load_base(args.scenario)
         axes = sweep.parse_axes(args.vary)
         strategies = args.strategy or list(sweep.STRATEGIES)
         specs = sweep.plan_runs(axes, list(dict.fromkeys(strategies)), args.t_final)
@@ -128,19 +128,39 @@ def run_sweep(args: argparse.Namespace) -> int:
     finally:
         bar.stop()
 
-    table = sweep.markdown_table(store.rows, names)
-    (out / "summary.md").write_text(table, encoding="utf-8")
+    # Summaries cover this sweep's runs (a resumed folder may hold rows of other grids).
+    wanted = {s.key for s in specs}
+    rows = [r for r in store.rows if r["key"] in wanted]
+    (out / "summary.md").write_text(sweep.markdown_table(rows, names), encoding="utf-8")
     written = [out / "results.csv", out / "results.jsonl", out / "summary.md"]
     if not args.no_figures and axes:
         from planner import figures
 
-        written += figures.write_sweep_figures(store.rows, axes, out)
+        written += figures.write_sweep_figures(rows, axes, out)
     for path in written:
         print(path)
     if failed:
         print(f"sweep: {failed} run(s) failed; see the error column", file=sys.stderr)
         return 1
     return 0
+
+
+def _load_base(path: str):  # -> Scenario
+    """A scenario file, or a paper-format experiments file holding exactly one experiment."""
+    from planner import paper_format
+    from planner.scenario import read_mapping
+
+    data = read_mapping(path)
+    if not paper_format.is_paper_format(data):
+        return load(path)
+    experiments = paper_format.from_data(data, path)
+    if len(experiments) != 1:
+        names = ", ".join(e.name for e in experiments)
+        raise sweep.SweepError(
+            f"--scenario {path}: holds {len(experiments)} experiments ({names}); a sweep "
+            "varies one: keep one experiment in the file"
+        )
+    return experiments[0].scenario
 
 
 def _workers(args: argparse.Namespace, n_runs: int) -> int:

@@ -287,3 +287,23 @@ def test_planner_cli_routes_the_sweep_subcommand(capsys, tmp_path):
     assert code == 2
     assert capsys.readouterr().err.strip() == (
         "planner sweep: --vary team.ground: 'x' is not an integer")
+
+
+PAPER_EXPERIMENT = {
+    "t_final": 30, "boundaries": [-100, 100, -50, 50], "sigma_x": 30, "sigma_y": 15,
+    "mu_x": 0, "mu_y": 0, "x_i": [[-80, -40], [-80, -40], [-80, -40]],
+    "agent_type": ["ground", "ground", "drone"], "vel_max": [0.5, 0.5, 5.0],
+}
+
+
+def test_paper_format_base_with_one_experiment(tmp_path):
+    one = tmp_path / "one.json"
+    one.write_text(json.dumps({"all_experiments": {"e1": PAPER_EXPERIMENT}}))
+    base = sweep_cli._load_base(str(one))
+    varied = sweep.vary_scenario(base, {"drone.speed": 9.0})
+    assert [d.speed_mps for d in varied.drones] == [9.0]
+    two = tmp_path / "two.json"
+    two.write_text(json.dumps({"all_experiments": {"a": PAPER_EXPERIMENT,
+                                                   "b": PAPER_EXPERIMENT}}))
+    with pytest.raises(sweep.SweepError, match="holds 2 experiments \\(a, b\\)"):
+        sweep_cli._load_base(str(two))
