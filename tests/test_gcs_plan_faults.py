@@ -151,7 +151,7 @@ def test_vehicle_lost_is_reported_within_3_s(tmp_path, scenario_file):
         argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario_file), "--speedup",
                 str(SPEEDUP), "--run-dir", str(tmp_path / "run"), "--events", str(events),
                 "--report", str(tmp_path / "report.json"), "--connect", f"tcp:127.0.0.1:{port}",
-                "--yes", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+                "--yes", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--t-final", "60"]
         gcs = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
         deadline = time.monotonic() + 60

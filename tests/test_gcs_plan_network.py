@@ -144,7 +144,7 @@ def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path, warm
 @pytest.mark.timeout(300)
 def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path, warm_kernels):  # noqa: F811
     gcs_port = free_port()
-    speedup = 5
+    speedup = 10
     with LossyUdpProxy(("127.0.0.1", gcs_port), 0.2, seed=7) as proxy, \
             Vehicles(outputs=(f"udpout:127.0.0.1:{proxy.port}",), speedup=speedup) as vehicles:
         # The run ends once the drone has landed: convergence is not what this tests.
