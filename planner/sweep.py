@@ -34,7 +34,6 @@ from planner import scenario as scenario_mod
 from planner.scenario import Scenario
 
 STRATEGIES: tuple[str, ...] = ("ground-only", "standard", "two-layer")
-THRESHOLDS: tuple[float, ...] = (0.5, 0.185)
 
 # Metric columns of a result row, in CSV order (flattened from the simulate --json object).
 METRIC_COLUMNS: tuple[str, ...] = (
@@ -48,7 +47,6 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "sim_wall_time_s",
     "run_wall_time_s",
 )
-RESULT_FILES = ("results.jsonl", "results.csv")
 
 
 class SweepError(ValueError):
@@ -131,7 +129,8 @@ def _sigmas(name: str, text: str) -> list[tuple[float, float]]:
     return out
 
 
-def _positive(name: str, values: Sequence[Value], minimum: float = 0.0, strict: bool = True):
+def _positive(name: str, values: Sequence[Value], minimum: float = 0.0,
+              strict: bool = True) -> None:
     for v in values:
         for x in v if isinstance(v, tuple) else (v,):
             if (strict and not x > minimum) or (not strict and not x >= minimum):
@@ -399,21 +398,10 @@ def _seconds(value: Any) -> float | None:
 
 
 def summarise_record(record: Any) -> dict[str, Any]:
-    """Metric columns of one RunRecord, computed by planner.metrics (never re-simulated)."""
-    from planner import metrics
+    """Metric columns of one RunRecord: the `planner simulate --json` object, flattened."""
+    from planner.summary import summarise
 
-    trapping = record.trapping if record.trapping else metrics.trapping_events(record)
-    return metric_row({
-        "drop_time_s": record.drop_time_s,
-        "time_to_loss_s": {
-            str(level): metrics.time_to_loss(record.t, record.loss, level)
-            for level in THRESHOLDS
-        },
-        "final_loss": metrics.final_loss(record.loss),
-        "max_speed_mps": {k: v for k, v in metrics.max_speeds(record).items() if v is not None},
-        "trapping_events": len(trapping),
-        "wall_time_s": record.wall_time_s,
-    })
+    return metric_row(summarise(record))
 
 
 def metric_row(summary: dict[str, Any]) -> dict[str, Any]:
@@ -421,7 +409,7 @@ def metric_row(summary: dict[str, Any]) -> dict[str, Any]:
     ttl = summary.get("time_to_loss_s") or {}
     speeds = summary.get("max_speed_mps") or {}
     if isinstance(speeds, dict):
-        by_agent = {k: float(v) for k, v in speeds.items()}
+        by_agent = {k: float(v) for k, v in speeds.items() if v is not None}
         top = max(by_agent.values()) if by_agent else None
     else:
         by_agent, top = {}, float(speeds)
@@ -672,6 +660,3 @@ def _sortable(label: Any) -> tuple:
     except ValueError:
         return (math.inf, text)
 
-
-def sortable_label(label: Any) -> tuple:
-    return _sortable(label)
