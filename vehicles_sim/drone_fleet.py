@@ -7,7 +7,9 @@
 `DroneFleet(scenario, *, speedup=1.0, base_port=5760, outputs=(), on_drop=None, clock=None,
 gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S)` serves drone i (scenario order) on
 tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free ports (tests).
-`outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. `.endpoints`
+`outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. A `clock`
+given by the embedder is used as is (its own speedup wins over `speedup`). More drones than
+MAVLink's 254 system ids raise ValueError. `.endpoints`
 lists (agent_id, sysid, url); `.clock` is the shared SimClock (ground robots should use the
 same one); `.drones` are the SimDrone objects; `.dropped_packets` counts packets a slow
 TCP client did not read in time. `start()` opens the sockets and starts the one
