@@ -21,10 +21,11 @@ for simulated vehicles; wall time times --speedup against SITL or real vehicles)
 from __future__ import annotations
 
 import contextlib
-import math
 import os
+import signal
 import socket
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -100,7 +101,7 @@ class RunOptions:
                 "is no terminal to ask on; pass --yes to arm without asking"
             )
         run_dir = Path(args.run_dir) if args.run_dir else default_run_dir
-        return cls(
+        options = cls(
             scenario=scenario,
             scenario_path=str(args.scenario),
             connect=list(args.connect),
@@ -115,6 +116,24 @@ class RunOptions:
             yes=bool(args.yes),
             t_final=float(args.t_final or scenario.control.t_final_s),
         )
+        options.check_writable()
+        return options
+
+    def check_writable(self) -> None:
+        """Every output can be written: a bad path is the user's error, found before flying."""
+        outputs = [("--events", self.events_path), ("--report", self.report_path),
+                   ("--plan-out", self.plan_out)]
+        dirs = [("--run-dir", self.run_dir)] if not self.dry_run else []
+        dirs += [(flag, p.parent) for flag, p in outputs if p is not None]
+        for flag, folder in dirs:
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UserError(f"{flag} {folder}: cannot create: {exc.strerror}") from None
+            try:  # os.access says yes to root everywhere: try for real
+                tempfile.TemporaryFile(dir=folder).close()
+            except OSError as exc:
+                raise UserError(f"{flag} {folder}: not writable: {exc.strerror}") from None
 
     @property
     def mode(self) -> str:
@@ -879,6 +898,10 @@ class LiveRun:
     # The end -------------------------------------------------------------------------------
     def _finish(self) -> None:
         report = self.report
+        restore = None
+        if threading.current_thread() is threading.main_thread():
+            # A second Ctrl-C must not cut the report short.
+            restore = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
             self._summarise()
         finally:
@@ -893,6 +916,8 @@ class LiveRun:
             report.write(self.options.report_path)
             self.console.info(f"gcs plan: report {self.options.report_path}, events "
                               f"{self.options.events_path}")
+            if restore is not None:
+                signal.signal(signal.SIGINT, restore)
 
     def _summarise(self) -> None:
         report = self.report
@@ -922,6 +947,10 @@ class LiveRun:
             report.fail(f"no drop from {', '.join(missing)}")
         if self.drones and all(d.landed for d in self.drones):
             report.stage("landed")
+        # Vehicles are never commanded on the way out: those still flying fly their own
+        # mission to its end (return to launch).
+        report.extra["airborne_at_exit"] = [d.agent.id for d in self.drones
+                                            if d.airborne and not d.landed and not d.lost]
 
     def _close_all(self) -> None:
         for unsubscribe in self._unsubscribe:
@@ -969,7 +998,3 @@ def _ask_stdin(question: str) -> bool:
     except EOFError:
         return False
     return answer.strip().lower() in ("y", "yes")
-
-
-def _finite(x: float | None) -> float | None:
-    return x if x is not None and math.isfinite(x) else None

@@ -41,6 +41,9 @@ def _one_line(err: str) -> str:
         (["plan", "--scenario", "no/such/file.yaml"], "no such file"),
         (["plan"], "--scenario"),
         (["plan", "--scenario", SCENARIO, "--bogus-flag"], "--bogus-flag"),
+        (["plan", "--scenario", SCENARIO, "--report", "/proc/no/report.json"], "--report"),
+        (["plan", "--scenario", SCENARIO, "--dry-run", "--plan-out", "/proc/x.plan"],
+         "--plan-out"),
     ],
 )
 def test_user_errors_are_one_line_and_exit_2(capsys, argv, needle):
