@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 os.environ["MAVLINK20"] = "1"
 
@@ -177,3 +178,33 @@ def test_loiter_time_and_land_items_and_the_climb_rate():
     assert abs(landed.lat - px) < 5 and abs(landed.lon - py) < 5  # landed where it loitered
     texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
     assert texts.index("Reached command #3") < texts.index("Disarming motors")
+
+
+def test_the_mission_goes_on_while_the_gcs_is_away():
+    scenario = small_scenario()
+    drops = Drops()
+    with DroneFleet(scenario, speedup=SPEEDUP, base_port=0, gps_fix_delay_s=1.0,
+                    on_drop=drops) as fleet:
+        url = fleet.endpoints[0][2]
+        gcs = Gcs(url)
+        try:
+            gcs.recv("HEARTBEAT")
+            assert gcs.upload(_mission(scenario)).type == M.MAV_MISSION_ACCEPTED
+            gcs.arm_when_ready()
+            gcs.set_mode(4)
+            assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0).result == 0
+        finally:
+            gcs.close()  # the link is lost right after take-off
+        time.sleep(1.5)  # 30 vehicle seconds without a GCS
+        again = Gcs(url)
+        try:
+            again.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_MISSION_CURRENT,
+                          200_000)
+            done = again.recv("MISSION_CURRENT", 10.0,
+                              lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
+            assert done.seq == 0
+            again.collect(0.1)  # heartbeats queued before the mission ended
+            assert not again.recv("HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        finally:
+            again.close()
+    assert len(drops.reports) == 1  # released while nobody was listening
