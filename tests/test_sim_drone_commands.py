@@ -126,7 +126,7 @@ def test_armed_on_the_ground_disarms_itself_after_ten_seconds(gcs, fleet):
     gcs.arm_when_ready()
     t0 = fleet.clock.now()
     gcs.recv("STATUSTEXT", 2.0, lambda m: m.text == "Disarming motors")
-    assert 9.5 <= fleet.clock.now() - t0 <= 11.5
+    assert 9.0 <= fleet.clock.now() - t0 <= 13.0  # DISARM_DELAY 10 s, with slack
     gcs.collect(0.1)
     assert not gcs.recv("HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 

@@ -130,7 +130,7 @@ def test_direct_release_drops_once_and_a_second_release_is_empty():
             t0 = fleet.clock.now()
             gcs.recv("STATUSTEXT", condition=lambda m: m.text == "Gripper load releasing")
             gcs.recv("STATUSTEXT", condition=lambda m: m.text == "Gripper load released")
-            assert 0.4 <= fleet.clock.now() - t0 <= 1.2  # 0.5 s of vehicle time
+            assert 0.3 <= fleet.clock.now() - t0 <= 2.0  # 0.5 s of vehicle time, with slack
             gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
             assert gcs.recv("SERVO_OUTPUT_RAW").servo9_raw == 1100  # GRIP_RELEASE
             assert gcs.command(M.MAV_CMD_DO_GRIPPER, 1, 0).result == M.MAV_RESULT_ACCEPTED

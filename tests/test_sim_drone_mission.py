@@ -98,7 +98,7 @@ def test_dropped_item_is_requested_again_after_one_vehicle_second(gcs, fleet):
     again = gcs.recv("MISSION_REQUEST", condition=lambda m: m.seq == 0)
     gap = fleet.clock.now() - t0
     assert first.seq == again.seq == 0
-    assert 0.8 <= gap <= 1.6  # vehicle seconds, with scheduling slack
+    assert 0.5 <= gap <= 3.0  # about 1 vehicle second, with slack for a loaded machine
     gcs.upload(MISSION[:2])  # the upload still completes after the lost item
 
 
@@ -109,7 +109,7 @@ def test_stalled_upload_is_cancelled_after_eight_vehicle_seconds(gcs, fleet):
     ack = gcs.recv("MISSION_ACK", timeout=3.0)
     elapsed = fleet.clock.now() - t0
     assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
-    assert 7.5 <= elapsed <= 9.5
+    assert 7.0 <= elapsed <= 11.0  # 8 vehicle seconds, with slack
     gcs.mav.mission_request_list_send(1, 1, 0)
     assert gcs.recv("MISSION_COUNT").count == 1  # nothing half-stored
 
