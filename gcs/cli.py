@@ -136,6 +136,14 @@ def _plan_command(args: argparse.Namespace) -> int:
     except RunFailed as exc:
         print(f"gcs plan: run failed: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
+    except KeyboardInterrupt:  # while planning, before any vehicle was touched
+        print("gcs plan: interrupted before the run started", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    except Exception as exc:  # never a traceback for the operator; GCS_DEBUG=1 shows it
+        if os.environ.get("GCS_DEBUG"):
+            raise
+        print(f"gcs plan: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return EXIT_OK
 
 

@@ -28,6 +28,7 @@ import sys
 import tempfile
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -363,6 +364,10 @@ class LiveRun:
         except KeyboardInterrupt:
             self._interrupted = True
             failed = "interrupted by the operator (Ctrl-C)"
+        except Exception as exc:  # a bug or an unforeseen fault: one line, details on file
+            trace = options.run_dir / "error.txt"
+            trace.write_text(traceback.format_exc(), encoding="utf-8")
+            failed = f"{type(exc).__name__}: {exc} (details in {trace})"
         finally:
             self._stop_ticking()
             if failed is not None:
