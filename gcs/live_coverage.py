@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -121,3 +122,11 @@ class LiveCoverage:
 
     def curve(self) -> tuple[Sequence[float], Sequence[float]]:
         return list(self.t), list(self.loss)
+
+    def write_csv(self, path: Path) -> Path:
+        """The live curve as CSV: t_s, loss (normalised), one row per step."""
+        with path.open("w", encoding="utf-8") as f:
+            f.write("t_s,loss\n")
+            for t, loss in zip(self.t, self.loss, strict=True):
+                f.write(f"{t:.3f},{loss:.6g}\n")
+        return path

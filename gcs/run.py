@@ -980,6 +980,11 @@ class LiveRun:
         if self.coverage is None:
             return
         t, loss = self.coverage.curve()
+        try:
+            csv = self.coverage.write_csv(self.options.run_dir / "loss.csv")
+            self.report.extra["loss_csv"] = str(csv)
+        except OSError as exc:
+            self.report.extra["loss_csv_error"] = str(exc)
         offline = self.plan.offline
         live_drops = [d["t"] for d in self.report.drops if d.get("t") is not None]
         path = self.options.run_dir / "loss.png"

@@ -139,6 +139,9 @@ def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str],
     wanted = tlog_types or {"HEARTBEAT", "GLOBAL_POSITION_INT", "STATUSTEXT", "MISSION_REQUEST"}
     assert seen >= wanted, wanted - seen
     assert (tmp_path / "run" / "loss.png").stat().st_size > 10_000
+    rows = (tmp_path / "run" / "loss.csv").read_text().splitlines()
+    assert rows[0] == "t_s,loss" and float(rows[1].split(",")[1]) == pytest.approx(1.0)
+    assert float(rows[-1].split(",")[1]) == pytest.approx(report["final_loss"], rel=1e-5)
     return report
 
 
