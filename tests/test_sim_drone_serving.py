@@ -187,7 +187,8 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path):
 
 
 def test_cli_serves_until_sigterm(tmp_path):
-    proc = _cli("--scenario", "configs/sarasota.yaml", "--base-port", "0", "--speedup", "5")
+    proc = _cli("--scenario", "configs/sarasota.yaml", "--base-port", "0", "--speedup", "5",
+                "--no-ground")
     try:
         assert proc.stdout is not None
         line = ""

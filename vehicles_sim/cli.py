@@ -1,11 +1,14 @@
 """`vehicles-sim`: serve a scenario's drones like ArduPilot SITL until interrupted.
 
     vehicles-sim --scenario FILE [--speedup N] [--base-port P] [--out URL ...]
-                 [--zenoh ENDPOINT] [--gps-delay S]
+                 [--zenoh ENDPOINT | --zenoh-listen ENDPOINT] [--zenoh-config FILE]
+                 [--no-ground] [--gps-delay S]
 
 Drone i listens on tcp:127.0.0.1:(P + 10*i) (P = 5760 by default); every drone also talks
-to each `--out udpout:HOST:PORT`. SIGINT / SIGTERM end the run cleanly (exit 0); a bad
-scenario or flag is one line on stderr and exit 2.
+to each `--out udpout:HOST:PORT`. The scenario's ground robots run on Zenoh with the same
+simulated clock, listening on tcp/127.0.0.1:7447 (or joining `--zenoh ENDPOINT` as a
+client); a drop spawns the drone's sensor robot where it landed. SIGINT / SIGTERM end the
+run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2.
 """
 
 from __future__ import annotations
@@ -15,12 +18,12 @@ import signal
 import sys
 import threading
 
+from gcs.zenoh_config import LOCAL_ENDPOINT, ZenohConfigError, config_from_args
 from planner.scenario import ScenarioError, load
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
 from vehicles_sim.drone_fleet import DroneFleet
+from vehicles_sim.ground_fleet import GroundFleet
 from vehicles_sim.mavlink_server import parse_output
-
-LOCAL_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 class _ArgumentParser(argparse.ArgumentParser):
@@ -39,8 +42,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", action="append", default=[], metavar="URL",
                    help="extra output for every drone, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
-                   help=f"Zenoh endpoint for the ground robots (default: listen on "
-                        f"{LOCAL_ZENOH_ENDPOINT})")
+                   help=f"join this Zenoh router or peer as a client (default: listen on "
+                        f"{LOCAL_ENDPOINT}, loopback only)")
+    p.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
+                   help=f"loopback endpoint to listen on instead of {LOCAL_ENDPOINT}")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="Zenoh JSON5 configuration file for the ground robots")
+    p.add_argument("--no-ground", action="store_true",
+                   help="serve the drones only; no ground robots on Zenoh")
     p.add_argument("--gps-delay", type=float, default=DEFAULT_GPS_FIX_DELAY_S, metavar="S",
                    help="vehicle seconds after boot until the EKF uses GPS (arming allowed)")
     return p
@@ -61,18 +70,32 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load(args.scenario)
         for url in args.out:
             parse_output(url)
+        if args.zenoh_listen is not None and (args.zenoh or args.zenoh_config):
+            raise ZenohConfigError("--zenoh-listen is for the loopback default, not with "
+                                   "--zenoh or --zenoh-config")
+        listen = (args.zenoh_listen,) if args.zenoh_listen else (LOCAL_ENDPOINT,)
+        zenoh_settings = config_from_args(args.zenoh, args.zenoh_config, default_listen=listen)
     except (ScenarioError, ValueError) as exc:
         print(f"vehicles-sim: {exc}", file=sys.stderr)
         return 2
 
     stop = threading.Event()
+    ground: GroundFleet | None = None
 
     def on_drop(drop: DropReport) -> None:
         print(f"drop: {drop.drone_id} released {drop.sensor_id} at t={drop.t_sim:.1f} s "
               f"lat={drop.lat:.7f} lon={drop.lon:.7f} enu=({drop.enu[0]:.1f}, "
               f"{drop.enu[1]:.1f})", flush=True)
-        # GROUND ROBOTS: hand the drop to the ground fleet here (spawn drop.sensor_id at
-        # drop.enu), e.g. ground_fleet.spawn_dropped(drop).
+        if ground is None:
+            return
+        drone = next(a for a in scenario.drones if a.id == drop.drone_id)
+        payload = scenario.payload_of(drone)
+        try:
+            ground.spawn(drop.sensor_id, "dropped_sensor", drop.enu, payload.speed_mps,
+                         payload.gain)
+        except (ValueError, RuntimeError) as exc:  # e.g. a second drop of the same sensor
+            print(f"vehicles-sim: sensor robot {drop.sensor_id} not spawned: {exc}",
+                  file=sys.stderr, flush=True)
 
     try:
         fleet = DroneFleet(scenario, speedup=args.speedup, base_port=args.base_port,
@@ -87,9 +110,17 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
 
-    # GROUND ROBOTS: start vehicles_sim.ground_fleet.GroundFleet here with the same clock
-    # (fleet.clock), the scenario and args.zenoh (None -> listen on LOCAL_ZENOH_ENDPOINT),
-    # and stop it in the `finally` below.
+    if not args.no_ground:
+        try:
+            ground = GroundFleet(scenario, clock=fleet.clock, zenoh_config=zenoh_settings)
+            ground.start()
+        except (ZenohConfigError, ValueError, RuntimeError) as exc:
+            fleet.stop()
+            ground = None
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            print(f"vehicles-sim: zenoh ({zenoh_settings.describe()}): {reason}",
+                  file=sys.stderr)
+            return 2
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -99,10 +130,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  drone {agent_id} sysid {sysid}: {url}", flush=True)
         for url in args.out:
             print(f"  every drone also sends to {url}", flush=True)
+        if ground is not None:
+            print(f"  ground robots {', '.join(ground.robot_ids()) or '(none yet)'} on zenoh "
+                  f"({zenoh_settings.describe()}), incident {scenario.incident}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:
         fleet.stop()
+        if ground is not None:
+            ground.stop()
     print("vehicles-sim: stopped", flush=True)
     return 0
 

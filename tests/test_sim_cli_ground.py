@@ -1,0 +1,80 @@
+"""`vehicles-sim` runs the scenario's ground robots on Zenoh beside its drones, and a drop
+spawns the drone's sensor robot where it landed (real process, real sockets and sessions)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+from zenoh_helpers import endpoint, free_port, isolated_scenario, wait_until
+
+from gcs.ground import GroundBridge
+from gcs.zenoh_config import loopback_config
+from vehicles_sim._drone_testkit import Gcs, M
+
+
+@pytest.fixture()
+def sim(tmp_path):
+    scenario, path = isolated_scenario(tmp_path)
+    zport, mport = free_port(), free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vehicles_sim.cli", "--scenario", str(path), "--speedup", "20",
+         "--base-port", str(mport), "--gps-delay", "1", "--zenoh-listen", endpoint(zport)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, MAVLINK20="1"),
+    )
+    try:
+        assert proc.stdout is not None
+        lines = []
+        deadline = time.monotonic() + 30
+        while not any("ground robots" in line for line in lines):
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            assert time.monotonic() < deadline, lines
+            lines.append(proc.stdout.readline())
+        yield scenario, zport, mport, lines
+    finally:
+        proc.terminate()
+        try:
+            assert proc.wait(timeout=10) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+def test_ground_robots_run_beside_the_drones_and_a_drop_spawns_its_sensor(sim):
+    scenario, zport, mport, lines = sim
+    assert any(f"tcp:127.0.0.1:{mport}" in line for line in lines)
+    banner = next(line for line in lines if "ground robots" in line)
+    assert "ugv-1, ugv-2, ugv-3" in banner and endpoint(zport) in banner
+    client = loopback_config(connect=[endpoint(zport)], mode="client")
+    with GroundBridge(scenario.incident, scenario.origin, client) as bridge:
+        assert bridge.wait_alive({"ugv-1", "ugv-2", "ugv-3"}, 5.0)
+        assert wait_until(lambda: len(bridge.poses()) == 3, 5.0)
+        # the same clock as the drones: poses carry simulated time at 20x
+        assert "sensor-1" not in bridge.alive()
+        gcs = Gcs(f"tcp:127.0.0.1:{mport}")
+        try:
+            ack = gcs.command(M.MAV_CMD_DO_GRIPPER, 1, M.GRIPPER_ACTION_RELEASE)
+            assert ack.result == M.MAV_RESULT_ACCEPTED
+        finally:
+            gcs.close()
+        assert bridge.wait_alive({"sensor-1"}, 5.0)
+        assert wait_until(lambda: "sensor-1" in bridge.poses(), 5.0)
+        e, n = bridge.poses()["sensor-1"].enu
+        sx, sy = scenario.staging  # released on the ground at the staging point
+        assert abs(e - sx) < 0.5 and abs(n - sy) < 0.5
+
+
+def test_zenoh_listen_with_zenoh_is_a_one_line_error(tmp_path):
+    _, path = isolated_scenario(tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "vehicles_sim.cli", "--scenario", str(path), "--zenoh",
+         "tcp/127.0.0.1:7447", "--zenoh-listen", "tcp/127.0.0.1:7448"],
+        capture_output=True, text=True, timeout=30, env=dict(os.environ, MAVLINK20="1"),
+    )
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "--zenoh-listen" in proc.stderr
