@@ -7,6 +7,7 @@ out and move at 5 m/s converge within the horizon, so convergence is tested, not
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -15,7 +16,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -48,6 +51,38 @@ SMALL_INCIDENT = {
 CONTRACT_EVENT_TYPES = {"vehicle_found", "mission_uploaded", "mission_verified", "armed",
                         "takeoff", "waypoint_reached", "drop", "ground_goal", "robot_found",
                         "landed", "done"}
+
+
+@contextlib.contextmanager
+def vehicles_sim(scenario: Path, port: int, zenoh_port: int, **popen: Any
+                 ) -> Iterator[subprocess.Popen[str]]:
+    """`vehicles-sim`: drones from tcp:127.0.0.1:port, ground robots on tcp/127.0.0.1:zenoh_port
+    (a free port, so that it neither takes 7447 nor meets the robots of other tests)."""
+    sim = subprocess.Popen(
+        [str(BIN / "vehicles-sim"), "--scenario", str(scenario), "--speedup", str(SPEEDUP),
+         "--base-port", str(port), "--gps-delay", "5",
+         "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"],
+        text=True, env=dict(os.environ, MAVLINK20="1"), **popen,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while True:  # until the drone's port accepts connections
+            assert sim.poll() is None, "vehicles-sim exited early"
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "vehicles-sim did not open its port"
+                time.sleep(0.1)
+        yield sim
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGINT)
+            try:
+                sim.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+                sim.wait()
 
 
 def free_port() -> int:
@@ -156,30 +191,12 @@ def test_embedded_default_end_to_end(tmp_path, scenario_file):
 # slow: a whole mission at 40x against a vehicles-sim process, ~6 s
 @pytest.mark.timeout(300)
 def test_against_a_separate_vehicles_sim(tmp_path, scenario_file):
-    port = free_port()
-    sim = subprocess.Popen(
-        [str(BIN / "vehicles-sim"), "--scenario", str(scenario_file), "--speedup", str(SPEEDUP),
-         "--base-port", str(port), "--gps-delay", "5"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=dict(os.environ, MAVLINK20="1"),
-    )
-    try:
-        deadline = time.monotonic() + 30
-        while True:  # until the drone's port accepts connections
-            assert sim.poll() is None, sim.stderr.read()
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                assert time.monotonic() < deadline, "vehicles-sim did not open its port"
-                time.sleep(0.1)
-        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}", "--yes")
-        report = check_complete_run(tmp_path, proc)
-        assert report["mode"] == "connect"
-    finally:
-        sim.send_signal(signal.SIGINT)
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait()
+    """Drones over --connect, its ground robots over --zenoh: the GCS owns no vehicle."""
+    port, zenoh_port = free_port(), free_port()
+    with vehicles_sim(scenario_file, port, zenoh_port, stdout=subprocess.DEVNULL,
+                      stderr=subprocess.DEVNULL):
+        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}",
+                       "--zenoh", f"tcp/127.0.0.1:{zenoh_port}", "--yes")
+    report = check_complete_run(tmp_path, proc)
+    assert report["mode"] == "connect"
+    assert "zenoh_endpoint" not in report  # no simulated robots of its own

@@ -25,6 +25,7 @@ from test_gcs_plan_e2e import (  # noqa: E402
     check_complete_run,
     free_port,
     run_gcs,
+    vehicles_sim,
     warm_kernels,  # noqa: F401 - a fixture
 )
 
@@ -139,42 +140,36 @@ def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, warm_kernels):  # noqa: F
 @pytest.mark.timeout(300)
 def test_vehicle_lost_is_reported_within_3_s(tmp_path, scenario_file):
     port = free_port()
-    sim = subprocess.Popen(
-        [str(BIN / "vehicles-sim"), "--scenario", str(scenario_file), "--speedup", str(SPEEDUP),
-         "--base-port", str(port), "--gps-delay", "5"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ, MAVLINK20="1"),
-    )
     events = tmp_path / "events.jsonl"
-    gcs = None
-    try:
-        time.sleep(1.0)
-        argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario_file), "--speedup",
-                str(SPEEDUP), "--run-dir", str(tmp_path / "run"), "--events", str(events),
-                "--report", str(tmp_path / "report.json"), "--connect", f"tcp:127.0.0.1:{port}",
-                "--yes", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--t-final", "60"]
+    argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario_file), "--speedup",
+            str(SPEEDUP), "--run-dir", str(tmp_path / "run"), "--events", str(events),
+            "--report", str(tmp_path / "report.json"), "--connect", f"tcp:127.0.0.1:{port}",
+            "--yes", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--t-final", "60"]
+    with vehicles_sim(scenario_file, port, free_port(), stdout=subprocess.DEVNULL,
+                      stderr=subprocess.DEVNULL) as sim:
         gcs = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
-        deadline = time.monotonic() + 60
-        while not (events.exists() and '"takeoff"' in events.read_text()):
-            assert gcs.poll() is None, gcs.stderr.read()
-            assert time.monotonic() < deadline, "no take-off"
-            time.sleep(0.05)
-        sim.kill()  # the vehicle falls silent mid-flight
-        killed = time.monotonic()
-        while '"vehicle_lost"' not in events.read_text():
-            assert time.monotonic() - killed < 3.5, "vehicle_lost not reported within 3 s"
-            time.sleep(0.05)
         try:
-            out, err = gcs.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            gcs.send_signal(signal.SIGINT)
-            out, err = gcs.communicate(timeout=20)
-            pytest.fail(f"the run did not end after the loss:\n{out[-3000:]}\n{err[-3000:]}")
-    finally:
-        for p in (sim, gcs):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
+            deadline = time.monotonic() + 60
+            while not (events.exists() and '"takeoff"' in events.read_text()):
+                assert gcs.poll() is None, gcs.stderr.read()
+                assert time.monotonic() < deadline, "no take-off"
+                time.sleep(0.05)
+            sim.kill()  # the vehicle falls silent mid-flight
+            killed = time.monotonic()
+            while '"vehicle_lost"' not in events.read_text():
+                assert time.monotonic() - killed < 3.5, "vehicle_lost not reported within 3 s"
+                time.sleep(0.05)
+            try:
+                out, err = gcs.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                gcs.send_signal(signal.SIGINT)
+                out, err = gcs.communicate(timeout=20)
+                pytest.fail(f"the run did not end after the loss:\n{out[-3000:]}\n{err[-3000:]}")
+        finally:
+            if gcs.poll() is None:
+                gcs.kill()
+                gcs.wait()
     assert gcs.returncode == 1
     assert "drone-1 was lost" in err
     report = json.loads((tmp_path / "report.json").read_text())
