@@ -22,6 +22,7 @@ MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
+COMMAND_RETRIES = 5  # on a healthy link; link.retries_for raises it on a measurably lossy one
 
 # What the run needs, in Hz of vehicle time; position at 4 Hz or more (the drop position).
 DEFAULT_STREAMS_HZ: dict[str, float] = {
@@ -97,8 +98,10 @@ def _ack_matches(link: MavLink, command: int) -> Callable[[Message], bool]:
 
 def _send_and_wait(link: MavLink, sysid: int, compid: int, command: int,
                    build: Callable[[int], Message], *,
-                   timeout: float, retries: int, progress_timeout: float) -> CommandAck:
+                   timeout: float, retries: int | None, progress_timeout: float) -> CommandAck:
     """Send build(attempt) until a final COMMAND_ACK for `command` arrives."""
+    if retries is None:
+        retries = link.retries_for(sysid, COMMAND_RETRIES)
     match = _ack_matches(link, command)
     progress: int | None = None
     in_progress = False
@@ -126,7 +129,7 @@ def _send_and_wait(link: MavLink, sysid: int, compid: int, command: int,
 
 
 def command_long(link: MavLink, sysid: int, compid: int, command: int,
-                 params: Sequence[float] = (), *, timeout: float = 1.0, retries: int = 5,
+                 params: Sequence[float] = (), *, timeout: float = 1.0, retries: int | None = None,
                  progress_timeout: float = 10.0) -> CommandAck:
     """COMMAND_LONG with up to 7 params; the ACK (any result) or CommandTimeout."""
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -144,7 +147,7 @@ def command_long(link: MavLink, sysid: int, compid: int, command: int,
 def command_int(link: MavLink, sysid: int, compid: int, command: int,
                 params: Sequence[float] = (), *, frame: int = mavlink.MAV_FRAME_GLOBAL,
                 x: int = 0, y: int = 0, z: float = 0.0, timeout: float = 1.0,
-                retries: int = 5, progress_timeout: float = 10.0) -> CommandAck:
+                retries: int | None = None, progress_timeout: float = 10.0) -> CommandAck:
     """COMMAND_INT (params 1-4, x/y as degrees * 1e7); the ACK or CommandTimeout."""
     p = [float(v) for v in params] + [0.0] * (4 - len(params))
     if len(p) != 4:
@@ -161,7 +164,7 @@ def command_int(link: MavLink, sysid: int, compid: int, command: int,
 # Telemetry streams ---------------------------------------------------------------------
 
 def request_message(link: MavLink, sysid: int, compid: int, message_id: int, *,
-                    timeout: float = 1.0, retries: int = 5) -> CommandAck:
+                    timeout: float = 1.0, retries: int | None = None) -> CommandAck:
     """MAV_CMD_REQUEST_MESSAGE: ask for one message once (e.g. HOME_POSITION)."""
     return command_long(link, sysid, compid, MAV_CMD_REQUEST_MESSAGE, [message_id],
                         timeout=timeout, retries=retries)
@@ -169,7 +172,7 @@ def request_message(link: MavLink, sysid: int, compid: int, message_id: int, *,
 
 def request_streams(link: MavLink, sysid: int, compid: int,
                     rates_hz: Mapping[str, float] | None = None, *, timeout: float = 1.0,
-                    retries: int = 4, home_position: bool = True) -> dict[str, str]:
+                    retries: int | None = None, home_position: bool = True) -> dict[str, str]:
     """Ask for the run's telemetry; what each request got, by message name.
 
     SET_MESSAGE_INTERVAL per message; where that is refused or unanswered, the matching
@@ -218,7 +221,7 @@ def _message_id(name: str) -> int:
 # Modes, arming, mission start, gripper --------------------------------------------------
 
 def set_mode(link: MavLink, vehicle: VehicleState, mode_name: str, *, timeout: float = 1.0,
-             retries: int = 5, confirm_s: float | None = 3.0,
+             retries: int | None = None, confirm_s: float | None = 3.0,
              retry_until_s: float = 0.0) -> CommandAck:
     """MAV_CMD_DO_SET_MODE for the vehicle's autopilot; with confirm_s, wait until the
     HEARTBEAT reports the mode. Refusals are retried until `retry_until_s` (wall) has passed
@@ -292,7 +295,7 @@ def arm(link: MavLink, vehicle: VehicleState, *, retry_until_s: float = 60.0,
 
     def once() -> CommandAck:
         return command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_COMPONENT_ARM_DISARM,
-                            [1.0, p2], timeout=timeout, retries=5)
+                            [1.0, p2], timeout=timeout)
 
     return _until_accepted(link, vehicle, once, retry_until_s, "arming", retry_interval_s)
 
@@ -342,7 +345,7 @@ def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: fl
 
 
 def gripper(link: MavLink, sysid: int, compid: int, *, release: bool = True, instance: int = 1,
-            timeout: float = 1.0, retries: int = 5, progress_timeout: float = 10.0
+            timeout: float = 1.0, retries: int | None = None, progress_timeout: float = 10.0
             ) -> CommandAck:
     """MAV_CMD_DO_GRIPPER (p1 instance, p2 0 release / 1 grab); CommandError if refused.
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import queue
 import re
@@ -39,6 +40,7 @@ log = logging.getLogger(__name__)
 
 HEARTBEAT_PERIOD_S = 1.0
 LOST_AFTER_S = 3.0
+LOSS_WINDOW = 200.0  # packets over which the loss estimate averages
 RECONNECT_PERIOD_S = 1.0
 _MAVLINK2_MAGIC = 0xFD
 _IGNORED_TYPES = frozenset(
@@ -388,6 +390,28 @@ class MavLink:
                     return max(v.clock_rate, 1e-3)
         return 1.0
 
+    def loss_fraction(self, sysid: int) -> float:
+        """Recent share of this vehicle's packets that did not arrive (from sequence gaps)."""
+        with self._lock:
+            for (s, _), v in self._vehicles.items():
+                if s == sysid:
+                    return v.loss_fraction
+        return 0.0
+
+    def retries_for(self, sysid: int, base: int) -> int:
+        """`base` retries on a healthy link; more when it is measured lossy.
+
+        An exchange needs a request and its reply through, so it fails with probability
+        p = 1 - (1 - loss)^2 both ways (the loss seen inbound standing in for outbound).
+        Enough retries that an exchange fails with probability below 1e-5, at most 20.
+        """
+        loss = min(self.loss_fraction(sysid), 0.9)
+        p_fail = 1.0 - (1.0 - loss) ** 2
+        if p_fail <= 1e-3:
+            return base
+        needed = math.ceil(math.log(1e-5) / math.log(p_fail)) - 1
+        return max(base, min(needed, 20))
+
     # Subscriptions ---------------------------------------------------------------------
     def subscribe(self, callback: Callable[[Message, Sender], None]) -> Callable[[], None]:
         """Call `callback(msg, (sysid, compid))` for every message received (reader thread).
@@ -573,6 +597,15 @@ class MavLink:
 
     def _update_state(self, v: VehicleState, msg: Message, mtype: str) -> None:
         v.messages_received += 1
+        seq = msg.get_seq()
+        if v.last_seq is not None:
+            missed = (seq - v.last_seq - 1) % 256
+            if missed > 128:
+                missed = 0  # reordered or restarted, not lost
+            # Exponential average over about the last 200 packets.
+            v.loss_fraction += (missed - v.loss_fraction * (missed + 1)) / LOSS_WINDOW
+            v.loss_fraction = min(1.0, max(0.0, v.loss_fraction))
+        v.last_seq = seq
         v.counts[mtype] = v.counts.get(mtype, 0) + 1
         boot_ms = getattr(msg, "time_boot_ms", None)
         if boot_ms is not None:

@@ -39,7 +39,7 @@ MISSION_TYPE_MISSION = 0
 
 TIMEOUT_S = 1.5  # MAVLink spec default, vehicle time
 PER_ITEM_S = 0.25
-RETRIES = 5
+RETRIES = 5  # on a healthy link; link.retries_for raises it on a measurably lossy one
 MIN_WALL_TIMEOUT_S = 0.3  # below this, Python scheduling on a busy machine causes false retries
 
 
@@ -191,13 +191,14 @@ class TransferStats:
 class _Timing:
     """Per-step and whole-transfer timeouts in wall seconds, from vehicle-time values."""
 
-    def __init__(self, link: MavLink, sysid: int, n_items: int, scale: float | None) -> None:
+    def __init__(self, link: MavLink, sysid: int, n_items: int, scale: float | None,
+                 retries: int = RETRIES) -> None:
         rate = scale if scale is not None else link.clock_rate(sysid)
         self.step = max(MIN_WALL_TIMEOUT_S, TIMEOUT_S / rate)
-        whole = (TIMEOUT_S + PER_ITEM_S * max(n_items, 1)) * (RETRIES + 1) / rate
+        whole = (TIMEOUT_S + PER_ITEM_S * max(n_items, 1)) * (retries + 1) / rate
         # Only a guard against a vehicle that keeps a transfer alive without progress: the
         # per-step retries end a transfer that fails, so allow every step all its retries.
-        worst = self.step * (RETRIES + 1) * (max(n_items, 1) + 1)
+        worst = self.step * (retries + 1) * (max(n_items, 1) + 1)
         self.deadline = time.monotonic() + max(whole, worst)
 
 
@@ -217,7 +218,7 @@ def _refused(sysid: int, what: str, ack: Message) -> MissionError:
 
 def upload(link: MavLink, sysid: int, compid: int, items: Sequence[MissionItem], *,
            autopilot: Autopilot, mission_type: int = MISSION_TYPE_MISSION,
-           retries: int = RETRIES, time_scale: float | None = None) -> TransferStats:
+           retries: int | None = None, time_scale: float | None = None) -> TransferStats:
     """Upload `items` (seq 0..n-1) to one vehicle; MissionError if it cannot be done."""
     items = list(items)
     for i, item in enumerate(items):
@@ -229,7 +230,8 @@ def upload(link: MavLink, sysid: int, compid: int, items: Sequence[MissionItem],
         raise MissionError("ArduPilot mission: item 0 must be the home waypoint")
     n = len(items)
     stats = TransferStats(items=n)
-    timing = _Timing(link, sysid, n, time_scale)
+    retries = link.retries_for(sysid, RETRIES) if retries is None else retries
+    timing = _Timing(link, sysid, n, time_scale, retries)
     t0 = time.monotonic()
     count_msg = mavlink.MAVLink_mission_count_message(sysid, compid, n, mission_type)
     answered: set[int] = set()
@@ -300,7 +302,7 @@ def _stored_count(link: MavLink, sysid: int, compid: int, mission_type: int,
     """How many items the vehicle holds (MISSION_REQUEST_LIST -> MISSION_COUNT), or None."""
     request = mavlink.MAVLink_mission_request_list_message(sysid, compid, mission_type)
     with link.listen(sysid, compid, "MISSION_COUNT") as inbox:
-        for _ in range(RETRIES):
+        for _ in range(link.retries_for(sysid, RETRIES) + 1):
             link.send(request)
             reply = inbox.get_until(time.monotonic() + timing.step,
                                     lambda m: _for_us(link, m, mission_type))
@@ -314,10 +316,11 @@ def _stored_count(link: MavLink, sysid: int, compid: int, mission_type: int,
 
 
 def download(link: MavLink, sysid: int, compid: int, *,
-             mission_type: int = MISSION_TYPE_MISSION, retries: int = RETRIES,
+             mission_type: int = MISSION_TYPE_MISSION, retries: int | None = None,
              time_scale: float | None = None) -> list[MissionItem]:
     """Read the vehicle's mission back (as stored, with the autopilot's rewrites)."""
-    timing = _Timing(link, sysid, 0, time_scale)
+    retries = link.retries_for(sysid, RETRIES) if retries is None else retries
+    timing = _Timing(link, sysid, 0, time_scale, retries)
     list_msg = mavlink.MAVLink_mission_request_list_message(sysid, compid, mission_type)
     with link.listen(sysid, compid, "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                      "MISSION_ACK") as inbox:
@@ -327,7 +330,7 @@ def download(link: MavLink, sysid: int, compid: int, *,
         if count_reply.get_type() == "MISSION_ACK":
             raise _refused(sysid, "mission download", count_reply)
         n = int(count_reply.count)
-        timing = _Timing(link, sysid, n, time_scale)
+        timing = _Timing(link, sysid, n, time_scale, retries)
         items: list[MissionItem] = []
         for seq in range(n):
             request = mavlink.MAVLink_mission_request_int_message(sysid, compid, seq,
@@ -351,9 +354,10 @@ def download(link: MavLink, sysid: int, compid: int, *,
 
 
 def clear(link: MavLink, sysid: int, compid: int, *, mission_type: int = MISSION_TYPE_MISSION,
-          retries: int = RETRIES, time_scale: float | None = None) -> None:
+          retries: int | None = None, time_scale: float | None = None) -> None:
     """Delete the vehicle's mission (MISSION_CLEAR_ALL -> MISSION_ACK)."""
-    timing = _Timing(link, sysid, 0, time_scale)
+    retries = link.retries_for(sysid, RETRIES) if retries is None else retries
+    timing = _Timing(link, sysid, 0, time_scale, retries)
     msg = mavlink.MAVLink_mission_clear_all_message(sysid, compid, mission_type)
     with link.listen(sysid, compid, "MISSION_ACK") as inbox:
         ack = _exchange(link, inbox, msg, timing, retries, mission_type, None,

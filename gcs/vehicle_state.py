@@ -51,6 +51,8 @@ class VehicleState:
     heartbeat_age_s: float = 0.0  # filled in when a copy is handed out
     last_statustext: str = ""
     messages_received: int = 0
+    loss_fraction: float = 0.0  # recent share of this vehicle's packets lost (sequence gaps)
+    last_seq: int | None = None
     counts: dict[str, int] = field(default_factory=dict)
 
     @property

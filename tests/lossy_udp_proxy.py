@@ -23,15 +23,23 @@ class LossyUdpProxy:
         self.drop_fraction = drop_fraction
         self._rng_up = random.Random(seed)
         self._rng_down = random.Random(seed + 1)
-        self._front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._front.bind((host, 0))
-        self._back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._back.bind((host, 0))
+        self._front = self._socket(host)
+        self._back = self._socket(host)
         self._client: tuple[str, int] | None = None
         self.forwarded = {"up": 0, "down": 0}
         self.dropped = {"up": 0, "down": 0}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="lossy-udp-proxy", daemon=True)
+
+    @staticmethod
+    def _socket(host: str) -> socket.socket:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # Room for bursts while this thread waits for the GIL: only the seeded draw may lose
+        # a datagram, never an overflowing kernel buffer.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        sock.bind((host, 0))
+        sock.setblocking(False)
+        return sock
 
     @property
     def port(self) -> int:
@@ -57,15 +65,16 @@ class LossyUdpProxy:
         while not self._stop.is_set():
             ready, _, _ = select.select([self._front, self._back], [], [], 0.05)
             for sock in ready:
-                try:
-                    data, addr = sock.recvfrom(65535)
-                except OSError:
-                    continue
-                if sock is self._front:
-                    self._client = addr
-                    self._forward("up", self._rng_up, self._back, data, self.upstream)
-                elif self._client is not None:
-                    self._forward("down", self._rng_down, self._front, data, self._client)
+                while True:  # drain everything queued, not one datagram per wake-up
+                    try:
+                        data, addr = sock.recvfrom(65535)
+                    except OSError:
+                        break
+                    if sock is self._front:
+                        self._client = addr
+                        self._forward("up", self._rng_up, self._back, data, self.upstream)
+                    elif self._client is not None:
+                        self._forward("down", self._rng_down, self._front, data, self._client)
 
     def _forward(self, way: str, rng: random.Random, sock: socket.socket, data: bytes,
                  to: tuple[str, int]) -> None:

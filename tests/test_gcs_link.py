@@ -140,6 +140,7 @@ def test_registry_ignores_gcs_heartbeats_and_tracks_state(gcs_link, vehicles):
         # The vehicle clock runs 10x: the link measures it from time_boot_ms.
         assert state.clock_rate == pytest.approx(10.0, rel=0.2)
         assert gcs_link.vehicle_time_s(3) > 5.0
+        assert gcs_link.loss_fraction(3) < 0.01 and gcs_link.retries_for(3, 5) == 5
     finally:
         other_gcs.close()
 

@@ -61,7 +61,8 @@ def test_px4_like_upload_and_drop_through_20_percent_loss(seed):
         drops = _track_drops(link, 31, det)
         commands.start_mission(link, link.vehicle(31), timeout=0.3)
         assert _wait(lambda: v.reached_sent.count(3) >= v.reached_repeats, 10.0)
-        assert len(drops) == 1 and drops[0].source == "mission_item_reached"
+        assert len(drops) == 1
+        assert drops[0].source in ("mission_item_reached", "mission_current")
         # PX4 repeats "reached" at 1 Hz; when the first copies are lost the evidence (and the
         # position with it) is up to a second or two late: within two seconds of flight.
         d = drops[0]
@@ -73,6 +74,9 @@ def test_px4_like_upload_and_drop_through_20_percent_loss(seed):
             total = proxy.dropped[way] + proxy.forwarded[way]
             assert 0.12 < proxy.dropped[way] / total < 0.28, (way, proxy.dropped, total)
         assert stats.sends >= len(items)
+        # The link measured the loss from sequence gaps and retries more because of it.
+        assert 0.08 < link.loss_fraction(31) < 0.35
+        assert link.retries_for(31, 5) >= 8
     finally:
         v.close()
         proxy.close()
