@@ -507,10 +507,12 @@ class MavLink:
                                  detail="connection closed by peer"))
         if self._stop.wait(RECONNECT_PERIOD_S):
             return
+        # No send lock here: a connect may take connect_timeout_s, and the heartbeat thread
+        # (which also reports lost vehicles) must not wait for it; writes meanwhile are
+        # dropped by _Tcp while it is down.
         try:
-            with self._send_lock:
-                self._conn.close()
-                self._conn.do_connect()
+            self._conn.close()
+            self._conn.do_connect()
         except OSError:
             return
         self._link_down = False
