@@ -318,3 +318,20 @@ def test_serial_link_over_a_pseudo_terminal():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_several_links_at_once_and_close_ends_their_threads(vehicles):
+    links = [MavLink.open("udpin:127.0.0.1:0") for _ in range(2)]
+    try:
+        for sysid, link in zip((41, 42), links, strict=True):
+            vehicles(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=sysid, speedup=10)
+        assert links[0].wait_vehicle(41, timeout=3.0).link_url == links[0].url
+        assert links[1].wait_vehicle(42, timeout=3.0).sysid == 42
+        assert [v.sysid for v in links[0].vehicles()] == [41]
+        assert [v.sysid for v in links[1].vehicles()] == [42]
+    finally:
+        for link in links:
+            link.close()
+    for link in links:
+        assert not link._reader.is_alive() and not link._housekeeper.is_alive()
+        assert link.closed
