@@ -206,7 +206,7 @@ def test_dask_local_cluster_sweep(tmp_path, capsys):
     out = tmp_path / "dask"
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=2, processes=True, host="127.0.0.1",
-        dashboard_address=None, scheduler_port=0, worker_dashboard_address=None,
+        dashboard_address="127.0.0.1:0", scheduler_port=0, worker_dashboard_address=None,
     ) as cluster:
         code = sweep_cli.main([
             "--scenario", str(SARASOTA), "--vary", "team.ground=3:4",
