@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
 
@@ -238,6 +241,15 @@ def test_tlog_holds_every_received_message(tmp_path, vehicles):
     assert sum(types.values()) == received > 10
     assert types["HEARTBEAT"] >= 3 and types["GLOBAL_POSITION_INT"] >= 10
     assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60
+    # pymavlink's own log tool (what MAVProxy users reach for) reads it the same way.
+    dump = Path(sys.executable).parent / "mavlogdump.py"
+    if not dump.exists():
+        pytest.skip("mavlogdump.py not installed beside this Python")
+    out = subprocess.run([sys.executable, str(dump), "--types", "HEARTBEAT", str(tlog)],
+                         capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "MAVLINK20": "1"})
+    lines = [ln for ln in out.stdout.splitlines() if "HEARTBEAT" in ln]
+    assert out.returncode == 0 and len(lines) == types["HEARTBEAT"]
 
 
 def test_tcp_link_reports_closed_peer_and_reconnects(vehicles):
