@@ -289,3 +289,24 @@ def test_arducopter_drop_once_at_the_planned_point(with_payload):
     finally:
         link.close()
         fleet.stop()
+
+
+def test_px4_direct_gripper_release_is_one_drop_end_to_end():
+    link = MavLink.open("udpin:127.0.0.1:0")
+    v = Px4LikeVehicle(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=10,
+                       speedup=20).start()
+    try:
+        link.wait_vehicle(10, timeout=3.0)
+        det = DropDetector(Autopilot.PX4, sysid=10)
+        drops = _collect(link, 10, det)
+        _wait(lambda: link.vehicle(10).position is not None, 2.0)
+        commands.gripper(link, 10, 1, release=False)  # a grab: IN_PROGRESS, ACCEPTED, no drop
+        assert drops == []
+        ack = commands.gripper(link, 10, 1, release=True)
+        assert ack.in_progress_seen and ack.accepted
+        time.sleep(0.1)
+        assert [d.source for _, d in drops] == ["command_ack"]
+        assert drops[0][1].lat == pytest.approx(v.home[0], abs=1e-6)
+    finally:
+        v.close()
+        link.close()
