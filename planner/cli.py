@@ -171,8 +171,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sweep":
             return int(args.func(args))
         return _run(args)
-    except (UsageError, ScenarioError) as exc:
+    except UsageError as exc:
         print(str(exc), file=sys.stderr)
+        return EXIT_USAGE
+    except ScenarioError as exc:
+        print(f"planner: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("planner: interrupted", file=sys.stderr)
