@@ -44,6 +44,7 @@ from gcs.live_coverage import LiveCoverage  # noqa: E402
 from gcs.plan_drops import AirPlan, PlannedDrop, plan_air_layer  # noqa: E402
 from gcs.qgc_plan import PlanItem, plan_document, plan_paths, write_plan  # noqa: E402
 from gcs.report import THRESHOLDS, RunReport, threshold_key  # noqa: E402
+from planner.geo import enu2_to_latlon as enu2_latlon  # noqa: E402
 from planner.geo import latlon_to_enu2  # noqa: E402
 from planner.scenario import Agent, Scenario  # noqa: E402
 
@@ -328,6 +329,7 @@ class LiveRun:
         self._tick_stop = threading.Event()
         self._tick_error: str | None = None
         self._robots_lost: list[str] = []
+        self._initial_robots: set[str] = set()
         self._finished = False
         self.report.extra["events_file"] = str(options.events_path)
         self.report.extra["run_dir"] = str(options.run_dir)
@@ -507,9 +509,10 @@ class LiveRun:
                 missing = [f"{d.id} (sysid {d.sysid})" for d in drones
                            if d.sysid is not None and d.sysid not in by_sysid]
                 where = ", ".join(link.url for link in self.links)
+                seen = ", ".join(str(s) for s in sorted(by_sysid)) or "none"
                 if missing:
                     raise RunFailed(f"no HEARTBEAT from {', '.join(missing)} on {where} "
-                                    f"within {HEARTBEAT_WAIT_S:g} s")
+                                    f"within {HEARTBEAT_WAIT_S:g} s (sysids seen: {seen})")
                 raise RunFailed(f"{len(found)} vehicle(s) on {where}, the scenario has "
                                 f"{len(drones)} drones")
             time.sleep(0.05)
@@ -696,22 +699,39 @@ class LiveRun:
 
     def _on_drop(self, track: DroneTrack, drop: Any) -> None:
         """DropDetector: one call per release (the detector de-duplicates)."""
+        self._record_drop(track, drop.lat, drop.lon, drop.relative_alt, drop.source,
+                          detail=drop.detail, vehicle_time_s=drop.t_boot_s)
+
+    def _on_sensor_seen(self, sensor: str, enu: tuple[float, float]) -> None:
+        """A planned sensor robot is on the ground and talking: its drone has dropped it.
+
+        The fallback evidence for a release whose STATUSTEXT lines were both lost (a lossy
+        radio): the position is where the sensor landed, not where its drone was.
+        """
+        track = next((d for d in self.drones if d.drop and d.drop.sensor_id == sensor), None)
+        if track is None or track.dropped or not track.airborne or sensor in self._initial_robots:
+            return  # a sensor already talking in its drone's gripper is not a drop
+        lat, lon = enu2_latlon(enu, self.scenario.origin)
+        self._record_drop(track, lat, lon, None, "sensor_appeared",
+                          detail=f"{sensor} announced itself with no release seen from "
+                                 f"{track.agent.id}")
+
+    def _record_drop(self, track: DroneTrack, lat: float | None, lon: float | None,
+                     alt: float | None, evidence: str, **extra: Any) -> None:
+        """The drop of `track`, exactly once: report entry, event, sensor robot."""
         with self._lock:
             if track.dropped:
                 return
             track.dropped = True
         t = self.now()
         sensor = track.drop.sensor_id if track.drop else None
-        fields: dict[str, Any] = {"sensor": sensor, "evidence": drop.source,
-                                  "detail": drop.detail, "vehicle_time_s": drop.t_boot_s}
+        fields: dict[str, Any] = {"sensor": sensor, "evidence": evidence, **extra}
         enu: tuple[float, float] | None = None
-        if drop.lat is not None and drop.lon is not None:
-            enu = latlon_to_enu2(drop.lat, drop.lon, self.scenario.origin)
-            entry = self.report.record_actual_drop(track.agent.id, drop.lat, drop.lon, enu,
-                                                   drop.relative_alt, t)
-            entry["evidence"] = drop.source
-            fields.update(lat=drop.lat, lon=drop.lon, alt=drop.relative_alt, enu=enu,
-                          error_m=entry["error_m"])
+        if lat is not None and lon is not None:
+            enu = latlon_to_enu2(lat, lon, self.scenario.origin)
+            entry = self.report.record_actual_drop(track.agent.id, lat, lon, enu, alt, t)
+            entry["evidence"] = evidence
+            fields.update(lat=lat, lon=lon, alt=alt, enu=enu, error_m=entry["error_m"])
         else:
             self.report.fail(f"{track.agent.id} dropped before reporting any position")
         self.emit("drop", track.agent.id, **fields)
@@ -736,7 +756,8 @@ class LiveRun:
             self.clock = RunClock(self._sim_clock.now)
         else:
             self.clock = RunClock.of_rate(self.options.speedup)
-        for robot in sorted(self.bridge.alive()):
+        self._initial_robots = set(self.bridge.alive())
+        for robot in sorted(self._initial_robots):
             self.emit("robot_found", robot)
         self._tick_stop.clear()
         self._ticker = threading.Thread(target=self._tick_loop, name="gcs-ground-layer",
@@ -824,6 +845,7 @@ class LiveRun:
         joined = set(step.robot_ids)
         for rid in sorted(joined - self._layer):
             self.emit("layer_joined", rid, at=t, enu=positions[rid], layer_size=len(joined))
+            self._on_sensor_seen(rid, positions[rid])
         for rid in sorted(self._layer - joined):
             self._goal_throttle.forget(rid)
             self.emit("layer_left", rid, at=t, layer_size=len(joined))

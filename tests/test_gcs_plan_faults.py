@@ -112,11 +112,12 @@ def test_px4_like_vehicle_end_to_end(tmp_path, scenario_file):
     assert vehicle.reached_sent.count(3) > 1  # the gripper item, repeated by the vehicle
 
 
-# slow: the Sarasota mission until its start, then SIGINT, ~6 s
+# slow: a mission until its start, then SIGINT, ~5 s
 @pytest.mark.timeout(300)
-def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, warm_kernels):  # noqa: F811
-    argv = [str(BIN / "gcs"), "plan", "--scenario", "configs/sarasota.yaml", "--speedup", "20",
-            "--run-dir", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, scenario_file):
+    argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario_file), "--speedup",
+            str(SPEEDUP), "--run-dir", str(tmp_path),
+            "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
     events = tmp_path / "events.jsonl"

@@ -138,13 +138,13 @@ def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path, warm
     assert len(vehicles.drops) == 1 and report["drops"][0]["error_m"] < 2.0
 
 
-# slow: a mission at 5x through a UDP proxy dropping 20 % each way, ~20 s. At 5x, not 40x:
-# retried commands take wall seconds, and ArduPilot disarms 10 s of vehicle time after an
-# arm without take-off, as a radio link at a high speedup would never allow.
+# slow: a mission at 20x through a UDP proxy dropping 20 % each way, ~10 s. At 20x, not
+# 40x: retried commands take wall seconds, and ArduPilot disarms 10 s of vehicle time after
+# an arm without take-off.
 @pytest.mark.timeout(300)
 def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path, warm_kernels):  # noqa: F811
     gcs_port = free_port()
-    speedup = 10
+    speedup = 20
     with LossyUdpProxy(("127.0.0.1", gcs_port), 0.2, seed=7) as proxy, \
             Vehicles(outputs=(f"udpout:127.0.0.1:{proxy.port}",), speedup=speedup) as vehicles:
         # The run ends once the drone has landed: convergence is not what this tests.
@@ -163,3 +163,35 @@ def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path, warm_kernels):  
     log = read_events(tmp_path / "events.jsonl")
     assert [e["type"] for e in log].count("drop") == 1
     assert len(vehicles.drops) == 1 and report["drops"][0]["error_m"] < 2.0
+
+
+# slow: a whole mission at 40x, ~6 s
+@pytest.mark.timeout(300)
+def test_a_release_whose_lines_are_lost_is_still_reported_once(tmp_path, monkeypatch,
+                                                               warm_kernels):  # noqa: F811
+    """Both "Gripper load releas(ing|ed)" lines lost: the sensor announcing itself on the
+    ground is the evidence, reported once, at the sensor's landing point."""
+    from vehicles_sim.drone import SimDrone
+
+    original = SimDrone.statustext
+
+    def lossy_statustext(self, text, *args, **kwargs):  # type: ignore[no-untyped-def]
+        if not text.startswith("Gripper load releas"):
+            original(self, text, *args, **kwargs)
+
+    monkeypatch.setattr(SimDrone, "statustext", lossy_statustext)
+    with Vehicles() as vehicles:
+        gcs = start_gcs(tmp_path, vehicles.drones.endpoints[0][2], vehicles.zenoh_endpoint,
+                        "--t-final", "60")
+        try:
+            out, err = finish(gcs)
+        finally:
+            if gcs.poll() is None:
+                gcs.kill()
+                gcs.wait()
+    assert gcs.returncode == 0, err
+    drops = [e for e in read_events(tmp_path / "events.jsonl") if e["type"] == "drop"]
+    assert len(drops) == 1 and drops[0]["evidence"] == "sensor_appeared"
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["drops"][0]["evidence"] == "sensor_appeared"
+    assert report["drops"][0]["error_m"] < 2.0
