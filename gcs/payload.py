@@ -63,7 +63,7 @@ class DropDetector:
         self.servo_channel = servo_channel
         self.release_pwm = release_pwm
         self.servo_confirm_s = servo_confirm_s
-        self._servo_released = False
+        self._servo_released: bool | None = None  # unknown until the first SERVO_OUTPUT_RAW
         self._servo_pending: tuple[int, tuple[float, float, float, float] | None] | None = None
         self.drops: list[Drop] = []
         self._lock = threading.Lock()
@@ -168,7 +168,8 @@ class DropDetector:
     def _on_servo(self, msg: Message) -> Drop | None:
         pwm = getattr(msg, f"servo{self.servo_channel}_raw", 0)
         released = abs(int(pwm) - self.release_pwm) <= SERVO_PWM_TOLERANCE
-        if released and not self._servo_released and self._boot_ms is not None:
+        # A move to the release PWM, not a servo first seen there (it may idle there).
+        if released and self._servo_released is False and self._boot_ms is not None:
             # Wait for the STATUSTEXT lines a little: they are the better evidence.
             self._servo_pending = (self._boot_ms, self._position)
         self._servo_released = released

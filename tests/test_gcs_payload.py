@@ -164,6 +164,9 @@ def test_ardupilot_servo_waits_for_the_lines_and_an_empty_gripper_is_no_drop():
     msgs = [servo(1000, 1500), servo(1500, 1100), text("Gripper: no load to release"),
             text("Gripper Released"), position(4000, 1, 2, 4), servo(4500, 1100)]
     assert feed_all(empty, msgs) == []
+    idle = DropDetector(Autopilot.ARDUPILOT, servo_channel=9)  # first seen at release PWM
+    msgs = [position(1000, 1, 2, 3), servo(1000, 1100), position(4000, 1, 2, 3), servo(4500, 1100)]
+    assert feed_all(idle, msgs) == []
 
 
 def test_messages_of_another_vehicle_are_ignored():
