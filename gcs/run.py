@@ -962,6 +962,11 @@ class LiveRun:
             entry = report.vehicle(track.agent.id)
             if entry is not None:
                 entry.update(landed=track.landed, lost=track.lost, dropped=track.dropped)
+                with contextlib.suppress(Exception):
+                    home = track.link.vehicle(track.sysid, track.compid).home
+                    if home is not None:  # where the autopilot says home is (HOME_POSITION)
+                        entry["home_reported"] = {"lat": home.lat, "lon": home.lon,
+                                                  "alt": home.alt_amsl_m}
             if track.lost:
                 report.fail(f"{track.agent.id} was lost (no HEARTBEAT for "
                             f"{self.links[0].lost_after_s:g} s)")
