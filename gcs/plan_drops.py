@@ -10,6 +10,7 @@ centroids. Points are converted from ENU to WGS84 around the scenario origin.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -75,6 +76,26 @@ def converged_air_centroids(record: RunRecord) -> tuple[dict[str, tuple[float, f
         goal = record.goals[rows[-1], i]
         out[agent_id] = (float(goal[0]), float(goal[1]))
     return out, record.drop_time_s is not None
+
+
+def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any) -> list[Any]:
+    """The drop mission of one drone, shaped for `autopilot` (gcs.mission items): take off
+    to its altitude, set its speed, fly to the drop point, release, return to launch."""
+    from gcs.mission import drop_mission  # pymavlink: only when missions are built
+
+    drone = next(a for a in scenario.drones if a.id == drop.drone_id)
+    home = home_of(scenario, drone)
+    return drop_mission(
+        autopilot,
+        home=(home.lat, home.lon, home.alt_m),
+        takeoff_alt_m=drop.altitude_m,
+        drop_lat=drop.lat,
+        drop_lon=drop.lon,
+        drop_alt_m=drop.altitude_m,
+        speed_mps=drop.cruise_speed_mps,
+        hold_s=scenario.flight.hold_s,
+        acceptance_radius_m=scenario.flight.acceptance_radius_m,
+    )
 
 
 def plan_from_record(scenario: Scenario, record: RunRecord) -> AirPlan:

@@ -116,6 +116,44 @@ def plan_paths(path: Path, vehicle_ids: Sequence[str]) -> dict[str, Path]:
     return {vid: path.with_name(f"{path.stem}.{vid}{suffix}") for vid in vehicle_ids}
 
 
+def from_mission_items(items: Sequence[Any], home_item: bool) -> list[PlanItem]:
+    """gcs.mission items as QGC holds them: without ArduPilot's home item 0 (QGC adds it)."""
+    body = items[1:] if home_item else items
+    return [
+        PlanItem(
+            it.command,
+            it.frame,
+            (it.param1, it.param2, it.param3, it.param4, it.lat, it.lon, it.z),
+            bool(it.autocontinue),
+        )
+        for it in body
+    ]
+
+
+def write_mission_plans(
+    path: Path, scenario: Any, plan: Any, autopilots: dict[str, Any]
+) -> dict[str, Path]:
+    """Each planned drone's drop mission as a `.plan` (see plan_paths), for the autopilot it
+    flies with (ArduPilot when not known yet, as in a dry run)."""
+    from gcs.autopilot import Autopilot, rules
+    from gcs.plan_drops import mission_items
+
+    firmware = {Autopilot.ARDUPILOT: MAV_AUTOPILOT_ARDUPILOTMEGA, Autopilot.PX4: MAV_AUTOPILOT_PX4}
+    paths = plan_paths(path, [d.drone_id for d in plan.drops])
+    for drop in plan.drops:
+        autopilot = autopilots.get(drop.drone_id, Autopilot.ARDUPILOT)
+        items = mission_items(drop, scenario, autopilot)
+        home = plan.homes[drop.drone_id]
+        doc = plan_document(
+            from_mission_items(items, rules(autopilot).home_item),
+            (home.lat, home.lon, home.alt_m),
+            firmware_type=firmware.get(autopilot, MAV_AUTOPILOT_ARDUPILOTMEGA),
+            cruise_speed=drop.cruise_speed_mps,
+        )
+        write_plan(paths[drop.drone_id], doc)
+    return paths
+
+
 def read_plan_items(document: dict[str, Any]) -> list[PlanItem]:
     """Parse the items back (tests, and a user's own QGC plans); ValueError if malformed."""
     if document.get("fileType") != "Plan":

@@ -41,8 +41,8 @@ from gcs.cli import UserError  # noqa: E402
 from gcs.console import RunConsole, VehicleStatus  # noqa: E402
 from gcs.events import EventLog, GoalThrottle  # noqa: E402
 from gcs.live_coverage import LiveCoverage  # noqa: E402
-from gcs.plan_drops import AirPlan, PlannedDrop, plan_air_layer  # noqa: E402
-from gcs.qgc_plan import PlanItem, plan_document, plan_paths, write_plan  # noqa: E402
+from gcs.plan_drops import AirPlan, PlannedDrop, mission_items, plan_air_layer  # noqa: E402
+from gcs.qgc_plan import write_mission_plans  # noqa: E402
 from gcs.report import THRESHOLDS, RunReport, threshold_key  # noqa: E402
 from planner.geo import enu2_to_latlon as enu2_latlon  # noqa: E402
 from planner.geo import latlon_to_enu2  # noqa: E402
@@ -146,70 +146,6 @@ class RunOptions:
 
 # Planning and its outputs ----------------------------------------------------------------
 
-def mission_items(plan: PlannedDrop, scenario: Scenario, autopilot: Any) -> list[Any]:
-    """The drop mission of one drone for `autopilot` (gcs.mission items)."""
-    from gcs.mission import drop_mission
-
-    drone = next(a for a in scenario.drones if a.id == plan.drone_id)
-    home = plan_home(scenario, drone)
-    return drop_mission(
-        autopilot,
-        home=home,
-        takeoff_alt_m=plan.altitude_m,
-        drop_lat=plan.lat,
-        drop_lon=plan.lon,
-        drop_alt_m=plan.altitude_m,
-        speed_mps=plan.cruise_speed_mps,
-        hold_s=scenario.flight.hold_s,
-        acceptance_radius_m=scenario.flight.acceptance_radius_m,
-    )
-
-
-def plan_home(scenario: Scenario, drone: Agent) -> tuple[float, float, float]:
-    from planner.geo import enu2_to_latlon
-
-    lat, lon = enu2_to_latlon(scenario.start_of(drone), scenario.origin)
-    return (lat, lon, scenario.origin.alt_m)
-
-
-def qgc_items(items: list[Any], autopilot: Any) -> list[PlanItem]:
-    """Mission items as QGC holds them: without ArduPilot's home item 0 (QGC adds it)."""
-    from gcs.autopilot import rules
-
-    body = items[1:] if rules(autopilot).home_item else items
-    return [
-        PlanItem(
-            it.command,
-            it.frame,
-            (it.param1, it.param2, it.param3, it.param4, it.lat, it.lon, it.z),
-            bool(it.autocontinue),
-        )
-        for it in body
-    ]
-
-
-def write_plan_files(
-    path: Path, scenario: Scenario, plan: AirPlan, autopilots: dict[str, Any]
-) -> dict[str, Path]:
-    from gcs.autopilot import Autopilot
-    from gcs.qgc_plan import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
-
-    firmware = {Autopilot.ARDUPILOT: MAV_AUTOPILOT_ARDUPILOTMEGA, Autopilot.PX4: MAV_AUTOPILOT_PX4}
-    paths = plan_paths(path, [d.drone_id for d in plan.drops])
-    for drop in plan.drops:
-        autopilot = autopilots.get(drop.drone_id, Autopilot.ARDUPILOT)
-        items = mission_items(drop, scenario, autopilot)
-        drone = next(a for a in scenario.drones if a.id == drop.drone_id)
-        doc = plan_document(
-            qgc_items(items, autopilot),
-            plan_home(scenario, drone),
-            firmware_type=firmware.get(autopilot, MAV_AUTOPILOT_ARDUPILOTMEGA),
-            cruise_speed=drop.cruise_speed_mps,
-        )
-        write_plan(paths[drop.drone_id], doc)
-    return paths
-
-
 def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
     scenario = options.scenario
     report = RunReport(scenario=options.scenario_path, mode=options.mode)
@@ -246,7 +182,7 @@ def execute(options: RunOptions) -> RunReport:
     plan = plan_air_layer(options.scenario)
     report = new_report(options, plan)
     if options.plan_out is not None:
-        paths = write_plan_files(options.plan_out, options.scenario, plan, {})
+        paths = write_mission_plans(options.plan_out, options.scenario, plan, {})
         report.extra["plan_files"] = {k: str(v) for k, v in paths.items()}
     if options.dry_run:
         report.completed = True
@@ -554,7 +490,7 @@ class LiveRun:
         self.report.stage("mission_verified")
         autopilots = {d.agent.id: d.autopilot for d in self.drones}
         if self.options.plan_out is not None:
-            write_plan_files(self.options.plan_out, self.scenario, self.plan, autopilots)
+            write_mission_plans(self.options.plan_out, self.scenario, self.plan, autopilots)
 
     def _prepare_one(self, track: DroneTrack) -> str | None:
         """Streams, mission upload + verify, drop detector, payload grab; error line or None."""

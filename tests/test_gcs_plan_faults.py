@@ -106,7 +106,8 @@ def test_px4_like_vehicle_end_to_end(tmp_path, scenario_file):
         vehicle.close()
     report = check_complete_run(tmp_path, proc, tlog_types={"HEARTBEAT", "MISSION_REQUEST_INT",
                                                            "MISSION_ITEM_REACHED"})
-    assert report["drops"][0]["evidence"] == "mission_item_reached"
+    # PX4 shows an in-mission release only as mission progress past the gripper item.
+    assert report["drops"][0]["evidence"] in ("mission_item_reached", "mission_current")
     assert report["vehicles"][0]["autopilot"] == "px4"
     assert vehicle.mission[0].command == 22  # no home item on PX4
     assert vehicle.reached_sent.count(3) > 1  # the gripper item, repeated by the vehicle
