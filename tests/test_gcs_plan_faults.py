@@ -113,17 +113,18 @@ def test_px4_like_vehicle_end_to_end(tmp_path, scenario_file):
     assert vehicle.reached_sent.count(3) > 1  # the gripper item, repeated by the vehicle
 
 
-# slow: a mission until its start, then SIGINT, ~5 s
+# slow: a mission until its start, then SIGINT, ~6 s
 @pytest.mark.timeout(300)
 def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, scenario_file):
-    argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario_file), "--speedup",
-            str(SPEEDUP), "--run-dir", str(tmp_path),
+    # At 10x the flight lasts seconds of wall time: the SIGINT lands while it is in the air.
+    argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario_file), "--speedup", "10",
+            "--run-dir", str(tmp_path),
             "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
     events = tmp_path / "events.jsonl"
     deadline = time.monotonic() + 60
-    while not (events.exists() and '"mission_started"' in events.read_text()):
+    while not (events.exists() and '"waypoint_reached"' in events.read_text()):
         assert proc.poll() is None, proc.stderr.read()
         assert time.monotonic() < deadline, "the run did not start the mission"
         time.sleep(0.1)
