@@ -14,6 +14,11 @@ The run, in order (each stage is recorded in the report as it is reached):
    at the reported poses, publish the centroids as goals, update the loss, watch drops,
    lost vehicles and robots; until t_final or convergence, and the drones have landed.
 
+The ground layer starts moving at the run's t = 0, while the drones are still being
+connected and prepared, as in the paper (phases 1 and 2 both start at t = 0); the loss is
+normalised by its value at that first step. The drops come later than offline by what a
+real vehicle needs before it flies (position estimate, upload, arming, take-off climb).
+
 Time: `t` everywhere is vehicle time in seconds since the run started (the simulated clock
 for simulated vehicles; wall time times --speedup against SITL or real vehicles).
 """
