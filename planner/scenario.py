@@ -24,6 +24,13 @@ FIREFIGHTER_SPEED_RANGE = (1.0, 2.0)
 
 Point = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
+Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]  # one Zenoh key chunk
+
+# Sanity limits: beyond them a value is a typo, and it would hang or exhaust the planner.
+MAX_SPEED_MPS = 100.0
+MAX_GAIN = 100.0
+MAX_T_FINAL_S = 86_400.0
+MAX_REGION_SIDE_M = 100_000.0
 
 
 class ScenarioError(ValueError):
@@ -31,7 +38,7 @@ class ScenarioError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Origin(_Model):
@@ -56,6 +63,8 @@ class Region(_Model):
             raise ValueError(f"xmin ({self.xmin}) must be below xmax ({self.xmax})")
         if not self.ymin < self.ymax:
             raise ValueError(f"ymin ({self.ymin}) must be below ymax ({self.ymax})")
+        if max(self.xmax - self.xmin, self.ymax - self.ymin) > MAX_REGION_SIDE_M:
+            raise ValueError(f"a side longer than {MAX_REGION_SIDE_M:g} m is not a local frame")
         return self
 
     @property
@@ -96,25 +105,25 @@ class Importance(_Model):
 class Control(_Model):
     """Control law and run horizon (paper sections 3.3, 4.6, 7.2)."""
 
-    gain: PositiveFloat = 1.0
+    gain: Annotated[float, Field(gt=0, le=MAX_GAIN)] = 1.0
     deadband_m: Annotated[float, Field(ge=0)] = 0.02
-    t_final_s: PositiveFloat = 600.0
+    t_final_s: Annotated[float, Field(gt=0, le=MAX_T_FINAL_S)] = 600.0
     drop_tolerance_m: PositiveFloat = 0.1
 
 
 class Payload(_Model):
     """The sensor robot a drone carries and drops; it joins the ground layer."""
 
-    id: str | None = None
-    speed_mps: PositiveFloat = 1.25
-    gain: PositiveFloat | None = None
+    id: Identifier | None = None
+    speed_mps: Annotated[float, Field(gt=0, le=MAX_SPEED_MPS)] = 1.25
+    gain: Annotated[float, Field(gt=0, le=MAX_GAIN)] | None = None
 
 
 class Agent(_Model):
-    id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+    id: Identifier
     type: AgentType
-    speed_mps: PositiveFloat
-    gain: PositiveFloat | None = None
+    speed_mps: Annotated[float, Field(gt=0, le=MAX_SPEED_MPS)]
+    gain: Annotated[float, Field(gt=0, le=MAX_GAIN)] | None = None
     start: Point | None = None
     # Drones only.
     sysid: Annotated[int, Field(ge=1, le=254)] | None = None
@@ -170,11 +179,19 @@ class Scenario(_Model):
     @field_validator("agents")
     @classmethod
     def _unique_ids(cls, agents: list[Agent]) -> list[Agent]:
+        # Payload sensors become ground robots with their own Zenoh keys: their ids share
+        # the agents' name space.
         seen: set[str] = set()
-        for a in agents:
-            if a.id in seen:
-                raise ValueError(f"agent id {a.id!r} is used twice")
-            seen.add(a.id)
+        for i, a in enumerate(agents):
+            names = [a.id]
+            if a.type == "drone":
+                names.append(a.payload.id if a.payload and a.payload.id else f"{a.id}-sensor")
+            for name in names:
+                if name in seen:
+                    what = "agent" if name == a.id else f"agents[{i}] payload"
+                    raise ValueError(f"{what} id {name!r} is used twice (agents and their "
+                                     "payload sensors share one name space)")
+                seen.add(name)
         return agents
 
     @model_validator(mode="after")
@@ -244,7 +261,12 @@ def _describe(err: dict[str, Any]) -> str:
     if err.get("type") == "extra_forbidden":
         return f"{path}: unknown field"
     value = err.get("input")
-    shown = json.dumps(value, default=str) if not isinstance(value, dict) else "{...}"
+    if isinstance(value, dict):
+        shown = "{...}"
+    elif isinstance(value, list) and len(json.dumps(value, default=str)) > 60:
+        shown = "[...]"
+    else:
+        shown = json.dumps(value, default=str)
     if len(shown) > 60:
         shown = shown[:57] + "..."
     return f"{path} = {shown}: {msg}"

@@ -113,3 +113,34 @@ def test_file_errors(tmp_path: Path) -> None:
     listy.write_text("- 1\n- 2\n")
     with pytest.raises(ScenarioError, match="expected a mapping"):
         load(listy)
+
+
+def test_non_finite_and_absurd_numbers_are_rejected(raw: dict) -> None:
+    for path, value, expected in [
+        (("agents", 0, "speed_mps"), float("inf"), "finite number"),
+        (("control", "t_final_s"), float("nan"), "finite number"),
+        (("control", "t_final_s"), 1e9, "less than or equal to 86400"),
+        (("agents", 1, "speed_mps"), 1000, "less than or equal to 100"),
+        (("region", "xmax"), float("inf"), "finite number"),
+        (("region", "xmax"), 1e7, "is not a local frame"),
+    ]:
+        bad = copy.deepcopy(raw)
+        node = bad
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+        assert expected in _error(bad), path
+
+
+def test_payload_ids_share_the_agents_name_space(raw: dict) -> None:
+    bad = copy.deepcopy(raw)
+    bad["agents"].append(bad["agents"].pop(0))  # the drone after the robot it collides with
+    bad["agents"][-1]["payload"]["id"] = "ugv-1"
+    assert "agents[3] payload id 'ugv-1' is used twice" in _error(bad)
+    bad = copy.deepcopy(raw)
+    bad["agents"][0]["payload"]["id"] = "sensor/1"
+    assert "agents[0].payload.id" in _error(bad)
+    bad = copy.deepcopy(raw)
+    del bad["agents"][0]["payload"]["id"]
+    bad["agents"][1]["id"] = "drone-1-sensor"  # the default payload id
+    assert "id 'drone-1-sensor' is used twice (agents and their payload" in _error(bad)
