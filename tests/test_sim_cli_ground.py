@@ -9,10 +9,11 @@ import sys
 import time
 
 import pytest
-from zenoh_helpers import endpoint, free_port, isolated_scenario, wait_until
+from zenoh_helpers import SARASOTA, endpoint, free_port, isolated_scenario, wait_until
 
 from gcs.ground import GroundBridge
 from gcs.zenoh_config import loopback_config
+from vehicles_sim import cli
 from vehicles_sim._drone_testkit import Gcs, M
 
 
@@ -78,3 +79,12 @@ def test_zenoh_listen_with_zenoh_is_a_one_line_error(tmp_path):
     )
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "--zenoh-listen" in proc.stderr
+
+
+@pytest.mark.parametrize(("flag", "value"), [("--speedup", "inf"), ("--speedup", "nan"),
+                                             ("--speedup", "-1"), ("--gps-delay", "inf"),
+                                             ("--gps-delay", "nan"), ("--gps-delay", "-0.5")])
+def test_non_finite_speedup_or_gps_delay_is_a_one_line_error(flag, value, capsys):
+    assert cli.main(["--scenario", str(SARASOTA), flag, value]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and flag in err and value in err

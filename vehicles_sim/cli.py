@@ -14,6 +14,7 @@ run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -57,14 +58,17 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if not args.speedup > 0:
-        print(f"vehicles-sim: --speedup must be > 0, got {args.speedup}", file=sys.stderr)
+    # inf and nan parse as floats: a clock at inf x would spin and flood stderr.
+    if not (math.isfinite(args.speedup) and args.speedup > 0):
+        print(f"vehicles-sim: --speedup must be a finite number > 0, got {args.speedup}",
+              file=sys.stderr)
         return 2
     if not (args.base_port == 0 or 1 <= args.base_port <= 65535):
         print(f"vehicles-sim: --base-port {args.base_port} is not a port", file=sys.stderr)
         return 2
-    if args.gps_delay < 0:
-        print(f"vehicles-sim: --gps-delay must be >= 0, got {args.gps_delay}", file=sys.stderr)
+    if not (math.isfinite(args.gps_delay) and args.gps_delay >= 0):
+        print(f"vehicles-sim: --gps-delay must be a finite number >= 0, got {args.gps_delay}",
+              file=sys.stderr)
         return 2
     try:
         scenario = load(args.scenario)
