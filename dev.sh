@@ -27,10 +27,8 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$ST
 fi
 
 export MAVLINK20=1
-# numba's cache does not notice edits to a cached kernel's callees in other files: key the
-# cache folder on the planner's sources so an edit always recompiles.
-src_hash=$(cat planner/*.py | sha1sum | cut -c1-12)
-export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache/$src_hash}"
+# The planner keys a sub-folder of this on a hash of its sources (planner/__init__.py).
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"
 export MPLBACKEND=Agg
 
 cmd=${1:-demo}

@@ -17,8 +17,8 @@ Steps where no agent moves (everyone inside the deadband) are skipped exactly: t
 right-hand side does not depend on time, so nothing changes.
 
 The numba cache of `integrate` embeds the kernels it calls from planner.integrals and
-planner.control, and numba only checks this file's timestamp: after editing those kernels,
-clear NUMBA_CACHE_DIR so this integrator is rebuilt with them.
+planner.control, and numba only checks this file's timestamp: planner/__init__.py keys the
+cache folder on a hash of every planner source, so an edit to those kernels rebuilds it.
 """
 
 from __future__ import annotations
