@@ -4,15 +4,18 @@ spawns the drone's sensor robot where it landed (real process, real sockets and 
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 import time
 
 import pytest
+import yaml
 from zenoh_helpers import SARASOTA, endpoint, free_port, isolated_scenario, wait_until
 
 from gcs.ground import GroundBridge
 from gcs.zenoh_config import loopback_config
+from planner.scenario import read_mapping
 from vehicles_sim import cli
 from vehicles_sim._drone_testkit import Gcs, M
 
@@ -88,3 +91,48 @@ def test_non_finite_speedup_or_gps_delay_is_a_one_line_error(flag, value, capsys
     assert cli.main(["--scenario", str(SARASOTA), flag, value]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and flag in err and value in err
+
+
+def _scenario_with_drones(tmp_path, n: int):
+    """Sarasota with `n` drones (sysids 1..n), written to a file of its own."""
+    data = read_mapping(SARASOTA)
+    first = next(a for a in data["agents"] if a["type"] == "drone")
+    for i in range(2, n + 1):
+        data["agents"].append(dict(first, id=f"drone-{i}", sysid=i,
+                                   payload=dict(first["payload"], id=f"sensor-{i}")))
+    path = tmp_path / f"drones-{n}.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return path
+
+
+def test_base_port_too_high_for_every_drone_is_a_one_line_error(tmp_path, capsys):
+    path = _scenario_with_drones(tmp_path, 3)
+    assert cli.main(["--scenario", str(path), "--base-port", "65530", "--no-ground"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert "--base-port 65530" in err and "65550" in err
+
+
+def test_port_in_use_names_the_drone_port_that_failed(tmp_path, capsys):
+    path = _scenario_with_drones(tmp_path, 2)
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        busy = taken.getsockname()[1]
+        if busy <= 10:
+            pytest.skip("the OS gave a port too low to be drone 2's")
+        # drone 1 gets busy - 10 (free unless another process holds it), drone 2 gets busy
+        code = cli.main(["--scenario", str(path), "--base-port", str(busy - 10),
+                         "--no-ground"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"tcp:127.0.0.1:{busy}" in err and "drone-2" in err, err
+
+
+def test_unresolvable_out_host_is_an_out_error_naming_the_url(capsys):
+    url = "udpout:no-such-host.invalid:14550"
+    code = cli.main(["--scenario", str(SARASOTA), "--base-port", "0", "--no-ground",
+                     "--out", url])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"--out {url}" in err and "resolve" in err and "listen" not in err, err

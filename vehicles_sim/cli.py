@@ -22,7 +22,7 @@ import threading
 from gcs.zenoh_config import LOCAL_ENDPOINT, ZenohConfigError, config_from_args
 from planner.scenario import ScenarioError, load
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
-from vehicles_sim.drone_fleet import DroneFleet
+from vehicles_sim.drone_fleet import DroneFleet, FleetStartError
 from vehicles_sim.ground_fleet import GroundFleet
 from vehicles_sim.mavlink_server import parse_output
 
@@ -82,6 +82,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"vehicles-sim: {exc}", file=sys.stderr)
         return 2
+    last_port = args.base_port + 10 * (len(scenario.drones) - 1)
+    if args.base_port != 0 and last_port > 65535:
+        print(f"vehicles-sim: --base-port {args.base_port}: {len(scenario.drones)} drones need "
+              f"ports up to {last_port}, above 65535", file=sys.stderr)
+        return 2
 
     stop = threading.Event()
     ground: GroundFleet | None = None
@@ -109,9 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         fleet.start()
-    except OSError as exc:
-        print(f"vehicles-sim: cannot listen on port {args.base_port}: {exc.strerror}",
-              file=sys.stderr)
+    except FleetStartError as exc:  # names the port or --out URL that failed
+        print(f"vehicles-sim: {exc}", file=sys.stderr)
         return 2
 
     if not args.no_ground:

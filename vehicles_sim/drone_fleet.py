@@ -9,16 +9,19 @@ gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S)` serves drone i (scenario order) on
 tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free ports (tests).
 `outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. A `clock`
 given by the embedder is used as is (its own speedup wins over `speedup`). More drones than
-MAVLink's 254 system ids raise ValueError. `.endpoints`
+MAVLink's 254 system ids, or ports past 65535, raise ValueError. `.endpoints`
 lists (agent_id, sysid, url); `.clock` is the shared SimClock (ground robots should use the
 same one); `.drones` are the SimDrone objects; `.dropped_packets` counts packets a slow
 TCP client did not read in time. `start()` opens the sockets and starts the one
 thread that runs every drone; `stop()` closes every socket and ends the thread.
-`on_drop(DropReport)` is called on that thread once per released load.
+`on_drop(DropReport)` is called on that thread once per released load. A socket that does
+not open makes `start()` raise FleetStartError (an OSError) naming the drone's port or the
+`--out` URL, with nothing left open.
 """
 
 from __future__ import annotations
 
+import socket
 from collections.abc import Callable, Iterable
 
 from planner.scenario import Scenario
@@ -26,7 +29,17 @@ from vehicles_sim.clock import SimClock
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport, SimDrone
 from vehicles_sim.mavlink_server import ServerLoop, TcpServerLink, UdpOutputLink, parse_output
 
-__all__ = ["DroneFleet", "DropReport"]
+__all__ = ["DroneFleet", "DropReport", "FleetStartError"]
+
+
+class FleetStartError(OSError):
+    """A socket of the fleet did not open; the message (one line) names the port or URL."""
+
+
+def _reason(exc: OSError) -> str:
+    if isinstance(exc, socket.gaierror):
+        return f"cannot resolve the host ({exc.strerror or exc})"
+    return exc.strerror or str(exc) or type(exc).__name__
 
 
 class DroneFleet:
@@ -52,6 +65,10 @@ class DroneFleet:
                 raise ValueError(f"drone {agent.id!r} would get sysid "
                                  f"{scenario.sysid_of(agent)}: MAVLink has 1-254 "
                                  f"(give sysids in the scenario or use fewer drones)")
+        last_port = base_port + 10 * max(0, len(scenario.drones) - 1)
+        if base_port != 0 and not 1 <= base_port <= last_port <= 65535:
+            raise ValueError(f"base port {base_port}: {len(scenario.drones)} drones need ports "
+                             f"{base_port}-{last_port}, outside 1-65535")
         self.drones = [
             SimDrone(scenario, agent, clock=self.clock, gps_fix_delay_s=gps_fix_delay_s,
                      on_drop=on_drop)
@@ -77,11 +94,19 @@ class DroneFleet:
         try:
             for i, drone in enumerate(self.drones):
                 port = 0 if self.base_port == 0 else self.base_port + 10 * i
-                tcp = TcpServerLink(drone, port)
+                try:
+                    tcp = TcpServerLink(drone, port)
+                except OSError as exc:
+                    raise FleetStartError(f"drone {drone.agent_id}: cannot listen on "
+                                          f"tcp:127.0.0.1:{port}: {_reason(exc)}") from exc
                 self._tcp.append(tcp)
                 links.append(tcp)
-                links.extend(UdpOutputLink(drone, url) for url in self.outputs)
-        except OSError:
+                for url in self.outputs:
+                    try:
+                        links.append(UdpOutputLink(drone, url))
+                    except OSError as exc:
+                        raise FleetStartError(f"--out {url}: {_reason(exc)}") from exc
+        except FleetStartError:
             for link in links:
                 link.close()
             self._tcp.clear()
