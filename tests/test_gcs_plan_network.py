@@ -8,6 +8,7 @@ joining real vehicles.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -38,8 +39,9 @@ from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402
 class Vehicles:
     """Drones and ground robots of the small incident, as another party would run them."""
 
-    def __init__(self, outputs: tuple[str, ...] = (), speedup: float = SPEEDUP) -> None:
-        self.scenario = from_dict(SMALL_INCIDENT)
+    def __init__(self, outputs: tuple[str, ...] = (), speedup: float = SPEEDUP,
+                 incident: dict | None = None) -> None:
+        self.scenario = from_dict(incident or SMALL_INCIDENT)
         self.clock = SimClock(speedup)
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.ground = GroundFleet(self.scenario, clock=self.clock,
@@ -63,9 +65,9 @@ class Vehicles:
 
 
 def start_gcs(tmp_path: Path, connect: str, zenoh: str, *extra: str,
-              speedup: float = SPEEDUP) -> subprocess.Popen[str]:
+              speedup: float = SPEEDUP, incident: dict | None = None) -> subprocess.Popen[str]:
     path = tmp_path / "small.json"
-    path.write_text(json.dumps(SMALL_INCIDENT), encoding="utf-8")
+    path.write_text(json.dumps(incident or SMALL_INCIDENT), encoding="utf-8")
     argv = [str(BIN / "gcs"), "plan", "--scenario", str(path), "--speedup", str(speedup),
             "--run-dir", str(tmp_path / "run"), "--events", str(tmp_path / "events.jsonl"),
             "--report", str(tmp_path / "report.json"), "--connect", connect, "--zenoh", zenoh,
@@ -196,3 +198,35 @@ def test_a_release_whose_lines_are_lost_is_still_reported_once(tmp_path, monkeyp
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["drops"][0]["evidence"] == "sensor_appeared"
     assert report["drops"][0]["error_m"] < 2.0
+
+
+# slow: a two-drone mission at 40x over one UDP link, ~5 s
+@pytest.mark.timeout(300)
+def test_two_drones_on_one_link_are_kept_apart_by_sysid(tmp_path, warm_kernels):  # noqa: F811
+    incident = json.loads(json.dumps(SMALL_INCIDENT))
+    incident["agents"].insert(1, {"id": "drone-2", "type": "drone", "speed_mps": 12,
+                                  "sysid": 4, "altitude_m": 15,
+                                  "payload": {"id": "sensor-2", "speed_mps": 5}})
+    gcs_port = free_port()
+    with Vehicles(outputs=(f"udpout:127.0.0.1:{gcs_port}",), incident=incident) as vehicles:
+        gcs = start_gcs(tmp_path, f"udpin:127.0.0.1:{gcs_port}", vehicles.zenoh_endpoint,
+                        incident=incident)
+        try:
+            out, err = finish(gcs)
+        finally:
+            if gcs.poll() is None:
+                gcs.kill()
+                gcs.wait()
+    assert gcs.returncode == 0, err
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert all(report["stages"].values())
+    by_drone = {d["vehicle"]: d for d in report["drops"]}
+    assert set(by_drone) == {"drone-1", "drone-2"}
+    assert all(d["error_m"] < 2.0 for d in by_drone.values())
+    sysids = {v["id"]: v["sysid"] for v in report["vehicles"] if v["type"] == "drone"}
+    assert sysids == {"drone-1": 3, "drone-2": 4}
+    # Each drone flew its own mission: the simulator saw each sensor land at its own point.
+    landed = {d.sensor_id: d.enu for d in vehicles.drops}
+    for drone, sensor in (("drone-1", "sensor-1"), ("drone-2", "sensor-2")):
+        planned = by_drone[drone]["planned"]["enu"]
+        assert math.dist(landed[sensor], planned) < 2.0
