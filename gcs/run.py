@@ -97,6 +97,9 @@ class RunOptions:
                 parse_endpoint(args.zenoh, what="--zenoh")
             except ZenohConfigError as exc:
                 raise UserError(str(exc)) from None
+        if args.zenoh is not None and getattr(args, "zenoh_listen", None):
+            raise UserError("--zenoh-listen is where the embedded robots listen; with --zenoh "
+                            "the GCS steers the robots there instead")
         listen = getattr(args, "zenoh_listen", None) or LOCAL_ZENOH_ENDPOINT
         try:
             loopback_config(listen=[listen])

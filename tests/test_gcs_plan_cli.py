@@ -38,6 +38,8 @@ def _one_line(err: str) -> str:
         (["plan", "--scenario", SCENARIO, "--t-final", "-5"], "--t-final"),
         (["plan", "--scenario", SCENARIO, "--zenoh", "10.0.0.1:7447"], "--zenoh"),
         (["plan", "--scenario", SCENARIO, "--zenoh-listen", "tcp/10.0.0.1:7447"], "127.0.0.1"),
+        (["plan", "--scenario", SCENARIO, "--zenoh", "tcp/127.0.0.1:7447", "--zenoh-listen",
+          "tcp/127.0.0.1:7448"], "--zenoh-listen"),
         (["plan", "--scenario", "no/such/file.yaml"], "no such file"),
         (["plan"], "--scenario"),
         (["plan", "--scenario", SCENARIO, "--bogus-flag"], "--bogus-flag"),
