@@ -8,6 +8,7 @@ a resumed one skips every run whose key (parameter values + strategy) is already
 
 Grammar of VALUES (per parameter):
   drone.speed, staging_distance   numbers `2,5,10` or `start:stop:count` (evenly spaced)
+                                  (staging_distance in metres, at most MAX_STAGING_DISTANCE_M)
   team.drones, team.ground        integers `1,2` or `lo:hi` (inclusive range)
   plume.sigma                     `SXxSY` pairs in metres, e.g. `5x60,10x120,20x240`
 """
@@ -146,9 +147,21 @@ def _parse_drone_speed(name: str, text: str) -> list[Value]:
     return values
 
 
+# Q grows to hold a distant staging point. 20 km lies beyond any HazMat protective-action
+# distance (the ERG tables stop near 11 km); a larger value is a unit slip or a stray
+# exponent, not a study, and would blow Q up with it.
+MAX_STAGING_DISTANCE_M = 20_000.0
+
+
 def _parse_staging(name: str, text: str) -> list[Value]:
     values = _floats(name, text)
     _positive(name, values)
+    for v in values:
+        if v > MAX_STAGING_DISTANCE_M:  # type: ignore[operator]
+            raise SweepError(
+                f"--vary {name}: value {format_value(v)} must be <= "
+                f"{format_value(MAX_STAGING_DISTANCE_M)} (metres from the spill)"
+            )
     return values
 
 

@@ -65,6 +65,9 @@ def test_grammar_parses_the_papers_studies(text, values):
         ("plume.sigma=10", "--vary plume.sigma: '10' must be SIGMA_XxSIGMA_Y"),
         ("plume.sigma=10x0", "--vary plume.sigma: value 10x0 must be > 0"),
         ("staging_distance=250:1500:0", "--vary staging_distance: count in"),
+        ("staging_distance=1e12", "--vary staging_distance: value 1000000000000 must be <= "
+                                  "20000 (metres from the spill)"),
+        ("staging_distance=250:20001:3", "--vary staging_distance: value 20001 must be <= "),
         ("wind.k=1,2", "--vary wind.k: unknown parameter"),
         ("drone.speed", "expected NAME=VALUES"),
         ("drone.speed=5,5", "--vary drone.speed: repeated value"),
@@ -111,6 +114,12 @@ def test_drone_speed_sets_every_drones_speed(base):
     assert [d.speed_mps for d in varied.drones] == [7.5]
     assert [a.speed_mps for a in varied.ground_agents] == [a.speed_mps for a in
                                                            base.ground_agents]
+
+
+def test_staging_distance_bound_is_inclusive(base):
+    assert sweep.parse_vary("staging_distance=20000").values == (sweep.MAX_STAGING_DISTANCE_M,)
+    varied = sweep.vary_scenario(base, {"staging_distance": sweep.MAX_STAGING_DISTANCE_M})
+    assert varied.region.xmax - varied.region.xmin < 2 * sweep.MAX_STAGING_DISTANCE_M
 
 
 @pytest.mark.parametrize("distance", [250.0, 515.0, 1500.0])
