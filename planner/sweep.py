@@ -11,6 +11,13 @@ Grammar of VALUES (per parameter):
                                   (staging_distance in metres, at most MAX_STAGING_DISTANCE_M)
   team.drones, team.ground        integers `1,2` or `lo:hi` (inclusive range)
   plume.sigma                     `SXxSY` pairs in metres, e.g. `5x60,10x120,20x240`
+
+A team without drones (`--vary team.drones=0`, or a base scenario without one) runs only
+`ground-only`: with no drone, `two-layer` has an empty air layer and drops nothing, and
+`standard` is one layer of ground agents, so both would be the ground-only run under another
+name. The sweep rejects such a combination before anything runs (`validate_runs`, a one-line
+error naming the value and the strategy); the no-drone baseline is the ground-only strategy,
+which every drone count already has. A run given to `execute_run` directly gets an error row.
 """
 
 from __future__ import annotations
@@ -35,6 +42,8 @@ from planner import scenario as scenario_mod
 from planner.scenario import Scenario
 
 STRATEGIES: tuple[str, ...] = ("ground-only", "standard", "two-layer")
+# Strategies whose result depends on the drones: without one they are ground-only.
+DRONE_STRATEGIES: tuple[str, ...] = ("standard", "two-layer")
 
 # Metric columns of a result row, in CSV order (flattened from the simulate --json object).
 METRIC_COLUMNS: tuple[str, ...] = (
@@ -358,6 +367,32 @@ def vary_scenario(base: Scenario, assignment: dict[str, Value], t_final_s: float
         raise SweepError(str(exc)) from None
 
 
+def check_strategy(varied: Scenario, strategy: str, assignment: dict[str, Value]) -> None:
+    """SweepError when `strategy` needs a drone that the varied team lacks (module doc)."""
+    if strategy not in DRONE_STRATEGIES or varied.drones:
+        return
+    if "team.drones" in assignment:
+        where = f"--vary team.drones={format_value(assignment['team.drones'])}"
+        fix = "leave 0 out of --vary team.drones (ground-only is the no-drone baseline)"
+    else:
+        where = "--scenario"
+        fix = "run --strategy ground-only"
+    raise SweepError(
+        f"{where}: strategy {strategy} needs at least one drone; without one it is the "
+        f"ground-only run under another name: {fix}"
+    )
+
+
+def validate_runs(base: Scenario, specs: Sequence[RunSpec]) -> None:
+    """Vary every assignment of `specs` once and check its strategies: a bad combination
+    is a user error before the sweep starts, not a failed row after minutes of running."""
+    varied: dict[tuple[tuple[str, Value], ...], Scenario] = {}
+    for spec in specs:
+        if spec.assignment not in varied:
+            varied[spec.assignment] = vary_scenario(base, dict(spec.assignment), spec.t_final_s)
+        check_strategy(varied[spec.assignment], spec.strategy, dict(spec.assignment))
+
+
 def assignment_label(assignment: dict[str, Value]) -> str:
     return " ".join(f"{k}={format_value(v)}" for k, v in assignment.items()) or "base"
 
@@ -453,6 +488,7 @@ def execute_run(base_json: dict[str, Any], spec: RunSpec) -> dict:
 
         base = scenario_mod.from_dict(base_json, "sweep base")
         varied = vary_scenario(base, dict(spec.assignment), spec.t_final_s)
+        check_strategy(varied, spec.strategy, dict(spec.assignment))
         record = simulate(varied, spec.strategy)
         row.update(summarise_record(record))
         row["error"] = ""
@@ -550,7 +586,9 @@ OnResult = Callable[[dict[str, Any]], None]
 def warm_up(base_json: dict[str, Any]) -> None:
     """Load the planner's compiled kernels in this process (a 0.5 s run), so that forked
     workers inherit them instead of each loading the numba cache again."""
-    row = execute_run(base_json, RunSpec((), "two-layer", 0.5))
+    types = {a["type"] for a in base_json["agents"]}
+    both_layers = "drone" in types and bool(types & set(scenario_mod.GROUND_TYPES))
+    row = execute_run(base_json, RunSpec((), "two-layer" if both_layers else "ground-only", 0.5))
     if row["error"]:
         raise SweepError(f"sweep: the base scenario does not run: {row['error']}")
 

@@ -76,10 +76,7 @@ def run_sweep(args: argparse.Namespace) -> int:
             raise sweep.SweepError(f"--workers {args.workers}: must be at least 1")
         if args.t_final is not None and not args.t_final > 0:
             raise sweep.SweepError(f"--t-final {args.t_final}: must be > 0")
-        # Vary every assignment once up front: a bad combination is a user error now,
-        # not a failed row after minutes of running.
-        for assignment in {s.assignment for s in specs}:
-            sweep.vary_scenario(base, dict(assignment), args.t_final)
+        sweep.validate_runs(base, specs)
         out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
         names = [a.name for a in axes]
         store = sweep.ResultStore(out, names, resume=args.resume)

@@ -167,6 +167,37 @@ def test_plume_sigma_sets_both_axes(base):
     assert base.importance.sigma_x == 10.0  # the base is untouched
 
 
+@pytest.mark.parametrize("strategy", ["two-layer", "standard"])
+def test_no_drones_with_a_drone_strategy_is_rejected(base, strategy):
+    specs = sweep.plan_runs(sweep.parse_axes(["team.drones=0,1"]), ["ground-only", strategy])
+    with pytest.raises(sweep.SweepError) as err:
+        sweep.validate_runs(base, specs)
+    message = str(err.value)
+    assert message.startswith(f"--vary team.drones=0: strategy {strategy} needs at least one "
+                              "drone")
+    assert "\n" not in message
+    # Ground-only is the no-drone baseline, and one drone is a real run of either strategy.
+    sweep.validate_runs(base, [s for s in specs if dict(s.assignment)["team.drones"] == 1
+                               or s.strategy == "ground-only"])
+
+
+def test_no_drone_run_given_directly_is_an_error_row(base):
+    spec = sweep.RunSpec((("team.drones", 0),), "two-layer", 1.0)
+    row = sweep.execute_run(base.model_dump(mode="json"), spec)
+    assert row["error"].startswith("SweepError: --vary team.drones=0: strategy two-layer")
+    assert row["time_to_18_5_s"] is None
+
+
+def test_no_drones_on_the_command_line_is_exit_2_before_any_run(capsys, tmp_path):
+    out = tmp_path / "s"
+    code = sweep_cli.main(["--scenario", str(SARASOTA), "--vary", "team.drones=0,1",
+                           "--strategy", "two-layer", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "strategy two-layer needs at least one drone" in err
+    assert not out.exists()
+
+
 # Running ---------------------------------------------------------------------------------
 
 
