@@ -512,8 +512,9 @@ class ResultStore:
         self.columns = ["key", *param_names, "strategy", *METRIC_COLUMNS, "error"]
         self.rows: list[dict[str, Any]] = []
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        existing = [p for p in (self.jsonl, self.csv) if p.exists() and p.stat().st_size > 0]
-        if existing and not resume:
+        # Only JSONL rows are results: a sweep that stopped before its first run leaves an
+        # empty JSONL and a header-only CSV, which must not block the next sweep.
+        if not resume and self._holds_rows():
             raise SweepError(
                 f"--out {self.out_dir}: holds results already; pass --resume or another --out"
             )
@@ -523,6 +524,20 @@ class ResultStore:
         else:
             self.jsonl.write_text("", encoding="utf-8")
             self._rewrite_csv()
+
+    def _holds_rows(self) -> bool:
+        """Whether the JSONL holds any row (a lone torn line from a kill is no row)."""
+        if not self.jsonl.exists():
+            return False
+        lines = [ln for ln in self.jsonl.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        for n, line in enumerate(lines, 1):
+            try:
+                json.loads(line)
+            except json.JSONDecodeError:
+                if n == len(lines):
+                    continue
+            return True  # a row, or damage that must not be overwritten unasked
+        return False
 
     def _read_jsonl(self) -> list[dict[str, Any]]:
         rows = []
@@ -644,32 +659,39 @@ def _probe_scheduler(address: str) -> None:
         raise SweepError(f"--dask {address}: cannot reach the scheduler ({reason})") from None
 
 
-def run_dask(
-    base_json: dict[str, Any],
-    specs: Sequence[RunSpec],
-    on_result: OnResult,
-    address: str,
-) -> None:
-    """Run specs on an existing Dask cluster at `address`, results as they end."""
+def connect_dask(address: str) -> Any:
+    """A `distributed.Client` of the scheduler at `address`; SweepError if it is not there.
+
+    Called before the sweep writes anything, so that a cluster that is not there leaves no
+    trace in --out. The caller closes the client.
+    """
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:
         raise SweepError("--dask: dask.distributed is not installed (pip install "
                          "'hazmat-gcs[dask]')") from None
     _probe_scheduler(address)
     try:
-        client = Client(address, timeout="10s")
+        return Client(address, timeout="10s")
     except (OSError, TimeoutError) as exc:
         raise SweepError(f"--dask {address}: cannot reach the scheduler ({exc})") from None
-    try:
-        futures = [
-            client.submit(execute_run, base_json, s, key=f"sweep-{s.key}", pure=False)
-            for s in specs
-        ]
-        for fut in as_completed(futures):
-            on_result(fut.result())
-    finally:
-        client.close()
+
+
+def run_dask(
+    base_json: dict[str, Any],
+    specs: Sequence[RunSpec],
+    on_result: OnResult,
+    client: Any,
+) -> None:
+    """Run specs on the Dask cluster of `client` (from connect_dask), results as they end."""
+    from distributed import as_completed
+
+    futures = [
+        client.submit(execute_run, base_json, s, key=f"sweep-{s.key}", pure=False)
+        for s in specs
+    ]
+    for fut in as_completed(futures):
+        on_result(fut.result())
 
 
 # Summaries -----------------------------------------------------------------------------

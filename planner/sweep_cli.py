@@ -15,9 +15,10 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from planner import sweep
-from planner.scenario import ScenarioError, load
+from planner.scenario import Scenario, ScenarioError, load
 
 
 def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -79,9 +80,36 @@ def run_sweep(args: argparse.Namespace) -> int:
         sweep.validate_runs(base, specs)
         out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
         names = [a.name for a in axes]
-        store = sweep.ResultStore(out, names, resume=args.resume)
     except (ScenarioError, sweep.SweepError) as exc:
         return _error(str(exc))
+    # The cluster first: a sweep that cannot start leaves --out as it was.
+    client = None
+    try:
+        if args.dask:
+            client = sweep.connect_dask(args.dask)
+        store = sweep.ResultStore(out, names, resume=args.resume)
+    except sweep.SweepError as exc:
+        if client is not None:
+            client.close()
+        return _error(str(exc))
+    try:
+        return _run_and_summarise(args, base, axes, specs, strategies, store, client)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run_and_summarise(
+    args: argparse.Namespace,
+    base: Scenario,
+    axes: list[sweep.Axis],
+    specs: list[sweep.RunSpec],
+    strategies: list[str],
+    store: sweep.ResultStore,
+    client: Any,
+) -> int:
+    """Run what `store` lacks (on `client` when given), then write summary and figures."""
+    out, names = store.out_dir, [a.name for a in axes]
 
     done = store.done_keys
     todo = [s for s in specs if s.key not in done]
@@ -106,9 +134,9 @@ def run_sweep(args: argparse.Namespace) -> int:
                 bar.console_print(f"sweep: run {row['key']} failed: {row['error']}")
             bar.advance()
 
-        if todo and args.dask:
+        if todo and client is not None:
             bar.start()
-            sweep.run_dask(base_json, todo, on_result, args.dask)
+            sweep.run_dask(base_json, todo, on_result, client)
         elif todo:
             workers = _workers(args, len(todo))
             sweep.run_local(base_json, todo, on_result, workers, on_start=bar.start)

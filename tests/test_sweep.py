@@ -239,6 +239,42 @@ def test_existing_results_need_resume(tmp_path, capsys):
     assert "pass --resume" in capsys.readouterr().err
 
 
+def test_only_jsonl_rows_are_results(tmp_path):
+    out = tmp_path / "s"
+    out.mkdir()
+    # What a sweep that stopped before its first run left: a header-only CSV, an empty JSONL.
+    (out / "results.csv").write_text("key,drone.speed,strategy\n")
+    (out / "results.jsonl").write_text("")
+    store = sweep.ResultStore(out, ["drone.speed"], resume=False)
+    assert store.rows == []
+    (out / "results.jsonl").write_text('{"key": "k1", "error": ""}\n')
+    with pytest.raises(sweep.SweepError, match="holds results already; pass --resume"):
+        sweep.ResultStore(out, ["drone.speed"], resume=False)
+    (out / "results.jsonl").write_text('{"key": "k1", "err')  # a kill in the first write
+    assert sweep.ResultStore(out, ["drone.speed"], resume=False).rows == []
+
+
+def free_loopback_port() -> int:
+    import socket
+
+    with socket.socket() as s:  # a free port with nobody listening
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_failed_dask_start_leaves_out_untouched_and_blocks_nothing(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    address = f"tcp://127.0.0.1:{free_loopback_port()}"
+    out = tmp_path / "x"
+    argv = ["--scenario", str(SARASOTA), "--vary", "drone.speed=5", "--strategy", "two-layer",
+            "--dask", address, "--out", str(out), "--t-final", "5"]
+    for _ in range(2):  # the second attempt fails the same way, not on "holds results"
+        assert sweep_cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.strip().startswith(f"planner sweep: --dask {address}: cannot reach")
+        assert not out.exists()
+
+
 # Starting a LocalCluster (scheduler + one worker process) takes a few seconds.
 @pytest.mark.timeout(120)
 def test_dask_local_cluster_sweep(tmp_path, capsys):
@@ -261,11 +297,7 @@ def test_dask_local_cluster_sweep(tmp_path, capsys):
 
 def test_unreachable_dask_scheduler_is_a_user_error(tmp_path, capsys):
     pytest.importorskip("distributed")
-    import socket
-
-    with socket.socket() as s:  # a free port with nobody listening
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_loopback_port()
     code = sweep_cli.main([
         "--scenario", str(SARASOTA), "--vary", "drone.speed=5", "--strategy", "two-layer",
         "--dask", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "x"), "--t-final", "5",
