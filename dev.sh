@@ -33,6 +33,8 @@ export MPLBACKEND=Agg
 
 cmd=${1:-demo}
 shift || true
+# Compile the planner's numba kernels once per change of them (~30 s), before anything runs.
+case "$cmd" in demo|test|bench) "$VENV/bin/python" -m planner.warmup --if-cold ;; esac
 case "$cmd" in
   demo)  exec "$VENV/bin/gcs" plan --scenario configs/sarasota.yaml --speedup 20 --yes "$@" ;;
   test)  exec "$VENV/bin/python" -m pytest -q -n 2 "$@" ;;

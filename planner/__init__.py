@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import sys
 from pathlib import Path
+
+# Sources whose code or constants numba compiles into machine code: files that import
+# numba, and importance.py, whose parameter-layout constants the kernels freeze.
+_COMPILED = re.compile(r"^\s*(from|import) numba\b", re.MULTILINE)
+_FROZEN_CONSTANTS = ("importance.py",)
 
 
 def _key_numba_cache() -> None:
@@ -13,13 +19,15 @@ def _key_numba_cache() -> None:
 
     numba invalidates a cached kernel when its own file changes, not when a kernel it calls
     (in another file) does, and would then run stale machine code. Keying the folder on a
-    hash of every planner source makes any edit start from a clean cache. NUMBA_CACHE_DIR,
-    when set, is the parent folder.
+    hash of the compiled sources makes any edit to them start from a clean cache; edits
+    elsewhere keep it. NUMBA_CACHE_DIR, when set, is the parent folder.
     """
     digest = hashlib.sha1()
     for path in sorted(Path(__file__).parent.glob("*.py")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
+        text = path.read_bytes()
+        if path.name in _FROZEN_CONSTANTS or _COMPILED.search(text.decode("utf-8", "replace")):
+            digest.update(path.name.encode())
+            digest.update(text)
     key = digest.hexdigest()[:12]
     default = Path.home() / ".cache" / "hazmat-gcs" / "numba"
     base = Path(os.environ.get("NUMBA_CACHE_DIR") or default)

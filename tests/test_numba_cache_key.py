@@ -31,13 +31,32 @@ def test_cache_folder_follows_the_sources(tmp_path: Path) -> None:
     assert any(keyed.rglob("*.nbi")), "the kernel was not cached in the keyed folder"
     # An inherited keyed folder is kept as it is (no second level for child processes).
     assert Path(_run(keyed, repo)) == keyed
-    # A copy of the planner with one edited source gets a folder of its own.
-    copy = tmp_path / "copy"
-    (copy / "planner").mkdir(parents=True)
-    for src in (repo / "planner").glob("*.py"):
-        text = src.read_text()
-        if src.name == "control.py":
-            text += "\n# edited\n"
-        (copy / "planner" / src.name).write_text(text)
-    other = Path(_run(tmp_path / "cache", copy))
+    # An edit to a compiled source gets a folder of its own; an edit elsewhere keeps it.
+    def edited_copy(name: str) -> Path:
+        copy = tmp_path / f"edited-{name}"
+        (copy / "planner").mkdir(parents=True)
+        for src in (repo / "planner").glob("*.py"):
+            text = src.read_text()
+            if src.name == name:
+                text += "\n# edited\n"
+            (copy / "planner" / src.name).write_text(text)
+        return copy
+
+    other = Path(_run(tmp_path / "cache", edited_copy("control.py")))
     assert other.parent == keyed.parent and other != keyed
+    assert Path(_run(tmp_path / "cache", edited_copy("importance.py"))) not in (keyed, other)
+    assert Path(_run(tmp_path / "cache", edited_copy("figures.py"))) == keyed
+
+
+def test_warmup_fills_the_cache_and_then_returns_at_once() -> None:
+    # The suite's own cache: ./dev.sh test warms it before pytest starts, so this costs
+    # nothing there; run alone on a cold cache it compiles once (about 30 s).
+    cmd = [sys.executable, "-m", "planner.warmup", "--if-cold"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr
+    keyed = Path(subprocess.run([sys.executable, "-c", "import planner, os; "
+                                 "print(os.environ['NUMBA_CACHE_DIR'])"], capture_output=True,
+                                text=True, check=True).stdout.strip())
+    assert any(keyed.rglob("dynamics.integrate-*.nbi"))
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and again.stderr == ""
