@@ -29,6 +29,7 @@ import math
 import multiprocessing
 import os
 import socket
+import struct
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -511,6 +512,15 @@ class ResultStore:
         self.csv = self.out_dir / "results.csv"
         self.columns = ["key", *param_names, "strategy", *METRIC_COLUMNS, "error"]
         self.rows: list[dict[str, Any]] = []
+        try:
+            self._open(resume)
+        except OSError as exc:
+            reason = exc.strerror or type(exc).__name__
+            named = exc.filename and Path(exc.filename) != self.out_dir
+            where = f" ({exc.filename})" if named else ""
+            raise SweepError(f"--out {self.out_dir}: cannot write there: {reason}{where}") from None
+
+    def _open(self, resume: bool) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         # Only JSONL rows are results: a sweep that stopped before its first run leaves an
         # empty JSONL and a header-only CSV, which must not block the next sweep.
@@ -520,10 +530,9 @@ class ResultStore:
             )
         if resume and self.jsonl.exists():
             self.rows = self._read_jsonl()
-            self._rewrite_csv()
         else:
             self.jsonl.write_text("", encoding="utf-8")
-            self._rewrite_csv()
+        self._rewrite_csv()
 
     def _holds_rows(self) -> bool:
         """Whether the JSONL holds any row (a lone torn line from a kill is no row)."""
@@ -645,18 +654,94 @@ def run_local(
             raise
 
 
-def _probe_scheduler(address: str) -> None:
-    """Fail fast on a refused TCP address instead of waiting out the client's timeout."""
-    host_port = address.removeprefix("tcp://")
-    host, sep, port = host_port.rpartition(":")
-    if not sep or "://" in address.removeprefix("tcp://") or not port.isdigit():
-        return  # another transport or a name Dask resolves itself
+# Connecting to a scheduler: every wait is short, so a wrong address fails in seconds.
+DASK_CONNECT_TIMEOUT_S = 3.0  # TCP connect, and again for the scheduler's first bytes
+DASK_CLIENT_TIMEOUT_S = 5.0  # the Client's own connect and handshake
+# A scheduler's handshake is a small msgpack dict (58 bytes with distributed 2026.11).
+# Dask's own reader allocates whatever length the first 8 bytes announce, so another
+# service on the port (an SSH or HTTP banner read as a length) must be turned away first.
+DASK_HANDSHAKE_MAX_BYTES = 64 * 1024
+
+
+def _scheduler_host_port(address: str) -> tuple[str, str, int]:
+    """(scheme, host, port) of a scheduler address; SweepError naming it when malformed."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=3.0):
-            pass
+        scheme, location = parse_address(address, strict=False)
+        host, port = parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        raise SweepError(
+            f"--dask {address}: not a scheduler address ({exc}); expected tcp://HOST:PORT"
+        ) from None
+    if not 0 < int(port) < 65536:
+        raise SweepError(f"--dask {address}: port {port} is out of range (1-65535)")
+    return scheme, host, int(port)
+
+
+def _recv_exactly(sock: socket.socket, n: int, deadline: float) -> bytes:
+    """n bytes, or TimeoutError once `deadline` (time.monotonic) passes: a peer that drips
+    one byte at a time cannot stretch the wait."""
+    data = b""
+    while len(data) < n:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError
+        sock.settimeout(left)
+        chunk = sock.recv(n - len(data))
+        if not chunk:
+            raise ConnectionResetError("closed before the handshake")
+        data += chunk
+    return data
+
+
+def _probe_scheduler(address: str) -> None:
+    """Fail fast and cheaply, before the Client tries, on an address with no scheduler.
+
+    A refused or silent port, or a service that is not Dask, is a one-line SweepError
+    within a few seconds. Over plain TCP the scheduler speaks first (its handshake), so
+    its first frame is read and its announced size checked.
+    """
+    scheme, host, port = _scheduler_host_port(address)
+    if scheme not in ("tcp", "tls", "ws", "wss"):
+        return  # in-process or RDMA transports: nothing to probe over a socket
+    try:
+        sock = socket.create_connection((host, port), timeout=DASK_CONNECT_TIMEOUT_S)
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
         raise SweepError(f"--dask {address}: cannot reach the scheduler ({reason})") from None
+    with sock:
+        if scheme != "tcp":
+            return  # TLS and websockets wrap the handshake; the Client's timeout covers them
+        not_dask = f"--dask {address}: no Dask scheduler answers there"
+        deadline = time.monotonic() + DASK_CONNECT_TIMEOUT_S
+        try:
+            (size,) = struct.unpack("Q", _recv_exactly(sock, 8, deadline))
+            if not 8 <= size <= DASK_HANDSHAKE_MAX_BYTES:
+                raise SweepError(f"{not_dask} (its first frame announces {size} bytes)")
+            missing = _missing_frame_bytes(_recv_exactly(sock, size, deadline))
+        except TimeoutError:
+            raise SweepError(
+                f"{not_dask} (nothing heard within {DASK_CONNECT_TIMEOUT_S:g} s)"
+            ) from None
+        except OSError as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+            raise SweepError(f"{not_dask} ({reason})") from None
+        if missing is None or missing > DASK_HANDSHAKE_MAX_BYTES:
+            raise SweepError(f"{not_dask} (its first frame is not a Dask handshake)")
+
+
+def _missing_frame_bytes(frame: bytes) -> int | None:
+    """Bytes the Dask reader would allocate after this first frame; None if unreadable."""
+    try:
+        from distributed.protocol.utils import unpack_frames
+    except ImportError:
+        return 0  # a layout this check does not know: leave the judgement to the Client
+    try:
+        _, missing = unpack_frames(frame, partial=True)
+    except (struct.error, AssertionError, ValueError, MemoryError, OverflowError):
+        return None
+    return int(sum(missing))
 
 
 def connect_dask(address: str) -> Any:
@@ -672,9 +757,10 @@ def connect_dask(address: str) -> Any:
                          "'hazmat-gcs[dask]')") from None
     _probe_scheduler(address)
     try:
-        return Client(address, timeout="10s")
-    except (OSError, TimeoutError) as exc:
-        raise SweepError(f"--dask {address}: cannot reach the scheduler ({exc})") from None
+        return Client(address, timeout=DASK_CLIENT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SweepError(f"--dask {address}: cannot reach the scheduler ({reason})") from None
 
 
 def run_dask(

@@ -6,11 +6,15 @@ import os
 
 os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 
+import contextlib  # noqa: E402
 import csv  # noqa: E402
 import json  # noqa: E402
 import signal  # noqa: E402
+import socket  # noqa: E402
+import struct  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -255,8 +259,6 @@ def test_only_jsonl_rows_are_results(tmp_path):
 
 
 def free_loopback_port() -> int:
-    import socket
-
     with socket.socket() as s:  # a free port with nobody listening
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -304,6 +306,106 @@ def test_unreachable_dask_scheduler_is_a_user_error(tmp_path, capsys):
     ])
     assert code == 2
     assert f"--dask tcp://127.0.0.1:{port}: cannot reach the scheduler" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [
+        ("garbage", "--dask garbage: not a scheduler address (missing port number"),
+        ("tcp://127.0.0.1:abc", "--dask tcp://127.0.0.1:abc: not a scheduler address"),
+        ("tcp://127.0.0.1:0", "--dask tcp://127.0.0.1:0: port 0 is out of range"),
+    ],
+)
+def test_malformed_dask_address_is_a_user_error(tmp_path, capsys, address, message):
+    pytest.importorskip("distributed")
+    code = sweep_cli.main(["--scenario", str(SARASOTA), "--vary", "drone.speed=5",
+                           "--strategy", "two-layer", "--dask", address,
+                           "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith(f"planner sweep: {message}")
+    assert not (tmp_path / "x").exists()
+
+
+@contextlib.contextmanager
+def not_a_scheduler(greeting: bytes | None):
+    """A loopback TCP service that is no Dask scheduler: it sends `greeting` to each client
+    and holds the connection open; with None it never accepts, so it stays silent."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    server.settimeout(0.05)
+    stop = threading.Event()
+    conns: list[socket.socket] = []
+
+    def serve() -> None:
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except TimeoutError:
+                continue
+            conns.append(conn)
+            with contextlib.suppress(OSError):
+                conn.sendall(greeting)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    if greeting is not None:
+        thread.start()
+    try:
+        yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    finally:
+        stop.set()
+        if thread.is_alive():
+            thread.join(timeout=5)
+        for conn in conns:
+            conn.close()
+        server.close()
+
+
+# Each case fails within the probe's 3 s; the timeout bounds a probe that would wait on.
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize(
+    ("greeting", "reason"),
+    [
+        (None, "nothing heard within 3 s"),
+        # An SSH banner read as a frame length asks for 2.8 EiB.
+        (b"SSH-2.0-OpenSSH_9.6\r\n", "its first frame announces 3256153323631825747 bytes"),
+        (struct.pack("Q", 8 * 2**30), "its first frame announces 8589934592 bytes"),
+        # A small first frame whose header announces a 1 TiB frame to follow.
+        (struct.pack("3Q", 16, 1, 2**40), "its first frame is not a Dask handshake"),
+    ],
+)
+def test_dask_address_of_another_service_fails_fast(tmp_path, capsys, greeting, reason):
+    pytest.importorskip("distributed")
+    with not_a_scheduler(greeting) as address:
+        code = sweep_cli.main(["--scenario", str(SARASOTA), "--vary", "drone.speed=5",
+                               "--strategy", "two-layer", "--dask", address,
+                               "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err == f"planner sweep: --dask {address}: no Dask scheduler answers there ({reason})\n"
+    assert not (tmp_path / "x").exists()
+
+
+def _out_cases() -> list:
+    cases = ["a-file", "a-file/sub"]
+    if Path("/proc/self").is_dir():
+        cases.append("/proc/sweep-out")
+    return cases
+
+
+@pytest.mark.parametrize("out", _out_cases())
+def test_out_that_cannot_be_written_is_a_user_error(tmp_path, capsys, out):
+    from planner import cli
+
+    (tmp_path / "a-file").write_text("not a folder\n")
+    target = out if out.startswith("/") else str(tmp_path / out)
+    code = cli.main(["sweep", "--scenario", str(SARASOTA), "--vary", "drone.speed=5",
+                     "--strategy", "two-layer", "--out", target])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1
+    assert err.startswith(f"planner sweep: --out {target}: cannot write there: ")
 
 
 # Two sweep subprocesses (20 runs of 150 s in all): several seconds.
