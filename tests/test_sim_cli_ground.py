@@ -136,3 +136,16 @@ def test_unresolvable_out_host_is_an_out_error_naming_the_url(capsys):
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert f"--out {url}" in err and "resolve" in err and "listen" not in err, err
+
+
+def test_zenoh_listener_failure_is_one_clean_line(capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        busy = endpoint(taken.getsockname()[1])
+        code = cli.main(["--scenario", str(SARASOTA), "--base-port", "0", "--zenoh-listen",
+                         busy])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "cannot open a zenoh session" in err and "Traceback" not in err
+    assert err.count("loopback-only zenoh; listening on") == 1, err  # said once, not twice

@@ -56,6 +56,14 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _zenoh_failure(description: str, exc: Exception) -> str:
+    """One line; the description only once (open_session's errors already start with it)."""
+    reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    if reason.startswith(f"{description}: "):
+        return f"zenoh ({description}): {reason[len(description) + 2:]}"
+    return f"zenoh ({description}): {reason}"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     # inf and nan parse as floats: a clock at inf x would spin and flood stderr.
@@ -125,8 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         except (ZenohConfigError, ValueError, RuntimeError) as exc:
             fleet.stop()
             ground = None
-            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            print(f"vehicles-sim: zenoh ({zenoh_settings.describe()}): {reason}",
+            print(f"vehicles-sim: {_zenoh_failure(zenoh_settings.describe(), exc)}",
                   file=sys.stderr)
             return 2
 
