@@ -76,6 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
         "ground robots on a loopback session at tcp/127.0.0.1:7447",
     )
     plan.add_argument(
+        "--zenoh-config",
+        metavar="FILE.json5",
+        help="Zenoh JSON5 configuration to join with (TLS, access control, leases); with "
+        "--zenoh as well, its connect endpoints are replaced by ENDPOINT",
+    )
+    plan.add_argument(
         "--zenoh-listen",
         metavar="ENDPOINT",
         help="where the embedded simulated ground robots listen (default tcp/127.0.0.1:7447; "

@@ -80,6 +80,12 @@ class RunOptions:
     yes: bool
     t_final: float
     confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
+    zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (see gcs.zenoh_config)
+
+    @property
+    def joins_zenoh(self) -> bool:
+        """The GCS joins robots elsewhere instead of simulating its own."""
+        return self.zenoh is not None or self.zenoh_config is not None
 
     @classmethod
     def from_args(cls, args: Any, scenario: Scenario, default_run_dir: Path) -> RunOptions:
@@ -90,16 +96,27 @@ class RunOptions:
                 parse_url(url)
             except LinkError as exc:
                 raise UserError(f"--connect {exc}") from None
-        from gcs.zenoh_config import ZenohConfigError, loopback_config, parse_endpoint
+        from gcs.zenoh_config import (
+            ZenohConfigError,
+            config_from_args,
+            loopback_config,
+            parse_endpoint,
+        )
 
+        zenoh_config = getattr(args, "zenoh_config", None)
         if args.zenoh is not None:
             try:
                 parse_endpoint(args.zenoh, what="--zenoh")
             except ZenohConfigError as exc:
                 raise UserError(str(exc)) from None
-        if args.zenoh is not None and getattr(args, "zenoh_listen", None):
+        if zenoh_config is not None:
+            try:
+                config_from_args(args.zenoh, zenoh_config)
+            except ZenohConfigError as exc:
+                raise UserError(f"--zenoh-config {exc}") from None
+        if (args.zenoh is not None or zenoh_config) and getattr(args, "zenoh_listen", None):
             raise UserError("--zenoh-listen is where the embedded robots listen; with --zenoh "
-                            "the GCS steers the robots there instead")
+                            "or --zenoh-config the GCS steers the robots there instead")
         listen = getattr(args, "zenoh_listen", None) or LOCAL_ZENOH_ENDPOINT
         try:
             loopback_config(listen=[listen])
@@ -125,6 +142,7 @@ class RunOptions:
             dry_run=bool(args.dry_run),
             yes=bool(args.yes),
             t_final=float(args.t_final or scenario.control.t_final_s),
+            zenoh_config=zenoh_config,
         )
         options.check_writable()
         return options
@@ -329,9 +347,12 @@ class LiveRun:
         from gcs.zenoh_config import ZenohConfigError, config_from_args, loopback_config
 
         scenario = self.scenario
-        if self.options.zenoh is not None:
-            settings = config_from_args(self.options.zenoh, None)
-            self.console.info(f"zenoh: joining {self.options.zenoh} (steering the robots there)")
+        if self.options.joins_zenoh:
+            try:
+                settings = config_from_args(self.options.zenoh, self.options.zenoh_config)
+            except ZenohConfigError as exc:
+                raise RunFailed(str(exc)) from None
+            self.console.info(f"zenoh: joining {settings.describe()} (steering the robots there)")
         else:
             from vehicles_sim.clock import SimClock
             from vehicles_sim.ground_fleet import GroundFleet

@@ -65,12 +65,21 @@ class Vehicles:
 
 
 def start_gcs(tmp_path: Path, connect: str, zenoh: str, *extra: str,
-              speedup: float = SPEEDUP, incident: dict | None = None) -> subprocess.Popen[str]:
+              speedup: float = SPEEDUP, incident: dict | None = None,
+              zenoh_config_file: bool = False) -> subprocess.Popen[str]:
+    """`gcs plan` joining the robots at `zenoh`: with --zenoh, or through a JSON5 file."""
     path = tmp_path / "small.json"
     path.write_text(json.dumps(incident or SMALL_INCIDENT), encoding="utf-8")
+    join = ["--zenoh", zenoh]
+    if zenoh_config_file:
+        conf = tmp_path / "zenoh.json5"
+        no_scouting = "scouting: {multicast: {enabled: false}, gossip: {enabled: false}}"
+        conf.write_text(f'{{mode: "client", connect: {{endpoints: ["{zenoh}"]}}, {no_scouting}}}',
+                        encoding="utf-8")
+        join = ["--zenoh-config", str(conf)]
     argv = [str(BIN / "gcs"), "plan", "--scenario", str(path), "--speedup", str(speedup),
             "--run-dir", str(tmp_path / "run"), "--events", str(tmp_path / "events.jsonl"),
-            "--report", str(tmp_path / "report.json"), "--connect", connect, "--zenoh", zenoh,
+            "--report", str(tmp_path / "report.json"), "--connect", connect, *join,
             "--yes", *extra]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MAVLINK20="1"), stdin=subprocess.DEVNULL)
@@ -209,15 +218,20 @@ def test_two_drones_on_one_link_are_kept_apart_by_sysid(tmp_path, warm_kernels):
                                   "payload": {"id": "sensor-2", "speed_mps": 5}})
     gcs_port = free_port()
     with Vehicles(outputs=(f"udpout:127.0.0.1:{gcs_port}",), incident=incident) as vehicles:
+        # joins the robots through a Zenoh JSON5 file (--zenoh-config) rather than --zenoh
         gcs = start_gcs(tmp_path, f"udpin:127.0.0.1:{gcs_port}", vehicles.zenoh_endpoint,
-                        incident=incident)
+                        incident=incident, zenoh_config_file=True)
         try:
             out, err = finish(gcs)
         finally:
             if gcs.poll() is None:
                 gcs.kill()
                 gcs.wait()
+        # the GCS steered these robots (the file's endpoint), not simulated ones of its own
+        goals = vehicles.ground.goals()
     assert gcs.returncode == 0, err
+    assert "zenoh: joining zenoh config" in out
+    assert {"ugv-1", "sensor-1", "sensor-2"} <= {r for r, g in goals.items() if g is not None}
     report = json.loads((tmp_path / "report.json").read_text())
     assert all(report["stages"].values())
     by_drone = {d["vehicle"]: d for d in report["drops"]}
