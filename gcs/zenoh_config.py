@@ -3,7 +3,8 @@
 The default (and every test) runs on a loopback-only configuration: multicast and gossip
 scouting off, listen and connect only on tcp/127.0.0.1 endpoints, so nothing ever reaches
 another address. A user joins a fleet elsewhere only by naming it: `--zenoh tcp/HOST:7447`
-(connect to that router or peer, still without scouting) or a Zenoh JSON5 config file.
+(connect to that router or peer, still without scouting) or a Zenoh JSON5 config file
+(scouting still off unless the file itself turns it on).
 
 `ZenohSettings` is plain data (JSON5 text) so it crosses module and process boundaries; only
 `open_session` turns it into a live zenoh session.
@@ -11,8 +12,10 @@ another address. A user joins a fleet elsewhere only by naming it: `--zenoh tcp/
 
 from __future__ import annotations
 
+import ast
 import ipaddress
 import json
+import logging
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,6 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+
+log = logging.getLogger(__name__)
 
 LOCAL_ENDPOINT = "tcp/127.0.0.1:7447"
 # A listener on an ephemeral loopback port: lets others connect back without a fixed port.
@@ -161,8 +166,10 @@ def config_from_args(
     - `--zenoh ENDPOINT`: a client of that router or peer (the user's explicit choice), no
       listener, no scouting. A client reaches everyone its router (or hub peer) serves, which
       a gossip-less peer would not;
-    - a JSON5 config file: used as written; with `--zenoh` as well, its connect endpoints are
-      replaced by ENDPOINT.
+    - a JSON5 config file: used as written, except that multicast and gossip scouting stay
+      off unless the file sets `scouting/multicast/enabled` or `scouting/gossip/enabled`
+      itself (an explicit `true` is respected, with one warning); with `--zenoh` as well,
+      its connect endpoints are replaced by ENDPOINT.
     """
     endpoint = None
     if zenoh_endpoint is not None:
@@ -186,6 +193,7 @@ def _from_file(config_file: str, endpoint: str | None) -> ZenohSettings:
         cfg = zenoh.Config.from_json5(text)
         if endpoint is not None:
             cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        _scouting_off_unless_explicit(cfg, text, path)
         listen = _as_tuple(json.loads(cfg.get_json("listen/endpoints")))
         connect = _as_tuple(json.loads(cfg.get_json("connect/endpoints")))
     except zenoh.ZError as exc:
@@ -193,6 +201,74 @@ def _from_file(config_file: str, endpoint: str | None) -> ZenohSettings:
         raise ZenohConfigError(f"{path}: not a valid Zenoh JSON5 configuration: {reason}") from None
     source = f"zenoh config {path}" + (f" with --zenoh {endpoint}" if endpoint else "")
     return ZenohSettings(str(cfg), source, listen, connect)
+
+
+_SCOUTING_KEYS = ("multicast", "gossip")
+
+
+def _scouting_off_unless_explicit(cfg: zenoh.Config, text: str, path: Path) -> None:
+    """Zenoh's own default is multicast and gossip scouting on; ours is off everywhere."""
+    try:
+        scouting = _json5_object(text).get("scouting", {})
+    except ValueError:
+        scouting = {}  # zenoh accepted it but our reader did not: keep the safe default
+    explicit_on = []
+    for key in _SCOUTING_KEYS:
+        section = scouting.get(key) if isinstance(scouting, dict) else None
+        if isinstance(section, dict) and "enabled" in section:
+            if section["enabled"] is True:
+                explicit_on.append(f"scouting/{key}/enabled")
+        else:
+            cfg.insert_json5(f"scouting/{key}/enabled", "false")
+    if explicit_on:
+        log.warning("%s: %s set to true: this session scouts beyond its configured endpoints",
+                    path, " and ".join(explicit_on))
+
+
+_JSON5_TOKEN = re.compile(
+    r"""(?P<skip>\s+|//[^\n]*|/\*.*?\*/)
+    |(?P<string>"(?:[^"\\]|\\.)*"|'(?:[^'\\]|\\.)*')
+    |(?P<number>[+-]?(?:0[xX][0-9a-fA-F]+|Infinity|NaN|(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?))
+    |(?P<word>[A-Za-z_$][\w$]*)
+    |(?P<punct>[{}\[\]:,])""",
+    re.S | re.X,
+)
+
+
+def _json5_object(text: str) -> dict[str, Any]:
+    """The JSON5 text zenoh accepted, as Python data: comments, unquoted keys, single
+    quotes, trailing commas and JSON5 numbers are rewritten to JSON; ValueError otherwise."""
+    out: list[str] = []
+    tokens = [(m.lastgroup, m.group()) for m in _JSON5_TOKEN.finditer(text)
+              if m.lastgroup != "skip"]
+    if sum(len(t) for _, t in tokens) != len(_JSON5_TOKEN.sub(
+            lambda m: "" if m.lastgroup == "skip" else m.group(), text)):
+        raise ValueError("unexpected characters")
+    for i, (kind, tok) in enumerate(tokens):
+        if kind == "string":
+            out.append(json.dumps(ast.literal_eval(tok)))
+        elif kind == "number":
+            bare = tok.lstrip("+")
+            if bare.lstrip("-") in ("Infinity", "NaN"):
+                out.append(bare.replace("-NaN", "NaN"))
+            elif "x" in bare.lower():
+                out.append(str(int(bare, 16)))
+            else:
+                out.append(repr(float(bare)) if any(c in bare for c in ".eE") else bare)
+        elif kind == "word":
+            is_key = i + 1 < len(tokens) and tokens[i + 1][1] == ":"
+            out.append(json.dumps(tok) if is_key else tok)
+        elif tok in "}]" and out and out[-1] == ",":
+            out[-1] = tok  # a trailing comma
+        else:
+            out.append(tok)
+    try:
+        data = json.loads("".join(out))
+    except json.JSONDecodeError as exc:
+        raise ValueError(str(exc)) from None
+    if not isinstance(data, dict):
+        raise ValueError("not an object")
+    return data
 
 
 def _first_line(exc: BaseException) -> str:

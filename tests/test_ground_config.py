@@ -166,3 +166,34 @@ def test_a_client_has_no_listener():
 def test_zenoh_settings_open_in_zenoh():
     # The JSON5 we produce is a configuration zenoh itself accepts.
     assert isinstance(loopback_config().to_config(), zenoh.Config)
+
+
+def test_config_file_without_scouting_section_does_not_scout(tmp_path, caplog):
+    path = tmp_path / "fleet.json5"
+    path.write_text('{ mode: "peer", /* no scouting section */ '
+                    'listen: { endpoints: ["tcp/127.0.0.1:0"], }, }\n')
+    # zenoh alone leaves it unset (null: its built-in default, multicast scouting on)
+    assert json.loads(zenoh.Config.from_json5(path.read_text()).get_json(
+        "scouting/multicast/enabled")) in (None, True)
+    with caplog.at_level("WARNING", logger="gcs.zenoh_config"):
+        s = config_from_args(None, str(path))
+    assert _get(s, "scouting/multicast/enabled") is False
+    assert _get(s, "scouting/gossip/enabled") is False
+    assert _get(s, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert not caplog.records
+
+
+def test_config_file_that_turns_scouting_on_is_respected_with_one_warning(tmp_path, caplog):
+    path = tmp_path / "fleet.json5"
+    path.write_text(textwrap.dedent("""\
+        {
+          mode: 'peer',
+          scouting: { multicast: { enabled: true, }, }, // gossip not mentioned
+        }
+        """))
+    with caplog.at_level("WARNING", logger="gcs.zenoh_config"):
+        s = config_from_args(None, str(path))
+    assert _get(s, "scouting/multicast/enabled") is True
+    assert _get(s, "scouting/gossip/enabled") is False
+    assert len(caplog.records) == 1
+    assert "scouting/multicast/enabled" in caplog.records[0].getMessage()
