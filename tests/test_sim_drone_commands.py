@@ -279,3 +279,19 @@ def test_command_int_takeoff_path(gcs):
     assert ack.result == M.MAV_RESULT_ACCEPTED
     gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 100_000)
     gcs.recv("GLOBAL_POSITION_INT", 3.0, lambda m: m.relative_alt > 3800)
+
+
+def test_nan_or_inf_where_an_integer_belongs_is_answered_denied(gcs):
+    nan, inf = float("nan"), float("inf")
+    cases = [(M.MAV_CMD_COMPONENT_ARM_DISARM, (1, nan)),  # force code
+             (M.MAV_CMD_DO_SET_SERVO, (nan, 1500)),  # servo channel
+             (M.MAV_CMD_DO_SET_MODE, (inf, GUIDED)),  # base mode
+             (M.MAV_CMD_SET_MESSAGE_INTERVAL, (nan, 100_000))]  # message id
+    for command, params in cases:
+        assert gcs.command(command, *params).result == M.MAV_RESULT_DENIED, command
+    ack = gcs.command_int(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, nan)
+    assert ack.result == M.MAV_RESULT_DENIED
+    hb = gcs.recv("HEARTBEAT")
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == STABILIZE
+    # still serving normally afterwards
+    assert gcs.command(M.MAV_CMD_DO_SET_SERVO, 10, 1500).result == M.MAV_RESULT_ACCEPTED

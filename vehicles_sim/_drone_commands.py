@@ -2,8 +2,9 @@
 
 Every COMMAND_LONG / COMMAND_INT is answered by COMMAND_ACK with ArduCopter's result:
 ACCEPTED, FAILED (a precondition does not hold: not armed, no position, wrong mode), DENIED
-(MISSION_START with p1/p2 not 0, DO_REPOSITION outside GUIDED) or UNSUPPORTED (a command we
-do not implement). SET_MODE is acknowledged with COMMAND_ACK command = 11, as ArduPilot does.
+(MISSION_START with p1/p2 not 0, DO_REPOSITION outside GUIDED, NaN or inf in a parameter
+that must be an integer) or UNSUPPORTED (a command we do not implement). SET_MODE is
+acknowledged with COMMAND_ACK command = 11, as ArduPilot does.
 """
 
 from __future__ import annotations
@@ -45,18 +46,26 @@ def _command_long(d: SimDrone, msg) -> None:
         return
     params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
               msg.param7]
-    result = run_command(d, msg.command, params, M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
-    _ack(d, msg, msg.command, result)
-    _after_ack(d, msg.command, params)
+    _run_and_ack(d, msg, params, M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
 
 
 def _command_int(d: SimDrone, msg) -> None:
     if msg.target_component not in (0, 1):
         return
     params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z]
-    result = run_command(d, msg.command, params, msg.frame)
+    _run_and_ack(d, msg, params, msg.frame)
+
+
+def _run_and_ack(d: SimDrone, msg, params: list[float], frame: int) -> None:
+    try:
+        result = run_command(d, msg.command, params, frame)
+    except (ValueError, OverflowError):
+        # NaN or inf where an integer belongs (arm's force code, a servo channel, ...):
+        # refused before any state changes, and still answered like every command.
+        result = DENIED
     _ack(d, msg, msg.command, result)
-    _after_ack(d, msg.command, params)
+    if result == ACCEPTED:
+        _after_ack(d, msg.command, params)
 
 
 def _after_ack(d: SimDrone, command: int, params: list[float]) -> None:

@@ -21,6 +21,7 @@ thread that drives the drone, so it must be quick.
 from __future__ import annotations
 
 import logging
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -405,7 +406,8 @@ class SimDrone:
                 self.gripper_action(release)
             # ArduCopter's mission engine prints this even when no gripper exists.
             self.statustext("Gripper Released" if release else "Gripper Grabbed")
-        elif cmd == M.MAV_CMD_DO_SET_SERVO:
+        elif (cmd == M.MAV_CMD_DO_SET_SERVO and math.isfinite(item.param1)
+              and math.isfinite(item.param2)):  # int(nan) would raise in the flight loop
             commands.set_servo(self, int(item.param1), int(item.param2))
 
     # Message handling --------------------------------------------------------------
@@ -421,8 +423,8 @@ class SimDrone:
             if not self.missions.handle(msg, self._t):
                 commands.handle(self, msg)
         except (ValueError, OverflowError, TypeError, ArithmeticError) as exc:
-            # A well-formed frame with absurd content (NaN where an integer belongs, ...)
-            # is dropped like garbage: the vehicle must keep flying.
+            # A well-formed non-command frame with absurd content is dropped like garbage:
+            # the vehicle must keep flying. (Commands are always answered, see commands.)
             log.debug("sysid %d ignored %s: %s", self.sysid, kind, exc)
         self.flush()
 
