@@ -295,3 +295,26 @@ def test_nan_or_inf_where_an_integer_belongs_is_answered_denied(gcs):
     assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == STABILIZE
     # still serving normally afterwards
     assert gcs.command(M.MAV_CMD_DO_SET_SERVO, 10, 1500).result == M.MAV_RESULT_ACCEPTED
+
+
+def _stream_rate(gcs: Gcs, kind: str, seconds: float) -> float:
+    msgs = [m for m in gcs.collect(seconds) if m.get_type() == kind]
+    assert len(msgs) >= 3, f"only {len(msgs)} {kind}"
+    return (len(msgs) - 1) / ((msgs[-1].time_boot_ms - msgs[0].time_boot_ms) / 1000.0)
+
+
+def test_message_interval_zero_is_the_default_rate_and_minus_one_stops(gcs):
+    gpi = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 1_000_000).result == 0  # 1 Hz
+    assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 0).result == 0
+    assert _stream_rate(gcs, "GLOBAL_POSITION_INT", 1.0) == pytest.approx(4.0, rel=0.1)
+    gcs.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, gpi)
+    assert gcs.recv("MESSAGE_INTERVAL", condition=lambda m: m.message_id == gpi
+                    ).interval_us == 250_000
+    # from nothing streaming, 0 starts it at the default rate too
+    assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SYSTEM_TIME, 0).result == 0
+    assert _stream_rate(gcs, "SYSTEM_TIME", 1.0) == pytest.approx(2.0, rel=0.15)
+    assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -1).result == 0
+    gcs.collect(0.1)  # what was already on the wire
+    assert not [m for m in gcs.collect(0.5) if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -7).result == M.MAV_RESULT_DENIED

@@ -227,11 +227,34 @@ def _autopilot_capabilities(d: SimDrone, p: list[float], frame: int) -> int:
     return ACCEPTED
 
 
+# SET_MESSAGE_INTERVAL with 0 asks for "the default rate". ArduPilot takes it from the
+# message's SRn_* stream group; ours are the rates of a GCS link asking ~4 Hz of position,
+# attitude and HUD and 2 Hz of status (MAVProxy's usual request), 1 Hz for anything else.
+DEFAULT_INTERVAL_S = {
+    telemetry.GLOBAL_POSITION_INT: 0.25, telemetry.LOCAL_POSITION_NED: 0.25,
+    telemetry.ATTITUDE: 0.25, telemetry.VFR_HUD: 0.25,
+    telemetry.SYS_STATUS: 0.5, telemetry.GPS_RAW_INT: 0.5, telemetry.MISSION_CURRENT: 0.5,
+    telemetry.EXTENDED_SYS_STATE: 0.5, telemetry.SERVO_OUTPUT_RAW: 0.5,
+    telemetry.BATTERY_STATUS: 0.5, telemetry.SYSTEM_TIME: 0.5,
+}
+FALLBACK_INTERVAL_S = 1.0
+MAX_INTERVAL_US = 60_000_000  # ArduPilot caps a requested interval at 60 s
+
+
 def _set_message_interval(d: SimDrone, p: list[float], frame: int) -> int:
+    """p2 in microseconds: -1 stops the stream, 0 restores its default rate (MAVLink spec)."""
     msg_id, interval_us = int(p[0]), p[1]
     if msg_id not in telemetry.REQUESTABLE or msg_id == telemetry.HEARTBEAT:
         return FAILED
-    d.streams.set_interval(msg_id, interval_us / 1e6 if interval_us > 0 else None, d.now())
+    if interval_us == -1:
+        interval_s = None
+    elif interval_us == 0:
+        interval_s = DEFAULT_INTERVAL_S.get(msg_id, FALLBACK_INTERVAL_S)
+    elif math.isfinite(interval_us) and interval_us > 0:
+        interval_s = min(interval_us, MAX_INTERVAL_US) / 1e6
+    else:
+        return DENIED  # other negatives, NaN, inf: no meaning in the spec
+    d.streams.set_interval(msg_id, interval_s, d.now())
     return ACCEPTED
 
 
