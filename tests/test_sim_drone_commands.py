@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -318,3 +319,28 @@ def test_message_interval_zero_is_the_default_rate_and_minus_one_stops(gcs):
     gcs.collect(0.1)  # what was already on the wire
     assert not [m for m in gcs.collect(0.5) if m.get_type() == "GLOBAL_POSITION_INT"]
     assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -7).result == M.MAV_RESULT_DENIED
+
+
+def test_ground_speed_rises_no_faster_than_the_accel_limit_and_reaches_the_speed(gcs):
+    accel, top = SCENARIO.flight.accel_mps2, SCENARIO.drones[0].speed_mps  # 5 m/s2, 8 m/s
+    _ekf_ready(gcs)
+    _airborne(gcs, 10.0)  # hovering over the start point (-40, -40)
+    gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 50_000)
+    lat, lon = enu2_to_latlon((40.0, -40.0), SCENARIO.origin)  # 80 m east
+    # p1: fly at the airframe's limit, above the 5 m/s WPNAV_SPEED default
+    ack = gcs.command_int(M.MAV_CMD_DO_REPOSITION, top, 0, 0, 0, int(lat * 1e7),
+                          int(lon * 1e7), 10.0)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    waited = list(gcs.backlog)  # what arrived while waiting for the ACK: the start
+    samples = [(m.time_boot_ms / 1000.0, math.hypot(m.vx, m.vy) / 100.0)
+               for m in waited + gcs.collect(1.0) if m.get_type() == "GLOBAL_POSITION_INT"]
+    t0, v0 = samples[0]
+    assert v0 < 0.5 * top, "the first sample should still be close to hover"
+    for (ta, va), (tb, vb) in zip(samples, samples[1:], strict=False):
+        # 10 % for the reporting instants, 0.05 m/s for the cm/s rounding of vx, vy
+        assert vb - va <= accel * (tb - ta) * 1.1 + 0.05, (ta, va, tb, vb)
+    assert max(v for _, v in samples) <= top * 1.01 + 0.05
+    reached = next(((t, v) for t, v in samples if v >= 0.97 * top), None)
+    assert reached is not None, f"never reached {top} m/s: {max(v for _, v in samples)}"
+    # getting there took as long as the limit demands (an instant jump would take ~0 s)
+    assert reached[0] - t0 >= (reached[1] - v0) / accel * 0.9
