@@ -12,7 +12,6 @@ another address. A user joins a fleet elsewhere only by naming it: `--zenoh tcp/
 
 from __future__ import annotations
 
-import ast
 import ipaddress
 import json
 import logging
@@ -22,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import json5
 import zenoh
 
 log = logging.getLogger(__name__)
@@ -225,46 +225,11 @@ def _scouting_off_unless_explicit(cfg: zenoh.Config, text: str, path: Path) -> N
                     path, " and ".join(explicit_on))
 
 
-_JSON5_TOKEN = re.compile(
-    r"""(?P<skip>\s+|//[^\n]*|/\*.*?\*/)
-    |(?P<string>"(?:[^"\\]|\\.)*"|'(?:[^'\\]|\\.)*')
-    |(?P<number>[+-]?(?:0[xX][0-9a-fA-F]+|Infinity|NaN|(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?))
-    |(?P<word>[A-Za-z_$][\w$]*)
-    |(?P<punct>[{}\[\]:,])""",
-    re.S | re.X,
-)
-
-
 def _json5_object(text: str) -> dict[str, Any]:
-    """The JSON5 text zenoh accepted, as Python data: comments, unquoted keys, single
-    quotes, trailing commas and JSON5 numbers are rewritten to JSON; ValueError otherwise."""
-    out: list[str] = []
-    tokens = [(m.lastgroup, m.group()) for m in _JSON5_TOKEN.finditer(text)
-              if m.lastgroup != "skip"]
-    if sum(len(t) for _, t in tokens) != len(_JSON5_TOKEN.sub(
-            lambda m: "" if m.lastgroup == "skip" else m.group(), text)):
-        raise ValueError("unexpected characters")
-    for i, (kind, tok) in enumerate(tokens):
-        if kind == "string":
-            out.append(json.dumps(ast.literal_eval(tok)))
-        elif kind == "number":
-            bare = tok.lstrip("+")
-            if bare.lstrip("-") in ("Infinity", "NaN"):
-                out.append(bare.replace("-NaN", "NaN"))
-            elif "x" in bare.lower():
-                out.append(str(int(bare, 16)))
-            else:
-                out.append(repr(float(bare)) if any(c in bare for c in ".eE") else bare)
-        elif kind == "word":
-            is_key = i + 1 < len(tokens) and tokens[i + 1][1] == ":"
-            out.append(json.dumps(tok) if is_key else tok)
-        elif tok in "}]" and out and out[-1] == ",":
-            out[-1] = tok  # a trailing comma
-        else:
-            out.append(tok)
+    """The JSON5 text zenoh accepted, as Python data; ValueError if it is not an object."""
     try:
-        data = json.loads("".join(out))
-    except json.JSONDecodeError as exc:
+        data = json5.loads(text)
+    except ValueError as exc:
         raise ValueError(str(exc)) from None
     if not isinstance(data, dict):
         raise ValueError("not an object")
