@@ -112,10 +112,11 @@ def scenario_file(tmp_path: Path, warm_kernels: None) -> Path:
 
 def run_gcs(tmp_path: Path, scenario: Path, *extra: str, timeout: float = 120
             ) -> subprocess.CompletedProcess[str]:
+    # embedded robots listen on a free port; with --zenoh the GCS joins robots elsewhere
+    listen = [] if "--zenoh" in extra else ["--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
     argv = [str(BIN / "gcs"), "plan", "--scenario", str(scenario), "--speedup", str(SPEEDUP),
             "--run-dir", str(tmp_path / "run"), "--events", str(tmp_path / "events.jsonl"),
-            "--report", str(tmp_path / "report.json"),
-            "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", *extra]
+            "--report", str(tmp_path / "report.json"), *listen, *extra]
     env = dict(os.environ, MAVLINK20="1")
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env,
                           stdin=subprocess.DEVNULL)
