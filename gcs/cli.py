@@ -8,6 +8,7 @@ with the report written.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -21,7 +22,7 @@ EXIT_OK = 0
 EXIT_RUN_FAILED = 1
 EXIT_USER_ERROR = 2
 
-MAIN_JOB = "gcs plan --scenario configs/sarasota.yaml"
+MAIN_JOB = "gcs plan --scenario configs/sarasota.yaml --speedup 20 --yes"
 
 
 class UserError(Exception):
@@ -119,6 +120,18 @@ def default_run_dir() -> Path:
     return Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
 
 
+def _report_refused_run(args: argparse.Namespace, run_dir: Path, reason: str) -> None:
+    """A run refused for its flags still leaves a report saying that nothing happened."""
+    from gcs.report import RunReport
+
+    path = Path(args.report) if args.report else Path(args.run_dir or run_dir) / "report.json"
+    mode = "dry-run" if args.dry_run else ("connect" if args.connect else "embedded")
+    report = RunReport(scenario=str(args.scenario), mode=mode)
+    report.fail(reason)
+    with contextlib.suppress(OSError):  # an unwritable --report is the refusal itself
+        report.write(path)
+
+
 def _plan_command(args: argparse.Namespace) -> int:
     # Imported here so `gcs --help` and flag errors stay fast.
     from gcs.run import RunFailed, RunOptions, execute
@@ -129,10 +142,12 @@ def _plan_command(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"gcs plan: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
+    run_dir = default_run_dir()
     try:
-        options = RunOptions.from_args(args, scenario, default_run_dir())
+        options = RunOptions.from_args(args, scenario, run_dir)
     except UserError as exc:
         print(f"gcs plan: {exc}", file=sys.stderr)
+        _report_refused_run(args, run_dir, str(exc))
         return EXIT_USER_ERROR
     try:
         execute(options)

@@ -39,7 +39,8 @@ mavlink = mavutil.mavlink
 log = logging.getLogger(__name__)
 
 HEARTBEAT_PERIOD_S = 1.0
-LOST_AFTER_S = 3.0
+# A vehicle silent this long is lost; checked every 0.05 s, so it is reported within 3 s.
+LOST_AFTER_S = 2.5
 LOSS_WINDOW = 200.0  # packets over which the loss estimate averages
 RECONNECT_PERIOD_S = 1.0
 _MAVLINK2_MAGIC = 0xFD

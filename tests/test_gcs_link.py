@@ -165,7 +165,7 @@ def test_vehicle_lost_within_3_s_and_found_again(gcs_link, vehicles):
     lost = [(t, e) for t, e in events if e.kind == "vehicle_lost"]
     assert len(lost) == 1, events
     delay = lost[0][0] - last_heartbeat["t"]
-    assert 2.9 <= delay <= 3.4, delay
+    assert 2.4 <= delay <= 3.0, delay  # "within 3 s", not sooner than the 2.5 s threshold
     assert lost[0][1].sysid == 4 and gcs_link.vehicle(4).lost
     v.heartbeats_on = True
     deadline = time.monotonic() + 2.0

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
 from gcs.cli import EXIT_USER_ERROR, main
 
-SCENARIO = "configs/sarasota.yaml"
+SCENARIO = str(Path(__file__).resolve().parents[1] / "configs" / "sarasota.yaml")
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Refused runs write their report under runs/ of the working folder: keep it here."""
+    monkeypatch.chdir(tmp_path)
 
 
 def _run(capsys, *argv: str) -> tuple[int, str]:
@@ -42,7 +49,7 @@ def _one_line(err: str) -> str:
           "tcp/127.0.0.1:7448"], "--zenoh-listen"),
         (["plan", "--scenario", SCENARIO, "--zenoh-config", "no/such/zenoh.json5"],
          "no/such/zenoh.json5: no such file"),
-        (["plan", "--scenario", SCENARIO, "--zenoh-config", "configs/sarasota.yaml"],
+        (["plan", "--scenario", SCENARIO, "--zenoh-config", SCENARIO],
          "not a valid Zenoh JSON5 configuration"),
         (["plan", "--scenario", "no/such/file.yaml"], "no such file"),
         (["plan"], "--scenario"),
@@ -78,3 +85,13 @@ def test_connect_without_a_terminal_needs_yes(capsys, monkeypatch):
 def test_no_command_prints_help_and_exits_2(capsys):
     assert main([]) == EXIT_USER_ERROR
     assert "gcs plan --scenario configs/sarasota.yaml" in capsys.readouterr().out
+
+
+def test_a_refused_run_still_writes_a_report(tmp_path, capsys):
+    report = tmp_path / "r" / "report.json"
+    code, err = _run(capsys, "plan", "--scenario", SCENARIO, "--connect", "bogus://x",
+                     "--report", str(report))
+    assert code == EXIT_USER_ERROR and "bogus://x" in _one_line(err)
+    data = json.loads(report.read_text())
+    assert data["completed"] is False and "bogus://x" in data["failures"][0]
+    assert not any(data["stages"].values()) and data["drops"] == [] and data["mode"] == "connect"

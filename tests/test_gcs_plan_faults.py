@@ -161,7 +161,7 @@ def test_vehicle_lost_is_reported_within_3_s(tmp_path, scenario_file):
             sim.kill()  # the vehicle falls silent mid-flight
             killed = time.monotonic()
             while '"vehicle_lost"' not in events.read_text():
-                assert time.monotonic() - killed < 3.5, "vehicle_lost not reported within 3 s"
+                assert time.monotonic() - killed < 3.0, "vehicle_lost not reported within 3 s"
                 time.sleep(0.05)
             try:
                 out, err = gcs.communicate(timeout=60)
