@@ -149,6 +149,7 @@ def write_mission_plans(
             (home.lat, home.lon, home.alt_m),
             firmware_type=firmware.get(autopilot, MAV_AUTOPILOT_ARDUPILOTMEGA),
             cruise_speed=drop.cruise_speed_mps,
+            hover_speed=drop.cruise_speed_mps,  # a multicopter's mission speed in QGC
         )
         write_plan(paths[drop.drone_id], doc)
     return paths

@@ -48,6 +48,8 @@ def test_dry_run_writes_a_qgc_plan_and_a_plan_only_report(tmp_path, capsys):
     assert doc["fileType"] == "Plan" and doc["version"] == 1
     mission = doc["mission"]
     assert mission.keys() >= QGC_MISSION_KEYS
+    # QGC flies a multicopter's mission at hoverSpeed: the scenario's drone speed
+    assert mission["hoverSpeed"] == mission["cruiseSpeed"] == scenario.drones[0].speed_mps
     assert mission["firmwareType"] == 3 and mission["vehicleType"] == 2
     home = vehicles["drone-1"]["home"]
     assert mission["plannedHomePosition"] == [home["lat"], home["lon"], home["alt"]]
