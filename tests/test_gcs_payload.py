@@ -18,7 +18,7 @@ from pymavlink import mavutil
 
 from gcs import commands, mission
 from gcs.autopilot import Autopilot
-from gcs.link import MavLink
+from gcs.link import MavLink, statustext
 from gcs.payload import DropDetector
 from planner import scenario as scenario_mod
 from planner.geo import enu2_to_latlon
@@ -87,13 +87,22 @@ def test_ardupilot_grab_then_a_second_release_is_a_second_drop():
     assert [d.t_boot_s for d in feed_all(det, msgs)] == [1.0, 2.0]
 
 
-def test_px4_repeated_item_reached_is_one_drop_and_tab_is_stripped():
+def test_px4_repeated_item_reached_is_one_drop():
     det = DropDetector(Autopilot.PX4, gripper_seq=3)
     reached = [wire(mavlink.MAVLink_mission_item_reached_message(s)) for s in (0, 1, 2)]
     repeats = [wire(mavlink.MAVLink_mission_item_reached_message(3)) for _ in range(10)]
     drops = feed_all(det, [position(5000, 1, 2, 3), *reached, *repeats, text("Landing detected\t"),
                            wire(mavlink.MAVLink_mission_item_reached_message(4))])
     assert len(drops) == 1 and drops[0].source == "mission_item_reached"
+
+
+def test_trailing_tab_is_stripped_from_statustext():
+    # PX4 ends its lines with a tab: a gripper line so ended still reads as the release
+    assert statustext(text("Landing detected\t")) == "Landing detected"
+    det = DropDetector(Autopilot.ARDUPILOT)
+    drops = feed_all(det, [position(1000, 1, 2, 3), text("Gripper load releasing\t"),
+                           text("Gripper load released\t")])
+    assert len(drops) == 1 and drops[0].source.startswith("statustext")
 
 
 def test_px4_reached_past_the_gripper_item_counts_once_when_its_own_was_skipped():
