@@ -211,6 +211,44 @@ def request_streams(link: MavLink, sysid: int, compid: int,
     return outcome
 
 
+HOME_WAIT_S = 10.0  # wall seconds for a vehicle to tell its home altitude
+
+
+def home_altitude(link: MavLink, vehicle: VehicleState, *, wait_s: float = HOME_WAIT_S,
+                  position_after_s: float | None = None) -> float:
+    """The vehicle's own home altitude AMSL (m), waiting at most `wait_s` (wall) for it.
+
+    HOME_POSITION first (re-requested about once a second of vehicle time, as a lossy link
+    can eat it); once `position_after_s` has passed without one, GLOBAL_POSITION_INT's
+    alt - relative_alt, which is the same altitude by definition. CommandError (one line)
+    when neither comes.
+    """
+    sysid, compid = vehicle.sysid, vehicle.compid
+    start = time.monotonic()
+    deadline = start + wait_s
+    if position_after_s is None:
+        position_after_s = wait_s / 3.0
+    next_request = start
+    while True:
+        state = link.vehicle(sysid, compid)
+        if state.home is not None:
+            return state.home.alt_amsl_m
+        now = time.monotonic()
+        if state.position is not None and now - start >= position_after_s:
+            return state.position.alt_amsl_m - state.position.relative_alt_m
+        if now >= deadline:
+            raise CommandError(f"vehicle {sysid}: no HOME_POSITION or GLOBAL_POSITION_INT "
+                               f"within {wait_s:g} s, so its home altitude (for the AMSL "
+                               "take-off altitude) is unknown")
+        if now >= next_request:
+            link.send(mavlink.MAVLink_command_long_message(
+                sysid, compid, MAV_CMD_REQUEST_MESSAGE, 0,
+                float(mavlink.MAVLINK_MSG_ID_HOME_POSITION), 0, 0, 0, 0, 0, 0))
+            next_request = now + max(0.1, 1.0 / link.clock_rate(sysid))
+        link.wait_for(sysid, ("HOME_POSITION", "GLOBAL_POSITION_INT"),
+                      timeout=min(0.1, max(0.0, deadline - now)), compid=compid)
+
+
 def _message_id(name: str) -> int:
     msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
     if msg_id is None:

@@ -78,16 +78,23 @@ def converged_air_centroids(record: RunRecord) -> tuple[dict[str, tuple[float, f
     return out, record.drop_time_s is not None
 
 
-def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any) -> list[Any]:
+def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
+                  home_alt_m: float | None = None) -> list[Any]:
     """The drop mission of one drone, shaped for `autopilot` (gcs.mission items): take off
-    to its altitude, set its speed, fly to the drop point, release, return to launch."""
+    to its altitude, set its speed, fly to the drop point, release, return to launch.
+
+    `home_alt_m` is the vehicle's own home altitude AMSL (HOME_POSITION) where it is known;
+    a PX4 take-off altitude is AMSL, so it must be built from that, not from the scenario
+    origin (a vehicle whose home is higher would be sent to take off below the ground).
+    """
     from gcs.mission import drop_mission  # pymavlink: only when missions are built
 
     drone = next(a for a in scenario.drones if a.id == drop.drone_id)
     home = home_of(scenario, drone)
+    alt = home.alt_m if home_alt_m is None else home_alt_m
     return drop_mission(
         autopilot,
-        home=(home.lat, home.lon, home.alt_m),
+        home=(home.lat, home.lon, alt),
         takeoff_alt_m=drop.altitude_m,
         drop_lat=drop.lat,
         drop_lon=drop.lon,

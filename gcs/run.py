@@ -253,6 +253,7 @@ class DroneTrack:
     dropped: bool = False
     lost: bool = False
     reached: set[int] = field(default_factory=set)
+    home_alt_m: float | None = None  # the vehicle's own home AMSL, where the mission used it
 
 
 def free_loopback_port() -> int:
@@ -524,7 +525,7 @@ class LiveRun:
     def _prepare_one(self, track: DroneTrack) -> str | None:
         """Streams, mission upload + verify, drop detector, payload grab; error line or None."""
         from gcs import commands, mission
-        from gcs.autopilot import Autopilot
+        from gcs.autopilot import Autopilot, rules
         from gcs.link import LinkError
         from gcs.payload import DropDetector
 
@@ -533,7 +534,13 @@ class LiveRun:
             commands.request_streams(track.link, track.sysid, track.compid)
             if track.drop is None:
                 return f"{name}: no planned drop"
-            track.items = mission_items(track.drop, self.scenario, track.autopilot)
+            home_alt = None
+            if rules(track.autopilot).takeoff_amsl:
+                # An AMSL take-off altitude is only right above the vehicle's own home.
+                vehicle = track.link.vehicle(track.sysid, track.compid)
+                home_alt = commands.home_altitude(track.link, vehicle)
+                track.home_alt_m = home_alt
+            track.items = mission_items(track.drop, self.scenario, track.autopilot, home_alt)
             mission.upload(track.link, track.sysid, track.compid, track.items,
                            autopilot=track.autopilot)
             self.emit("mission_uploaded", name, items=len(track.items))
@@ -927,6 +934,8 @@ class LiveRun:
             entry = report.vehicle(track.agent.id)
             if entry is not None:
                 entry.update(landed=track.landed, lost=track.lost, dropped=track.dropped)
+                if track.home_alt_m is not None:  # what the AMSL take-off was built on
+                    entry["mission_home_alt_m"] = track.home_alt_m
                 with contextlib.suppress(Exception):
                     home = track.link.vehicle(track.sysid, track.compid).home
                     if home is not None:  # where the autopilot says home is (HOME_POSITION)

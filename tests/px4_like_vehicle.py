@@ -7,7 +7,9 @@ MISSION_REQUEST_INT, MISSION_ITEM_REACHED repeated ~10 times at 1 Hz for NAV and
 never for RTL (some can be skipped, as at high speed factors), the in-mission gripper is seen
 only as its item reached, a direct DO_GRIPPER gets COMMAND_ACK IN_PROGRESS then ACCEPTED
 after 3 s of vehicle time (no ACK at all without a gripper), STATUSTEXT lines end in a tab,
-MISSION_START switches to mission mode and arms. Time runs `speedup` times faster than the
+MISSION_START switches to mission mode and arms, and both are refused for a mission whose
+NAV_TAKEOFF altitude (AMSL) is not above home (PX4's feasibility check); `home` may lie at
+any altitude, not only the scenario origin's. Time runs `speedup` times faster than the
 wall clock and every timestamp follows it.
 
 It speaks real MAVLink 2 over a real socket (`url`, any pymavlink connection string) from one
@@ -35,6 +37,7 @@ FRAME_MISSION = 2
 CMD_WAYPOINT, CMD_RTL, CMD_LAND, CMD_TAKEOFF = 16, 20, 21, 22
 CMD_CHANGE_SPEED, CMD_GRIPPER = 178, 211
 M_PER_DEG = 111_320.0
+MIN_TAKEOFF_M = 1.0  # a take-off lower than this above home is refused (as MIS_TAKEOFF_ALT)
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -92,6 +95,7 @@ class Px4LikeVehicle:
     gripper_events: list[tuple[str, float]] = field(default_factory=list)
     reached_sent: list[int] = field(default_factory=list)
     rejected_uploads: int = 0
+    refused_starts: int = 0  # MISSION_START / arming refused for an infeasible mission
 
     def __post_init__(self) -> None:
         self.clock = SimClock(self.speedup)
@@ -324,6 +328,11 @@ class Px4LikeVehicle:
                 self._statustext("Mission start denied: no valid mission")
                 self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_DENIED)
                 return
+            if self._infeasible():
+                self._statustext("Mission rejected: Takeoff altitude too low!")
+                self.refused_starts += 1
+                self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_DENIED)
+                return
             if not self._running:  # a repeat (lost ACK) must not restart the mission
                 self._start_mission()
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_ACCEPTED)
@@ -343,14 +352,21 @@ class Px4LikeVehicle:
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_ACCEPTED)
             return
         in_mission = self.custom_mode == px4_mode(MAIN_AUTO, SUB_MISSION)
-        if in_mission and not self.mission:
+        if in_mission and (not self.mission or self._infeasible()):
             self._statustext("Arming denied: no valid mission")
+            self.refused_starts += 1
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
             return
         self.armed = True
         self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_ACCEPTED)
         if in_mission:
             self._start_mission()
+
+    def _infeasible(self) -> bool:
+        """PX4's feasibility check: a take-off not clearly above home makes the mission
+        invalid (NAV_TAKEOFF altitude is AMSL, so a GCS that ignores home gets this)."""
+        return any(item.command == CMD_TAKEOFF and self._target_up(item) < MIN_TAKEOFF_M
+                   for item in self.mission)
 
     def _gripper_action(self, release: bool, *, direct: bool) -> None:
         t = self.clock.now()

@@ -113,6 +113,29 @@ def test_px4_like_vehicle_end_to_end(tmp_path, scenario_file):
     assert vehicle.reached_sent.count(3) > 1  # the gripper item, repeated by the vehicle
 
 
+# slow: a whole mission at 40x on the PX4-like vehicle, ~6 s
+@pytest.mark.timeout(300)
+def test_px4_take_off_is_built_on_the_vehicles_own_home_altitude(tmp_path, scenario_file):
+    """PX4's NAV_TAKEOFF altitude is AMSL: with home 60 m AMSL and the scenario origin at
+    5 m, a take-off built on the origin would be 45 m below home (the vehicle refuses it)."""
+    lat, lon, origin_alt = _staging_home()
+    home_alt = origin_alt + 55.0
+    vehicle = Px4LikeVehicle("tcpin:127.0.0.1:0", sysid=3, speedup=SPEEDUP,
+                             home=(lat, lon, home_alt), cruise_mps=15.0).start()
+    try:
+        proc = run_gcs(tmp_path, scenario_file, "--connect",
+                       f"tcp:127.0.0.1:{vehicle.local_port}", "--yes")
+    finally:
+        vehicle.close()
+    report = check_complete_run(tmp_path, proc)
+    takeoff = vehicle.mission[0]
+    assert takeoff.command == 22 and takeoff.frame == mavlink.MAV_FRAME_GLOBAL
+    altitude = SMALL_INCIDENT["agents"][0]["altitude_m"]
+    assert takeoff.z == pytest.approx(home_alt + altitude, abs=0.01)
+    assert vehicle.refused_starts == 0
+    assert report["vehicles"][0]["mission_home_alt_m"] == pytest.approx(home_alt, abs=0.01)
+
+
 # slow: a mission until its start, then SIGINT, ~6 s
 @pytest.mark.timeout(300)
 def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, scenario_file):
