@@ -351,9 +351,12 @@ def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: fl
 
     ArduPilot: GUIDED, arm (both retried until accepted: it refuses them until its EKF has
     a GPS position), then MISSION_START with p1 = p2 = 0 (it switches to AUTO); then the
-    HEARTBEAT must show it armed in AUTO. ArduPilot disarms a vehicle that sits armed for
-    10 s of vehicle time (0.25 s of wall time at 40x), which a lost ACK on a lossy link can
-    cost, so the sequence is repeated until it holds or `arm_retry_until_s` has passed.
+    HEARTBEAT must show it armed in AUTO, or its position must show it climbing. ArduPilot
+    disarms a vehicle that sits armed for 10 s of vehicle time (0.25 s of wall time at 40x),
+    which a lost ACK on a lossy link can cost, so a start that does not hold is repeated
+    until `arm_retry_until_s` has passed, but only as far as the vehicle's latest state
+    calls for (see `_restart_step`): a vehicle already taking off in AUTO whose heartbeats
+    were lost is never sent GUIDED again.
     PX4: MISSION_START alone switches to mission mode and arms.
 
     `timeout` per command attempt defaults to 1 s of vehicle time (at least 0.1 s of wall).
@@ -365,21 +368,59 @@ def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: fl
                             [0.0, 0.0], timeout=timeout).check("MISSION_START")
     deadline = time.monotonic() + arm_retry_until_s
     auto = custom_mode_of(vehicle.autopilot, "AUTO")
+    guided = custom_mode_of(vehicle.autopilot, "GUIDED")
     settle_s = max(0.3, 3.0 / link.clock_rate(vehicle.sysid))
+    step = "guided"
+    ack: CommandAck | None = None
+    accepted_wall = 0.0
     while True:
-        left = max(0.0, deadline - time.monotonic())
-        set_mode(link, vehicle, "GUIDED", timeout=timeout, retry_until_s=left)
-        arm(link, vehicle, retry_until_s=max(0.0, deadline - time.monotonic()),
-            timeout=timeout)
-        ack = command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_MISSION_START,
-                           [0.0, 0.0], timeout=timeout).check("MISSION_START")
-        if _wait_state(link, vehicle, lambda v: v.armed and v.custom_mode == auto, settle_s):
+        if step == "guided":
+            left = max(0.0, deadline - time.monotonic())
+            set_mode(link, vehicle, "GUIDED", timeout=timeout, retry_until_s=left)
+            arm(link, vehicle, retry_until_s=max(0.0, deadline - time.monotonic()),
+                timeout=timeout)
+        if step in ("guided", "start"):
+            ack = command_long(link, vehicle.sysid, vehicle.compid, MAV_CMD_MISSION_START,
+                               [0.0, 0.0], timeout=timeout).check("MISSION_START")
+            accepted_wall = time.monotonic()
+        assert ack is not None
+
+        def started(v: VehicleState, since: float = accepted_wall) -> bool:
+            # Climbing counts unless a HEARTBEAT since the start says it is disarmed.
+            fresh = v.last_heartbeat_wall >= since
+            return (v.armed and v.custom_mode == auto) or (
+                _airborne(v) and (v.armed or not fresh))
+
+        if _wait_state(link, vehicle, started, settle_s):
             return ack
+        state = link.vehicle(vehicle.sysid, vehicle.compid)
         if time.monotonic() >= deadline:
-            state = link.vehicle(vehicle.sysid, vehicle.compid)
             raise CommandError(f"vehicle {vehicle.sysid} accepted MISSION_START but is "
                                f"{'armed' if state.armed else 'disarmed'} in {state.mode}, "
                                f"not armed in AUTO")
+        step = _restart_step(state, accepted_wall, guided)
+
+
+def _airborne(v: VehicleState) -> bool:
+    in_air = v.landed_state in (mavlink.MAV_LANDED_STATE_IN_AIR,
+                                mavlink.MAV_LANDED_STATE_TAKEOFF)
+    return in_air or (v.position is not None and v.position.relative_alt_m > 1.0)
+
+
+def _restart_step(state: VehicleState, accepted_wall: float, guided: int) -> str:
+    """What to repeat of a start that has not shown armed-in-AUTO yet, from the latest state.
+
+    "wait": nothing (no HEARTBEAT since MISSION_START was accepted, so the state is stale
+    and the vehicle may well be taking off in AUTO; or it is armed in a mode other than
+    GUIDED, which only the pilot or a failsafe chose);
+    "start": MISSION_START again (still armed in GUIDED: the start did not take);
+    "guided": the whole sequence (it disarmed on the ground, e.g. ArduPilot's auto-disarm).
+    """
+    if state.last_heartbeat_wall < accepted_wall:
+        return "wait"
+    if state.armed:
+        return "start" if state.custom_mode == guided else "wait"
+    return "wait" if _airborne(state) else "guided"
 
 
 def gripper(link: MavLink, sysid: int, compid: int, *, release: bool = True, instance: int = 1,

@@ -9,6 +9,7 @@ import time
 os.environ["MAVLINK20"] = "1"
 
 import pytest
+from lossy_udp_proxy import LossyUdpProxy
 from px4_like_vehicle import Px4LikeVehicle
 from pymavlink import mavutil
 
@@ -17,6 +18,7 @@ from gcs.autopilot import Autopilot, ModeError, px4_custom_mode
 from gcs.commands import CommandError, CommandTimeout
 from gcs.link import MavLink
 from planner import scenario as scenario_mod
+from planner.geo import enu2_to_latlon
 from vehicles_sim.drone_fleet import DroneFleet
 
 mavlink = mavutil.mavlink
@@ -237,3 +239,97 @@ def test_home_altitude_unknown_is_a_one_line_error(px4):
     with pytest.raises(CommandError, match="vehicle 13: no HOME_POSITION or GLOBAL_POSITION_INT"):
         commands.home_altitude(link, link.vehicle(13), wait_s=0.5)
     assert time.monotonic() - t0 < 2.0
+
+
+class _WithholdingProxy(LossyUdpProxy):
+    """Loses nothing at random; while `withhold_until` (monotonic) lies ahead, drops every
+    vehicle-to-GCS MAVLink 2 frame whose message id is in `withheld` (a radio fade)."""
+
+    def __init__(self, upstream, withheld: set[int]) -> None:
+        super().__init__(upstream, 0.0)
+        self.withheld = withheld
+        self.withhold_until = 0.0
+        self.frames_withheld = 0
+
+    def _forward(self, way, rng, sock, data, to):
+        if way == "down" and self.withhold_until == 0.0 and _is_mission_start(data):
+            self.withhold_until = time.monotonic() + 1.0  # the fade begins as it goes out
+        if way == "up" and time.monotonic() < self.withhold_until:
+            data = self._without_withheld(data)
+            if not data:
+                return
+        super()._forward(way, rng, sock, data, to)
+
+    def _without_withheld(self, data: bytes) -> bytes:
+        kept, i = b"", 0
+        while i + 10 <= len(data) and data[i] == 0xFD:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            if msgid in self.withheld:
+                self.frames_withheld += 1
+            else:
+                kept += data[i:i + size]
+            i += size
+        return kept + data[i:]
+
+
+def _is_mission_start(data: bytes) -> bool:
+    """A MAVLink 2 COMMAND_LONG (76) carrying MAV_CMD_MISSION_START (command at byte 28)."""
+    if len(data) < 10 or data[0] != 0xFD:
+        return False
+    msgid = data[7] | data[8] << 8 | data[9] << 16
+    payload = data[10:10 + data[1]].ljust(33, b"\0")
+    return msgid == 76 and int.from_bytes(payload[28:30], "little") == 300
+
+
+@pytest.mark.parametrize("withheld", [
+    {mavlink.MAVLINK_MSG_ID_HEARTBEAT},
+    {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE},
+], ids=["heartbeats", "heartbeats-and-position"])
+def test_arducopter_start_is_not_repeated_while_heartbeats_are_withheld(withheld):
+    """MISSION_START accepted, then no HEARTBEAT (nor, in the second case, any position) for
+    a second of wall time, far beyond the settle time: the vehicle is taking off in AUTO, so
+    it must get neither GUIDED nor a second MISSION_START."""
+    scen = scenario_mod.load(SCENARIO)
+    link = MavLink.open("udpin:127.0.0.1:0")
+    proxy = _WithholdingProxy(link.local_address, withheld).start()
+    fleet = DroneFleet(scen, speedup=40, base_port=0, gps_fix_delay_s=10.0,
+                       outputs=[f"udpout:127.0.0.1:{proxy.port}"]).start()
+    sent: list = []
+    try:
+        sysid = scen.sysid_of(scen.drones[0])
+        state = link.wait_vehicle(sysid, timeout=3.0)
+        commands.request_streams(link, sysid, state.compid)
+        deadline = time.monotonic() + 3.0
+        # Until the link knows the vehicle's clock rate: the settle time (3 s of vehicle
+        # time, 75 ms at 40x, floored at 0.3 s) is then far shorter than the fade.
+        while (link.vehicle(sysid).position is None or link.clock_rate(sysid) < 20
+               ) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        pos = link.vehicle(sysid).position
+        drop_lat, drop_lon = enu2_to_latlon((-120.0, -60.0), scen.origin)
+        items = mission.drop_mission(
+            Autopilot.ARDUPILOT, home=(pos.lat, pos.lon, pos.alt_amsl_m), takeoff_alt_m=20,
+            drop_lat=drop_lat, drop_lon=drop_lon, drop_alt_m=20, speed_mps=10)
+        mission.upload(link, sysid, state.compid, items, autopilot=Autopilot.ARDUPILOT)
+
+        def on_sent(msg) -> None:
+            if msg.get_type() != "COMMAND_LONG":
+                return
+            sent.append(msg.command)
+
+        link.subscribe_sent(on_sent)
+        commands.start_mission(link, link.vehicle(sysid), arm_retry_until_s=10.0)
+        assert proxy.frames_withheld > 0
+        first_start = sent.index(commands.MAV_CMD_MISSION_START)
+        assert commands.MAV_CMD_DO_SET_MODE in sent[:first_start]  # GUIDED, before the start
+        assert sent[first_start + 1:].count(commands.MAV_CMD_DO_SET_MODE) == 0
+        assert sent.count(commands.MAV_CMD_MISSION_START) == 1
+        time.sleep(max(0.0, proxy.withhold_until - time.monotonic()) + 0.2)
+        after = link.vehicle(sysid)
+        assert after.armed and after.mode == "AUTO", (after.armed, after.mode)
+    finally:
+        fleet.stop()
+        proxy.close()
+        link.close()
