@@ -594,20 +594,66 @@ class LiveRun:
             raise RunFailed("the operator did not confirm arming")
 
     def _launch(self) -> None:
-        from gcs import commands
-
         with ThreadPoolExecutor(max_workers=max(1, len(self.drones))) as pool:
             results = list(pool.map(self._arm_and_start, self.drones))
         problems = [r for r in results if r]
         if problems:
-            for track in self.drones:  # nothing flies half a plan
-                with contextlib.suppress(Exception):
-                    commands.disarm(track.link, track.link.vehicle(track.sysid, track.compid))
+            self._abort_launch()
             raise RunFailed("; ".join(problems))
         self.report.stage("armed")
         self.report.stage("started")
         self._launch_t = self.now()
         self.report.extra["launch_t"] = round(self._launch_t, 3)
+
+    def _abort_launch(self) -> None:
+        """A drone failed to start: nothing flies half a plan, and nothing flies unwatched.
+
+        Drones still on the ground are disarmed; an airborne one would refuse that (and
+        must not fall), so it is sent home (RTL) and watched until it has landed, been lost,
+        or LAND_WAIT_S of vehicle time has passed. Recorded in the report.
+        """
+        from gcs import commands
+
+        outcome: dict[str, list[str]] = {"disarmed": [], "rtl": [], "rtl_refused": []}
+        for track in self.drones:
+            try:
+                state = track.link.vehicle(track.sysid, track.compid)
+            except Exception:
+                continue
+            name = track.agent.id
+            if not _in_air(state):
+                try:
+                    commands.disarm(track.link, state)
+                    if state.armed:
+                        outcome["disarmed"].append(name)
+                    continue
+                except Exception:
+                    if not state.armed:
+                        continue  # disarmed already: the refusal does not matter
+                    # Armed and refusing to disarm: it has left the ground. Bring it home.
+            track.airborne = True  # watched from here on: landing is detected as usual
+            rtl = "RTL" if track.autopilot.value == "ardupilot" else "AUTO.RTL"
+            try:
+                commands.set_mode(track.link, state, rtl, confirm_s=None, retry_until_s=2.0)
+                outcome["rtl"].append(name)
+                self.emit("rtl_commanded", name, reason="another drone failed to start",
+                          **self._position_fields(track))
+            except Exception as exc:
+                outcome["rtl_refused"].append(name)
+                self.emit("error", name, message=f"RTL refused after a failed start: {exc}; "
+                                                 "it flies its own mission")
+        flying = [d for d in self.drones if d.airborne and not d.landed]
+        self.report.extra["launch_aborted"] = outcome
+        if flying:
+            names = ", ".join(d.agent.id for d in flying)
+            self.console.info(f"gcs plan: start failed; watching {names} until landed")
+        start = self.now()
+        while any(not (d.landed or d.lost) for d in flying):
+            if self.now() - start > LAND_WAIT_S or self._tick_error is not None:
+                break
+            time.sleep(self.scenario.ground.replan_period_s / self._rate())
+        outcome["landed"] = [d.agent.id for d in flying if d.landed]
+        outcome["still_airborne"] = [d.agent.id for d in flying if not (d.landed or d.lost)]
 
     def _arm_and_start(self, track: DroneTrack) -> str | None:
         """ArduPilot: GUIDED, arm (retried), MISSION_START; PX4: MISSION_START arms.
@@ -997,6 +1043,13 @@ class LiveRun:
             self.report.extra["loss_plot_error"] = str(exc)
             return
         self.report.extra["loss_plot"] = str(path)
+
+
+def _in_air(state: Any) -> bool:
+    """Armed and off the ground, by the landed state or the height above home."""
+    rel_alt = state.position.relative_alt_m if state.position else None
+    return bool(state.armed) and (state.landed_state in (2, 3)
+                                  or (rel_alt is not None and rel_alt > 1.0))
 
 
 def _safe(url: str) -> str:

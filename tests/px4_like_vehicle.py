@@ -9,8 +9,9 @@ only as its item reached, a direct DO_GRIPPER gets COMMAND_ACK IN_PROGRESS then 
 after 3 s of vehicle time (no ACK at all without a gripper), STATUSTEXT lines end in a tab,
 MISSION_START switches to mission mode and arms, and both are refused for a mission whose
 NAV_TAKEOFF altitude (AMSL) is not above home (PX4's feasibility check); `home` may lie at
-any altitude, not only the scenario origin's. Time runs `speedup` times faster than the
-wall clock and every timestamp follows it.
+any altitude, not only the scenario origin's. A disarm in the air is DENIED (unless forced);
+a switch to AUTO.RTL abandons the mission, flies home and lands. Time runs `speedup` times
+faster than the wall clock and every timestamp follows it.
 
 It speaks real MAVLink 2 over a real socket (`url`, any pymavlink connection string) from one
 thread, answers only messages addressed to its own sysid and records what it accepted.
@@ -96,6 +97,8 @@ class Px4LikeVehicle:
     reached_sent: list[int] = field(default_factory=list)
     rejected_uploads: int = 0
     refused_starts: int = 0  # MISSION_START / arming refused for an infeasible mission
+    refused_disarms: int = 0  # disarm commands refused in the air
+    rtl_commands: int = 0  # DO_SET_MODE to AUTO.RTL while armed (the mission stops)
 
     def __post_init__(self) -> None:
         self.clock = SimClock(self.speedup)
@@ -111,6 +114,7 @@ class Px4LikeVehicle:
         self._current = 0
         self._running = False
         self._hold_until: float | None = None
+        self._rtl_commanded = False
         self._reached: list[_Reached] = []
         self._gripper_ack: tuple[float, tuple[int, int]] | None = None
         self._stop = threading.Event()
@@ -320,6 +324,9 @@ class Px4LikeVehicle:
                     [1, 0, 0, 0], 0, 0, 0))
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             self.custom_mode = px4_mode(int(msg.param2), int(msg.param3))
+            if self.custom_mode == px4_mode(MAIN_AUTO, SUB_RTL) and self.armed:
+                self._rtl_commanded = True  # the mission stops: fly home and land
+                self.rtl_commands += 1
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_ACCEPTED)
         elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             self._on_arm(msg, gcs)
@@ -348,7 +355,13 @@ class Px4LikeVehicle:
     def _on_arm(self, msg: Any, gcs: tuple[int, int]) -> None:
         cmd = msg.command
         if msg.param1 < 0.5:
+            if self.up > 0.1 and round(msg.param2) != 21196:
+                self._statustext("Disarming denied: not landed")
+                self.refused_disarms += 1
+                self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_DENIED)
+                return
             self.armed = False
+            self._running = False
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_ACCEPTED)
             return
         in_mission = self.custom_mode == px4_mode(MAIN_AUTO, SUB_MISSION)
@@ -407,6 +420,11 @@ class Px4LikeVehicle:
             gcs = self._gripper_ack[1]
             self._gripper_ack = None
             self._cmd_ack(gcs, CMD_GRIPPER, mavlink.MAV_RESULT_ACCEPTED)
+        if self._rtl_commanded and dt > 0:
+            if self._move_horizontal(0.0, 0.0, dt) and self._move_up(0.0, dt):
+                self._rtl_commanded = False
+                self._land()
+            return
         if not self._running or dt <= 0:
             return
         if self._current >= len(self.mission):

@@ -136,6 +136,63 @@ def test_px4_take_off_is_built_on_the_vehicles_own_home_altitude(tmp_path, scena
     assert report["vehicles"][0]["mission_home_alt_m"] == pytest.approx(home_alt, abs=0.01)
 
 
+class _RefusesToStart(Px4LikeVehicle):
+    """Answers MISSION_START IN_PROGRESS, then DENIED 5 s of vehicle time later: by then
+    the other drone of the run is in the air."""
+
+    def _on_command_long(self, msg, gcs):  # type: ignore[no-untyped-def]
+        if msg.command != mavlink.MAV_CMD_MISSION_START:
+            super()._on_command_long(msg, gcs)
+            return
+        self._cmd_ack(gcs, msg.command, mavlink.MAV_RESULT_IN_PROGRESS, 0)
+        self._deny_at = (self.clock.now() + 5.0, gcs)
+
+    def _tick(self, t, dt):  # type: ignore[no-untyped-def]
+        deny = getattr(self, "_deny_at", None)
+        if deny is not None and t >= deny[0]:
+            self._deny_at = None
+            self._statustext("Mission start denied")
+            self._cmd_ack(deny[1], mavlink.MAV_CMD_MISSION_START, mavlink.MAV_RESULT_DENIED)
+        super()._tick(t, dt)
+
+
+# slow: two PX4-like drones at 40x, one flies and is brought home, ~8 s
+@pytest.mark.timeout(300)
+def test_a_failed_start_brings_the_airborne_drone_home_and_watches_it_land(tmp_path,
+                                                                           warm_kernels):  # noqa: F811
+    two = {**SMALL_INCIDENT, "agents": [
+        *SMALL_INCIDENT["agents"],
+        {"id": "drone-2", "type": "drone", "speed_mps": 15, "sysid": 4, "altitude_m": 10,
+         "payload": {"id": "sensor-2", "speed_mps": 5}},
+    ]}
+    scenario = tmp_path / "two.yaml"
+    scenario.write_text(yaml.safe_dump(two), encoding="utf-8")
+    home = _staging_home()
+    flies = Px4LikeVehicle("tcpin:127.0.0.1:0", sysid=3, speedup=SPEEDUP, home=home).start()
+    refuses = _RefusesToStart("tcpin:127.0.0.1:0", sysid=4, speedup=SPEEDUP, home=home).start()
+    try:
+        proc = run_gcs(tmp_path, scenario, "--connect", f"tcp:127.0.0.1:{flies.local_port}",
+                       "--connect", f"tcp:127.0.0.1:{refuses.local_port}", "--yes")
+        # When the GCS has exited, the drone it started is already down and disarmed.
+        landed_before_exit = not flies.armed and flies.up == 0.0
+    finally:
+        flies.close()
+        refuses.close()
+    assert proc.returncode == 1
+    line = _one_error_line(proc)
+    assert "drone-2" in line and "MAV_RESULT_DENIED" in line
+    assert flies.rtl_commands == 1 and flies.refused_disarms == 0  # no disarm in the air
+    assert landed_before_exit
+    assert not refuses.armed
+    report = json.loads((tmp_path / "report.json").read_text())
+    aborted = report["launch_aborted"]
+    assert aborted["rtl"] == ["drone-1"] and aborted["landed"] == ["drone-1"]
+    assert aborted["still_airborne"] == []
+    assert report["stages"]["started"] is False
+    types = [(e["type"], e["vehicle"]) for e in read_events(tmp_path / "events.jsonl")]
+    assert ("rtl_commanded", "drone-1") in types and ("landed", "drone-1") in types
+
+
 # slow: a mission until its start, then SIGINT, ~6 s
 @pytest.mark.timeout(300)
 def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, scenario_file):
