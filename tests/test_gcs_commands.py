@@ -333,3 +333,23 @@ def test_arducopter_start_is_not_repeated_while_heartbeats_are_withheld(withheld
         fleet.stop()
         proxy.close()
         link.close()
+
+
+def test_restart_step_follows_the_latest_heartbeat():
+    from gcs.commands import _restart_step
+    from gcs.vehicle_state import Position, VehicleState
+
+    guided, auto = 4, 3
+
+    def state(hb_wall: float, armed: bool, mode: int, rel_alt: float = 0.0) -> VehicleState:
+        return VehicleState(sysid=1, compid=1, autopilot=Autopilot.ARDUPILOT, mav_type=2,
+                            armed=armed, custom_mode=mode, last_heartbeat_wall=hb_wall,
+                            position=Position(27.3, -82.5, 5.0 + rel_alt, rel_alt, 0))
+
+    accepted = 100.0
+    assert _restart_step(state(99.0, False, guided), accepted, guided) == "wait"  # stale
+    assert _restart_step(state(101.0, True, guided), accepted, guided) == "start"
+    assert _restart_step(state(101.0, True, 5), accepted, guided) == "wait"  # LOITER: pilot
+    assert _restart_step(state(101.0, False, guided), accepted, guided) == "guided"
+    assert _restart_step(state(101.0, False, auto), accepted, guided) == "guided"
+    assert _restart_step(state(101.0, False, auto, rel_alt=8.0), accepted, guided) == "wait"
