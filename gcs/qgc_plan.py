@@ -131,10 +131,12 @@ def from_mission_items(items: Sequence[Any], home_item: bool) -> list[PlanItem]:
 
 
 def write_mission_plans(
-    path: Path, scenario: Any, plan: Any, autopilots: dict[str, Any]
+    path: Path, scenario: Any, plan: Any, autopilots: dict[str, Any],
+    home_alts: dict[str, float] | None = None,
 ) -> dict[str, Path]:
     """Each planned drone's drop mission as a `.plan` (see plan_paths), for the autopilot it
-    flies with (ArduPilot when not known yet, as in a dry run)."""
+    flies with (ArduPilot when not known yet, as in a dry run), built on the vehicle's own
+    home altitude where the mission was (`home_alts`, PX4's AMSL take-off)."""
     from gcs.autopilot import Autopilot, rules
     from gcs.plan_drops import mission_items
 
@@ -142,11 +144,12 @@ def write_mission_plans(
     paths = plan_paths(path, [d.drone_id for d in plan.drops])
     for drop in plan.drops:
         autopilot = autopilots.get(drop.drone_id, Autopilot.ARDUPILOT)
-        items = mission_items(drop, scenario, autopilot)
+        home_alt = (home_alts or {}).get(drop.drone_id)
+        items = mission_items(drop, scenario, autopilot, home_alt)
         home = plan.homes[drop.drone_id]
         doc = plan_document(
             from_mission_items(items, rules(autopilot).home_item),
-            (home.lat, home.lon, home.alt_m),
+            (home.lat, home.lon, home.alt_m if home_alt is None else home_alt),
             firmware_type=firmware.get(autopilot, MAV_AUTOPILOT_ARDUPILOTMEGA),
             cruise_speed=drop.cruise_speed_mps,
             hover_speed=drop.cruise_speed_mps,  # a multicopter's mission speed in QGC

@@ -519,8 +519,10 @@ class LiveRun:
         self.report.stage("mission_uploaded")
         self.report.stage("mission_verified")
         autopilots = {d.agent.id: d.autopilot for d in self.drones}
+        home_alts = {d.agent.id: d.home_alt_m for d in self.drones if d.home_alt_m is not None}
         if self.options.plan_out is not None:
-            write_mission_plans(self.options.plan_out, self.scenario, self.plan, autopilots)
+            write_mission_plans(self.options.plan_out, self.scenario, self.plan, autopilots,
+                                home_alts)
 
     def _prepare_one(self, track: DroneTrack) -> str | None:
         """Streams, mission upload + verify, drop detector, payload grab; error line or None."""

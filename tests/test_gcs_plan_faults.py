@@ -124,10 +124,15 @@ def test_px4_take_off_is_built_on_the_vehicles_own_home_altitude(tmp_path, scena
                              home=(lat, lon, home_alt), cruise_mps=15.0).start()
     try:
         proc = run_gcs(tmp_path, scenario_file, "--connect",
-                       f"tcp:127.0.0.1:{vehicle.local_port}", "--yes")
+                       f"tcp:127.0.0.1:{vehicle.local_port}", "--yes",
+                       "--plan-out", str(tmp_path / "px4.plan"))
     finally:
         vehicle.close()
     report = check_complete_run(tmp_path, proc)
+    # the .plan written for the operator is the mission uploaded, on the vehicle's home
+    plan = json.loads((tmp_path / "px4.plan").read_text())["mission"]
+    assert plan["plannedHomePosition"][2] == pytest.approx(home_alt, abs=0.01)
+    assert plan["items"][0]["params"][6] == pytest.approx(vehicle.mission[0].z, abs=0.01)
     takeoff = vehicle.mission[0]
     assert takeoff.command == 22 and takeoff.frame == mavlink.MAV_FRAME_GLOBAL
     altitude = SMALL_INCIDENT["agents"][0]["altitude_m"]
