@@ -152,6 +152,15 @@ def _union_loss(pos, active, bounds, params):
 
 
 @njit(cache=True)
+def _apply_drop(pos, active, drop_from, drop_to):
+    """Each drone's sensor appears where its drone is and joins; the drone leaves."""
+    for k in range(drop_from.size):
+        pos[drop_to[k]] = pos[drop_from[k]]
+        active[drop_from[k]] = False
+        active[drop_to[k]] = True
+
+
+@njit(cache=True)
 def _record(row, t, pos, active, layer, vel, goals, masses, losses, union, bounds, params,
             out_t, out_pos, out_goal, out_speed, out_active, out_mass, out_loss):
     m = pos.shape[0]
@@ -226,10 +235,7 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
                 bounds, params, out_t, out_pos, out_goal, out_speed, out_active, out_mass,
                 out_loss)
         row += 1
-        for k in range(drop_from.size):
-            pos[drop_to[k]] = pos[drop_from[k]]
-            active[drop_from[k]] = False
-            active[drop_to[k]] = True
+        _apply_drop(pos, active, drop_from, drop_to)
         can_drop = False
         drop_row = row
         _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals, masses,
@@ -294,10 +300,7 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
                     bounds, params, out_t, out_pos, out_goal, out_speed, out_active, out_mass,
                     out_loss)
             row += 1
-            for k in range(drop_from.size):
-                pos[drop_to[k]] = pos[drop_from[k]]
-                active[drop_from[k]] = False
-                active[drop_to[k]] = True
+            _apply_drop(pos, active, drop_from, drop_to)
             can_drop = False
             gap = np.inf
             _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
