@@ -42,6 +42,7 @@ from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from gcs.autopilot import MAV_MODE_FLAG_SAFETY_ARMED  # noqa: E402
 from gcs.cli import UserError  # noqa: E402
 from gcs.console import RunConsole, VehicleStatus  # noqa: E402
 from gcs.events import EventLog, GoalThrottle  # noqa: E402
@@ -58,6 +59,9 @@ HEARTBEAT_WAIT_S = 10.0  # wall seconds for every expected vehicle to show up
 ROBOTS_WAIT_S = 10.0  # wall seconds for the initial ground robots to announce themselves
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
 ARM_RETRY_WALL_S = 90.0  # ArduPilot arms once its EKF uses GPS, ~41 s after boot at 1x
+CLOCK_RATE_TOLERANCE = 0.2  # a vehicle clock this far off --speedup is worth a warning
+CLOCK_RATE_SETTLE_WALL_S = 2.0  # wall seconds of time_boot_ms before its rate is trusted
+ARMED_HEARTBEAT_WAIT_WALL_S = 2.0  # after an ACK that armed, older disarmed HEARTBEATs lag
 
 
 class RunFailed(RuntimeError):
@@ -235,6 +239,35 @@ class RunClock:
     def now(self) -> float:
         return self._now() - self._t0
 
+    def of(self, raw: float) -> float:
+        """Run time of a reading `raw` of the underlying clock (e.g. a simulator's t_sim)."""
+        return raw - self._t0
+
+
+class BootTimeMap:
+    """A vehicle's time_boot_ms on the run clock: run t = boot s + offset.
+
+    Every message that carries time_boot_ms gives a sample of the offset; delivery and
+    processing delays only ever make a sample larger, so the smallest recent one is the
+    truest. Larger samples pull the estimate up slowly, which follows a clock that runs at
+    another rate than the run clock (and a vehicle that rebooted).
+    """
+
+    RELAX = 0.05
+
+    def __init__(self) -> None:
+        self.offset_s: float | None = None
+
+    def observe(self, run_t: float, boot_s: float) -> None:
+        sample = run_t - boot_s
+        if self.offset_s is None or sample < self.offset_s:
+            self.offset_s = sample
+        else:
+            self.offset_s += self.RELAX * (sample - self.offset_s)
+
+    def run_time(self, boot_s: float) -> float | None:
+        return None if self.offset_s is None else boot_s + self.offset_s
+
 
 @dataclass
 class DroneTrack:
@@ -254,6 +287,10 @@ class DroneTrack:
     lost: bool = False
     reached: set[int] = field(default_factory=set)
     home_alt_m: float | None = None  # the vehicle's own home AMSL, where the mission used it
+    started: bool = False  # MISSION_START accepted (and the vehicle armed)
+    armed_by_ack_wall: float | None = None  # armed from an ACK, no armed HEARTBEAT yet
+    found_wall: float = field(default_factory=time.monotonic)
+    rate_warned: bool = False
 
 
 def free_loopback_port() -> int:
@@ -294,6 +331,8 @@ class LiveRun:
         self._robots_lost: list[str] = []
         self._initial_robots: set[str] = set()
         self._finished = False
+        self._boot_maps: dict[tuple[str, int], BootTimeMap] = {}
+        self._armed_lock = threading.Lock()  # armed events in the order of the transitions
         self.report.extra["events_file"] = str(options.events_path)
         self.report.extra["run_dir"] = str(options.run_dir)
 
@@ -421,6 +460,9 @@ class LiveRun:
 
     def _on_sim_drop(self, drop: Any) -> None:
         """A simulated drone released its sensor: the sensor robot appears where it landed."""
+        if self.clock is not None:  # the simulator's own release moment, on the run clock
+            sim_drops = self.report.extra.setdefault("simulated_drop_t", {})
+            sim_drops[drop.drone_id] = round(self.clock.of(float(drop.t_sim)), 3)
         self._spawn_sensor(drop.sensor_id, (float(drop.enu[0]), float(drop.enu[1])))
 
     def _spawn_sensor(self, sensor_id: str, enu: tuple[float, float]) -> None:
@@ -476,6 +518,12 @@ class LiveRun:
                            if d.sysid is not None and d.sysid not in by_sysid]
                 where = ", ".join(link.url for link in self.links)
                 seen = ", ".join(str(s) for s in sorted(by_sysid)) or "none"
+                v1_only = sorted({v.sysid for link in self.links for v in link.vehicles()
+                                  if not v.mavlink2} - by_sysid)
+                if v1_only:
+                    ids = ", ".join(str(s) for s in v1_only)
+                    raise RunFailed(f"sysid {ids} on {where} speaks MAVLink 1 only; set the "
+                                    "autopilot to MAVLink 2")
                 if missing:
                     raise RunFailed(f"no HEARTBEAT from {', '.join(missing)} on {where} "
                                     f"within {HEARTBEAT_WAIT_S:g} s (sysids seen: {seen})")
@@ -684,8 +732,33 @@ class LiveRun:
                 time.sleep(max(0.05, 1.0 / track.link.clock_rate(track.sysid)))
             except LinkError as exc:
                 return f"{track.agent.id}: {exc}"
+        # The accepted start armed it (PX4 arms on MISSION_START): armed comes first even if
+        # its armed HEARTBEAT has not arrived yet.
+        self._set_armed(track, True, by_ack=True)
+        with self._lock:
+            track.started = True
         self.emit("mission_started", track.agent.id)
         return None
+
+    def _set_armed(self, track: DroneTrack, armed: bool, *, by_ack: bool = False) -> None:
+        """One armed/disarmed event per transition, from a HEARTBEAT or an accepted start."""
+        with self._armed_lock:
+            if by_ack:
+                if track.armed:
+                    return
+                track.armed_by_ack_wall = time.monotonic()
+            elif armed:
+                track.armed_by_ack_wall = None
+            elif track.armed_by_ack_wall is not None:
+                if time.monotonic() - track.armed_by_ack_wall < ARMED_HEARTBEAT_WAIT_WALL_S:
+                    return  # sent before the start took effect
+                track.armed_by_ack_wall = None
+            if armed == track.armed:
+                return
+            track.armed = armed
+            # Emitted under the lock: no later transition can overtake it in the log.
+            self.emit("armed" if armed else "disarmed", track.agent.id,
+                      **self._position_fields(track))
 
     # MAVLink callbacks (reader threads) -----------------------------------------------------
     def _on_link_event(self, event: Any) -> None:
@@ -705,11 +778,24 @@ class LiveRun:
 
     def _on_message_factory(self, link: Any) -> Callable[[Any, tuple[int, int]], None]:
         def on_message(msg: Any, sender: tuple[int, int]) -> None:
-            if msg.get_type() != "MISSION_ITEM_REACHED":
+            boot_ms = getattr(msg, "time_boot_ms", None)
+            if boot_ms is not None and self.clock is not None:
+                key = (link.url, sender[0])
+                boot_map = self._boot_maps.get(key)
+                if boot_map is None:
+                    boot_map = self._boot_maps.setdefault(key, BootTimeMap())
+                boot_map.observe(self.now(), int(boot_ms) / 1000.0)
+            mtype = msg.get_type()
+            if mtype not in ("MISSION_ITEM_REACHED", "HEARTBEAT"):
                 return
-            track = next((d for d in self.drones if d.link is link and d.sysid == sender[0]),
-                         None)
-            if track is None or msg.seq in track.reached:
+            track = next((d for d in self.drones if d.link is link and d.sysid == sender[0]
+                          and d.compid == sender[1]), None)
+            if track is None:
+                return
+            if mtype == "HEARTBEAT":
+                self._set_armed(track, bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED))
+                return
+            if msg.seq in track.reached:
                 return
             track.reached.add(msg.seq)
             self.emit("waypoint_reached", track.agent.id, seq=int(msg.seq),
@@ -720,7 +806,16 @@ class LiveRun:
     def _on_drop(self, track: DroneTrack, drop: Any) -> None:
         """DropDetector: one call per release (the detector de-duplicates)."""
         self._record_drop(track, drop.lat, drop.lon, drop.relative_alt, drop.source,
-                          detail=drop.detail, vehicle_time_s=drop.t_boot_s)
+                          detail=drop.detail, vehicle_time_s=drop.t_boot_s,
+                          at=self._run_time_of(track, drop.t_boot_s))
+
+    def _run_time_of(self, track: DroneTrack, boot_s: float | None) -> float | None:
+        """The run's t of a moment the vehicle stamped with its time_boot_ms, if known."""
+        boot_map = self._boot_maps.get((track.link.url, track.sysid))
+        if boot_s is None or boot_map is None:
+            return None
+        t = boot_map.run_time(boot_s)
+        return None if t is None else min(t, self.now())  # never in the future
 
     def _on_sensor_seen(self, sensor: str, enu: tuple[float, float]) -> None:
         """A planned sensor robot is on the ground and talking: its drone has dropped it.
@@ -737,13 +832,18 @@ class LiveRun:
                                  f"{track.agent.id}")
 
     def _record_drop(self, track: DroneTrack, lat: float | None, lon: float | None,
-                     alt: float | None, evidence: str, **extra: Any) -> None:
-        """The drop of `track`, exactly once: report entry, event, sensor robot."""
+                     alt: float | None, evidence: str, *, at: float | None = None,
+                     **extra: Any) -> None:
+        """The drop of `track`, exactly once: report entry, event, sensor robot.
+
+        `at`: when it happened on the run clock (the vehicle's own time of the evidence);
+        default now, for evidence with no vehicle time.
+        """
         with self._lock:
             if track.dropped:
                 return
             track.dropped = True
-        t = self.now()
+        t = self.now() if at is None else at
         sensor = track.drop.sensor_id if track.drop else None
         fields: dict[str, Any] = {"sensor": sensor, "evidence": evidence, **extra}
         enu: tuple[float, float] | None = None
@@ -754,7 +854,7 @@ class LiveRun:
             fields.update(lat=lat, lon=lon, alt=alt, enu=enu, error_m=entry["error_m"])
         else:
             self.report.fail(f"{track.agent.id} dropped before reporting any position")
-        self.emit("drop", track.agent.id, **fields)
+        self.emit("drop", track.agent.id, at=t, **fields)
         if self.drone_fleet is None and sensor is not None and enu is not None:
             self._spawn_sensor(sensor, enu)
 
@@ -895,12 +995,10 @@ class LiveRun:
             except Exception:
                 continue
             name = track.agent.id
-            if v.armed != track.armed:
-                track.armed = v.armed
-                self.emit("armed" if v.armed else "disarmed", name, **self._position_fields(track))
+            self._check_clock_rate(track)
             rel_alt = v.position.relative_alt_m if v.position else None
             in_air = v.landed_state in (2, 3) or (rel_alt is not None and rel_alt > 1.0)
-            if not track.airborne and v.armed and in_air:
+            if not track.airborne and track.started and v.armed and in_air:
                 track.airborne = True
                 self.emit("takeoff", name, **self._position_fields(track))
             # Landed = down and disarmed (both autopilots disarm after an RTL landing); the
@@ -910,6 +1008,26 @@ class LiveRun:
             if track.airborne and not track.landed and not v.armed and (on_ground or low):
                 track.landed = True
                 self.emit("landed", name, **self._position_fields(track))
+
+    def _check_clock_rate(self, track: DroneTrack) -> None:
+        """--connect: t is wall time x --speedup; say once if the vehicle's clock disagrees."""
+        if self._sim_clock is not None or track.rate_warned:
+            return
+        if time.monotonic() - track.found_wall < CLOCK_RATE_SETTLE_WALL_S:
+            return
+        try:
+            rate = track.link.vehicle(track.sysid, track.compid).clock_rate
+        except Exception:
+            return
+        speedup = self.options.speedup
+        if not rate or abs(rate - speedup) <= CLOCK_RATE_TOLERANCE * speedup:
+            return
+        track.rate_warned = True
+        self.emit("warning", track.agent.id, sysid=track.sysid, clock_rate=round(rate, 2),
+                  speedup=speedup,
+                  message=f"{track.agent.id} (sysid {track.sysid}) runs its clock at "
+                          f"{rate:.2f}x wall time, not --speedup {speedup:g}x: event t "
+                          f"is wall time x {speedup:g}")
 
     def _drones_settled(self) -> bool:
         return all(d.landed or d.lost for d in self.drones)

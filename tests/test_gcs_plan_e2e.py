@@ -162,6 +162,7 @@ def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str],
     assert drop_ev["vehicle"] == "drone-1" and drop_ev["error_m"] == drop["error_m"]
     assert any(ev["type"] == "robot_found" and ev["vehicle"] == "sensor-1" for ev in events)
     assert any(ev["type"] == "landed" and ev["vehicle"] == "drone-1" for ev in events)
+    check_drone_event_order(events, "drone-1")
     # The drop line is on the console, standing out.
     assert any(line.startswith("*** ") and "DROP drone-1" in line
                for line in proc.stdout.splitlines())
@@ -181,11 +182,35 @@ def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str],
     return report
 
 
+def check_drone_event_order(events: list[dict], drone: str) -> None:
+    """Causal order: found, mission uploaded, armed, started, in the air; in the file and t."""
+    order = ["vehicle_found", "mission_uploaded", "armed", "mission_started", "takeoff"]
+    first = {}
+    for i, ev in enumerate(events):
+        if ev["vehicle"] == drone and ev["type"] in order:
+            first.setdefault(ev["type"], (i, ev["t"]))
+    assert list(first) == order, [ev["type"] for ev in events if ev["vehicle"] == drone]
+    positions = [first[k][0] for k in order]
+    assert positions == sorted(positions)
+    times = [first[k][1] for k in order]
+    assert times == sorted(times), dict(zip(order, times, strict=True))
+
+
 # slow: a whole mission at 40x in subprocesses, ~6 s (longer while numba compiles cold)
 @pytest.mark.timeout(300)
 def test_embedded_default_end_to_end(tmp_path, scenario_file):
+    from vehicles_sim._drone_gripper import ACTUATION_S
+
     proc = run_gcs(tmp_path, scenario_file, "--plan-out", str(tmp_path / "drop.plan"))
-    check_complete_run(tmp_path, proc)
+    report = check_complete_run(tmp_path, proc)
+    # The drop is stamped with when it happened (the vehicle's time of the release), not
+    # when the GCS got to it: the simulator's own release moment, on the run clock. The
+    # simulator reports the load gone ACTUATION_S after the release began ("releasing").
+    (drop,) = report["drops"]
+    released_t = report["simulated_drop_t"]["drone-1"] - ACTUATION_S
+    assert drop["t"] == pytest.approx(released_t, abs=0.3)
+    drop_ev = next(ev for ev in read_events(tmp_path / "events.jsonl") if ev["type"] == "drop")
+    assert drop_ev["t"] == pytest.approx(drop["t"], abs=1e-3)
     assert json.loads((tmp_path / "drop.plan").read_text())["fileType"] == "Plan"
 
 
