@@ -60,7 +60,7 @@ ROBOTS_WAIT_S = 10.0  # wall seconds for the initial ground robots to announce t
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
 ARM_RETRY_WALL_S = 90.0  # ArduPilot arms once its EKF uses GPS, ~41 s after boot at 1x
 CLOCK_RATE_TOLERANCE = 0.2  # a vehicle clock this far off --speedup is worth a warning
-CLOCK_RATE_SETTLE_WALL_S = 2.0  # wall seconds of time_boot_ms before its rate is trusted
+CLOCK_RATE_SETTLE_WALL_S = 1.0  # wall seconds of time_boot_ms before its rate is trusted
 ARMED_HEARTBEAT_WAIT_WALL_S = 2.0  # after an ACK that armed, older disarmed HEARTBEATs lag
 
 
@@ -1011,8 +1011,8 @@ class LiveRun:
 
     def _check_clock_rate(self, track: DroneTrack) -> None:
         """--connect: t is wall time x --speedup; say once if the vehicle's clock disagrees."""
-        if self._sim_clock is not None or track.rate_warned:
-            return
+        if self.drone_fleet is not None or track.rate_warned:
+            return  # embedded drones run on the run's own clock
         if time.monotonic() - track.found_wall < CLOCK_RATE_SETTLE_WALL_S:
             return
         try:

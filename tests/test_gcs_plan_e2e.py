@@ -54,12 +54,12 @@ CONTRACT_EVENT_TYPES = {"vehicle_found", "mission_uploaded", "mission_verified",
 
 
 @contextlib.contextmanager
-def vehicles_sim(scenario: Path, port: int, zenoh_port: int, **popen: Any
-                 ) -> Iterator[subprocess.Popen[str]]:
+def vehicles_sim(scenario: Path, port: int, zenoh_port: int, speedup: float = SPEEDUP,
+                 **popen: Any) -> Iterator[subprocess.Popen[str]]:
     """`vehicles-sim`: drones from tcp:127.0.0.1:port, ground robots on tcp/127.0.0.1:zenoh_port
     (a free port, so that it neither takes 7447 nor meets the robots of other tests)."""
     sim = subprocess.Popen(
-        [str(BIN / "vehicles-sim"), "--scenario", str(scenario), "--speedup", str(SPEEDUP),
+        [str(BIN / "vehicles-sim"), "--scenario", str(scenario), "--speedup", str(speedup),
          "--base-port", str(port), "--gps-delay", "5",
          "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"],
         text=True, env=dict(os.environ, MAVLINK20="1"), **popen,
@@ -226,3 +226,6 @@ def test_against_a_separate_vehicles_sim(tmp_path, scenario_file):
     report = check_complete_run(tmp_path, proc)
     assert report["mode"] == "connect"
     assert "zenoh_endpoint" not in report  # no simulated robots of its own
+    # Its clock runs at the --speedup it was given: no clock-rate warning.
+    events = read_events(tmp_path / "events.jsonl")
+    assert not [ev for ev in events if ev["type"] == "warning"]

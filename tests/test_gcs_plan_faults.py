@@ -290,3 +290,25 @@ def test_real_endpoint_asks_before_arming_and_a_no_arms_nothing(tmp_path, scenar
     assert not vehicle.armed
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["stages"]["mission_verified"] is True and report["stages"]["armed"] is False
+
+
+
+# slow: a whole mission on a vehicles-sim at 40x watched by a GCS told 20x, ~5 s
+@pytest.mark.timeout(300)
+def test_a_vehicle_clock_off_the_speedup_is_warned_about_once(tmp_path, scenario_file):
+    """With --connect, t is wall time x --speedup: a vehicle clock at 2x that is named."""
+    port, zenoh_port = free_port(), free_port()
+    with vehicles_sim(scenario_file, port, zenoh_port, speedup=40, stdout=subprocess.DEVNULL,
+                      stderr=subprocess.DEVNULL):
+        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}", "--yes",
+                       "--speedup", "20")  # the last --speedup wins
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    warnings = [ev for ev in read_events(tmp_path / "events.jsonl") if ev["type"] == "warning"]
+    assert len(warnings) == 1, warnings
+    (warning,) = warnings
+    assert warning["vehicle"] == "drone-1" and warning["sysid"] == 3
+    assert warning["speedup"] == 20 and warning["clock_rate"] == pytest.approx(40, rel=0.1)
+    assert "drone-1" in warning["message"] and "20" in warning["message"]
+    lines = [line for line in proc.stdout.splitlines() if "runs its clock at" in line]
+    assert len(lines) == 1 and "drone-1" in lines[0], proc.stdout[-2000:]
+
