@@ -312,3 +312,57 @@ def test_a_vehicle_clock_off_the_speedup_is_warned_about_once(tmp_path, scenario
     lines = [line for line in proc.stdout.splitlines() if "runs its clock at" in line]
     assert len(lines) == 1 and "drone-1" in lines[0], proc.stdout[-2000:]
 
+
+class _Mavlink1OnlyVehicle:
+    """A TCP autopilot port whose vehicle (sysid 3, the scenario's) sends MAVLink 1 only."""
+
+    def __init__(self) -> None:
+        import socket
+        import threading
+
+        from pymavlink.dialects.v10 import ardupilotmega as v1
+
+        enc = v1.MAVLink(None, srcSystem=3, srcComponent=1)
+        self.frame = v1.MAVLink_heartbeat_message(2, 3, 81, 0, 3, 3).pack(enc)
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        self.server.settimeout(0.2)
+        while not self.stop.is_set():
+            try:
+                conn, _ = self.server.accept()
+            except OSError:
+                continue
+            with conn:
+                while not self.stop.wait(0.1):
+                    try:
+                        conn.sendall(self.frame)
+                    except OSError:
+                        break
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.server.close()
+
+
+# slow: waits out the GCS's 10 s for a MAVLink 2 HEARTBEAT
+@pytest.mark.timeout(120)
+def test_a_mavlink1_only_vehicle_is_named_with_what_to_change(tmp_path, scenario_file):
+    vehicle = _Mavlink1OnlyVehicle()
+    assert vehicle.frame[0] == 0xFE  # a MAVLink 1 frame
+    try:
+        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{vehicle.port}",
+                       "--yes")
+    finally:
+        vehicle.close()
+    assert proc.returncode == 1
+    line = _one_error_line(proc)
+    assert "sysid 3" in line and "speaks MAVLink 1 only; set the autopilot to MAVLink 2" in line
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["stages"]["connected"] is False
+    assert any("MAVLink 1 only" in f for f in report["failures"])
