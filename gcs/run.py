@@ -34,6 +34,7 @@ import tempfile
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -248,25 +249,34 @@ class BootTimeMap:
     """A vehicle's time_boot_ms on the run clock: run t = boot s + offset.
 
     Every message that carries time_boot_ms gives a sample of the offset; delivery and
-    processing delays only ever make a sample larger, so the smallest recent one is the
-    truest. Larger samples pull the estimate up slowly, which follows a clock that runs at
-    another rate than the run clock (and a vehicle that rebooted).
+    processing delays only ever make a sample larger, so the smallest one of the last
+    WINDOW_WALL_S is the truest: a stalled link or a busy GCS does not move it, and a
+    vehicle clock that runs at another rate than the run clock (or a reboot) is followed
+    within the window.
     """
 
-    RELAX = 0.05
+    WINDOW_WALL_S = 1.0
 
     def __init__(self) -> None:
-        self.offset_s: float | None = None
+        self._samples: deque[tuple[float, float]] = deque()  # (wall, offset), offsets rising
 
-    def observe(self, run_t: float, boot_s: float) -> None:
+    def observe(self, run_t: float, boot_s: float, wall: float | None = None) -> None:
+        wall = time.monotonic() if wall is None else wall
         sample = run_t - boot_s
-        if self.offset_s is None or sample < self.offset_s:
-            self.offset_s = sample
-        else:
-            self.offset_s += self.RELAX * (sample - self.offset_s)
+        samples = self._samples
+        while samples and samples[-1][1] >= sample:
+            samples.pop()
+        samples.append((wall, sample))
+        while len(samples) > 1 and samples[0][0] < wall - self.WINDOW_WALL_S:
+            samples.popleft()
+
+    @property
+    def offset_s(self) -> float | None:
+        return self._samples[0][1] if self._samples else None
 
     def run_time(self, boot_s: float) -> float | None:
-        return None if self.offset_s is None else boot_s + self.offset_s
+        offset = self.offset_s
+        return None if offset is None else boot_s + offset
 
 
 @dataclass

@@ -120,3 +120,39 @@ def test_loss_plot_is_a_png(tmp_path):
                            live_drops=[20.0], offline_drop=18.0, title="test")
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_boot_time_map_keeps_the_vehicles_time_through_a_stalled_link():
+    """A drop's t is the vehicle's time of it: a link that held the release line back for
+    0.2 s of wall time (8 s at 40x) must not make the drop 8 s late."""
+    from gcs.run import BootTimeMap
+
+    rate, latency_s = 40.0, 0.002  # run seconds per wall second; a quick loopback
+    boot_map = BootTimeMap()
+    wall = 100.0
+    for i in range(40):  # 10 Hz of vehicle time, delivered promptly; run t = boot + 5
+        boot_s = 20.0 + i * 0.1
+        wall = 100.0 + i * 0.1 / rate
+        boot_map.observe(5.0 + boot_s + latency_s * rate, boot_s, wall)
+    release_boot_s = 24.0
+    stall_wall_s = 0.2
+    for i in range(5):  # the stall: what was sent around the release arrives 0.2 s late
+        boot_s = release_boot_s - 0.4 + i * 0.1
+        arrive_wall = wall + stall_wall_s
+        boot_map.observe(5.0 + boot_s + (latency_s + stall_wall_s) * rate, boot_s, arrive_wall)
+    assert boot_map.run_time(release_boot_s) == pytest.approx(5.0 + release_boot_s, abs=0.1)
+
+
+def test_boot_time_map_follows_a_vehicle_clock_at_another_rate():
+    """A vehicle clock at half the run clock's rate: the map lags by at most the window's
+    worth of drift (a fixed first offset would be 200 s off by the end)."""
+    from gcs.run import BootTimeMap
+
+    boot_map = BootTimeMap()
+    drift_per_wall_s = 40.0 - 20.0
+    for i in range(201):  # 10 wall seconds; run clock 40x, vehicle clock 20x
+        wall = i * 0.05
+        boot_map.observe(run_t=wall * 40.0, boot_s=wall * 20.0, wall=wall)
+        if i % 50 == 0 and i:
+            lag = wall * 40.0 - boot_map.run_time(wall * 20.0)
+            assert 0.0 <= lag <= BootTimeMap.WINDOW_WALL_S * drift_per_wall_s + 1e-6
