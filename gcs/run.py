@@ -20,7 +20,10 @@ normalised by its value at that first step. The drops come later than offline by
 real vehicle needs before it flies (position estimate, upload, arming, take-off climb).
 
 Time: `t` everywhere is vehicle time in seconds since the run started (the simulated clock
-for simulated vehicles; wall time times --speedup against SITL or real vehicles).
+for simulated vehicles; wall time times --speedup against SITL or real vehicles, with one
+warning if a vehicle's time_boot_ms runs more than 20 % off that). A drop is stamped with the
+vehicle's own time of its evidence, mapped onto the run clock (BootTimeMap), not with when
+the GCS got to it.
 """
 
 from __future__ import annotations
