@@ -12,7 +12,6 @@ Prints medians (and ratios). Short by design: the machine is shared.
 
 from __future__ import annotations
 
-import os
 import socket
 import statistics
 import sys
@@ -21,17 +20,15 @@ import threading
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pymavlink import mavutil  # noqa: E402
-
-from gcs import mission  # noqa: E402
-from gcs.autopilot import Autopilot  # noqa: E402
-from gcs.link import MavLink  # noqa: E402
-from gcs.payload import DropDetector  # noqa: E402
-from planner import scenario as scenario_mod  # noqa: E402
-from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+from gcs import mission
+from gcs.autopilot import Autopilot
+from gcs.link import MavLink
+from gcs.payload import DropDetector
+from planner import scenario as scenario_mod
+from protocol.mavlink import mavutil
+from vehicles_sim.drone_fleet import DroneFleet
 
 mavlink = mavutil.mavlink
 ROUNDS = 15

@@ -26,7 +26,6 @@ import threading
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
 os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -46,10 +45,10 @@ from gcs.plan_drops import AirPlan, PlannedDrop, home_of  # noqa: E402
 from gcs.report import RunReport  # noqa: E402
 from gcs.run import DroneTrack, LiveRun, RunClock, RunOptions  # noqa: E402
 from gcs.vehicle_state import Position, VehicleState  # noqa: E402
-from gcs.zenoh_config import loopback_config  # noqa: E402
 from planner.importance import from_scenario  # noqa: E402
 from planner.integrals import partition  # noqa: E402
 from planner.scenario import Scenario, from_dict, load, read_mapping  # noqa: E402
+from protocol.zenoh_session import loopback_config  # noqa: E402
 from vehicles_sim import drone as sim_drone  # noqa: E402
 from vehicles_sim.clock import SimClock  # noqa: E402
 from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402

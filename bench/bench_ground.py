@@ -37,8 +37,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from gcs.ground import GroundBridge, RobotPose  # noqa: E402
-from gcs.zenoh_config import loopback_config, open_session  # noqa: E402
 from planner.scenario import load, read_mapping  # noqa: E402
+from protocol.zenoh_session import loopback_config, open_session  # noqa: E402
 
 
 def free_port() -> int:

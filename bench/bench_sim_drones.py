@@ -27,11 +27,10 @@ import statistics
 import sys
 import time
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from protocol.mavlink import mavlink
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from vehicles_sim._drone_testkit import small_scenario  # noqa: E402
+from vehicles_sim._drone_testkit import small_scenario
 
 M = mavlink
 NOMINAL_HZ = {

@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from gcs import ground_protocol as proto
-from gcs.zenoh_config import ZenohSettings, open_session
 from planner.geo import enu_to_geodetic
 from planner.scenario import Origin
+from protocol import ground as proto
+from protocol.zenoh_session import ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
 

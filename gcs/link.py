@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import os
 import queue
 import re
 import socket
@@ -25,15 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink is imported, else it silently speaks v1
-from pymavlink import mavutil  # noqa: E402
-
-from gcs.autopilot import Autopilot, mode_name  # noqa: E402
-from gcs.vehicle_state import Position, VehicleState  # noqa: E402
-
-if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
-    # pymavlink was imported elsewhere before MAVLINK20 was set: reload the dialect as v2.
-    mavutil.set_dialect(mavutil.current_dialect)
+from gcs.autopilot import Autopilot, mode_name
+from gcs.vehicle_state import Position, VehicleState
+from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
 log = logging.getLogger(__name__)

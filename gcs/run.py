@@ -29,7 +29,6 @@ the GCS got to it.
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import socket
 import sys
@@ -44,19 +43,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from gcs.autopilot import MAV_MODE_FLAG_SAFETY_ARMED  # noqa: E402
-from gcs.cli import UserError  # noqa: E402
-from gcs.console import RunConsole, VehicleStatus  # noqa: E402
-from gcs.events import EventLog, GoalThrottle  # noqa: E402
-from gcs.live_coverage import LiveCoverage  # noqa: E402
-from gcs.plan_drops import AirPlan, PlannedDrop, mission_items, plan_air_layer  # noqa: E402
-from gcs.qgc_plan import write_mission_plans  # noqa: E402
-from gcs.report import THRESHOLDS, RunReport, threshold_key  # noqa: E402
-from planner.geo import enu2_to_latlon as enu2_latlon  # noqa: E402
-from planner.geo import latlon_to_enu2  # noqa: E402
-from planner.scenario import Agent, Scenario  # noqa: E402
+from gcs.autopilot import MAV_MODE_FLAG_SAFETY_ARMED
+from gcs.cli import UserError
+from gcs.console import RunConsole, VehicleStatus
+from gcs.events import EventLog, GoalThrottle
+from gcs.live_coverage import LiveCoverage
+from gcs.plan_drops import AirPlan, PlannedDrop, mission_items, plan_air_layer
+from gcs.qgc_plan import write_mission_plans
+from gcs.report import THRESHOLDS, RunReport, threshold_key
+from planner.geo import enu2_to_latlon as enu2_latlon
+from planner.geo import latlon_to_enu2
+from planner.scenario import Agent, Scenario
 
 LOCAL_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
 HEARTBEAT_WAIT_S = 10.0  # wall seconds for every expected vehicle to show up
@@ -88,7 +85,7 @@ class RunOptions:
     yes: bool
     t_final: float
     confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
-    zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (see gcs.zenoh_config)
+    zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (see protocol.zenoh_session)
 
     @property
     def joins_zenoh(self) -> bool:
@@ -104,7 +101,7 @@ class RunOptions:
                 parse_url(url)
             except LinkError as exc:
                 raise UserError(f"--connect {exc}") from None
-        from gcs.zenoh_config import (
+        from protocol.zenoh_session import (
             ZenohConfigError,
             config_from_args,
             loopback_config,
@@ -397,7 +394,7 @@ class LiveRun:
     # Ground side -----------------------------------------------------------------------
     def _start_ground(self) -> None:
         from gcs.ground import GroundBridge
-        from gcs.zenoh_config import ZenohConfigError, config_from_args, loopback_config
+        from protocol.zenoh_session import ZenohConfigError, config_from_args, loopback_config
 
         scenario = self.scenario
         if self.options.joins_zenoh:

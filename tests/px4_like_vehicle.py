@@ -20,15 +20,12 @@ thread, answers only messages addressed to its own sysid and records what it acc
 from __future__ import annotations
 
 import math
-import os
 import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from vehicles_sim.clock import SimClock  # noqa: E402
+from protocol.mavlink import mavutil
+from vehicles_sim.clock import SimClock
 
 mavlink = mavutil.mavlink
 

@@ -3,15 +3,11 @@ mission start, gripper; against the PX4-like vehicle and the simulated ArduCopte
 
 from __future__ import annotations
 
-import os
 import time
-
-os.environ["MAVLINK20"] = "1"
 
 import pytest
 from lossy_udp_proxy import LossyUdpProxy
 from px4_like_vehicle import Px4LikeVehicle
-from pymavlink import mavutil
 
 from gcs import commands, mission
 from gcs.autopilot import Autopilot, ModeError, px4_custom_mode
@@ -19,6 +15,7 @@ from gcs.commands import CommandError, CommandTimeout
 from gcs.link import MavLink
 from planner import scenario as scenario_mod
 from planner.geo import enu2_to_latlon
+from protocol.mavlink import mavutil
 from vehicles_sim.drone_fleet import DroneFleet
 
 mavlink = mavutil.mavlink

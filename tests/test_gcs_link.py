@@ -10,15 +10,13 @@ import threading
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
-
 import pytest
 from px4_like_vehicle import Px4LikeVehicle
-from pymavlink import mavutil
 
 from gcs import commands, mission
 from gcs.autopilot import Autopilot, px4_custom_mode
 from gcs.link import LinkError, MavLink, VehicleNotFound, parse_url
+from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
 

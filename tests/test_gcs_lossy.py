@@ -5,10 +5,7 @@ simulated ArduCopter, both over real UDP through the proxy)."""
 from __future__ import annotations
 
 import math
-import os
 import time
-
-os.environ["MAVLINK20"] = "1"
 
 import pytest
 from lossy_udp_proxy import LossyUdpProxy

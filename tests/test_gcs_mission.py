@@ -3,15 +3,11 @@ real sockets (the PX4-like scripted vehicle here; the simulated ArduCopter below
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import replace
 
-os.environ["MAVLINK20"] = "1"
-
 import pytest
 from px4_like_vehicle import Px4LikeVehicle
-from pymavlink import mavutil
 
 from gcs import mission
 from gcs.autopilot import (
@@ -23,6 +19,7 @@ from gcs.autopilot import (
 from gcs.link import MavLink
 from gcs.mission import MissionError, MissionItem
 from planner import scenario as scenario_mod
+from protocol.mavlink import mavutil
 from vehicles_sim.drone_fleet import DroneFleet
 
 mavlink = mavutil.mavlink

@@ -6,15 +6,11 @@ the PX4-like vehicle and the simulated ArduCopter over real sockets."""
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import replace
 
-os.environ["MAVLINK20"] = "1"
-
 import pytest
 from px4_like_vehicle import Px4LikeVehicle
-from pymavlink import mavutil
 
 from gcs import commands, mission
 from gcs.autopilot import Autopilot
@@ -22,6 +18,7 @@ from gcs.link import MavLink, statustext
 from gcs.payload import DropDetector
 from planner import scenario as scenario_mod
 from planner.geo import enu2_to_latlon
+from protocol.mavlink import mavutil
 from vehicles_sim.drone_fleet import DroneFleet
 
 mavlink = mavutil.mavlink

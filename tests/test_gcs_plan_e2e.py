@@ -23,10 +23,8 @@ from typing import Any
 import pytest
 import yaml
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from gcs.events import read_events  # noqa: E402
+from gcs.events import read_events
+from protocol.mavlink import mavutil
 
 BIN = Path(sys.executable).parent
 SPEEDUP = 40

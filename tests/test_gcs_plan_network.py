@@ -28,9 +28,9 @@ from test_gcs_plan_e2e import (  # noqa: E402
 )
 
 from gcs.events import read_events  # noqa: E402
-from gcs.ground_protocol import events_key  # noqa: E402
-from gcs.zenoh_config import loopback_config, open_session  # noqa: E402
 from planner.scenario import from_dict  # noqa: E402
+from protocol.ground import events_key  # noqa: E402
+from protocol.zenoh_session import loopback_config, open_session  # noqa: E402
 from vehicles_sim.clock import SimClock  # noqa: E402
 from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
 from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402

@@ -11,7 +11,7 @@ import pytest
 import zenoh
 from zenoh_helpers import REPO, endpoint, free_port
 
-from gcs.zenoh_config import (
+from protocol.zenoh_session import (
     LOCAL_ENDPOINT,
     ZenohConfigError,
     config_from_args,
@@ -115,7 +115,7 @@ def test_bad_config_files_are_one_line_errors(tmp_path):
 
 _SOCKETS_OF_A_SESSION = """
 import json, os, sys, time
-from gcs.zenoh_config import loopback_config, open_session
+from protocol.zenoh_session import loopback_config, open_session
 session = open_session(loopback_config(listen=[sys.argv[1]]))
 time.sleep(0.5)
 inodes = set()
@@ -175,7 +175,7 @@ def test_config_file_without_scouting_section_does_not_scout(tmp_path, caplog):
     # zenoh alone leaves it unset (null: its built-in default, multicast scouting on)
     assert json.loads(zenoh.Config.from_json5(path.read_text()).get_json(
         "scouting/multicast/enabled")) in (None, True)
-    with caplog.at_level("WARNING", logger="gcs.zenoh_config"):
+    with caplog.at_level("WARNING", logger="protocol.zenoh_session"):
         s = config_from_args(None, str(path))
     assert _get(s, "scouting/multicast/enabled") is False
     assert _get(s, "scouting/gossip/enabled") is False
@@ -191,7 +191,7 @@ def test_config_file_that_turns_scouting_on_is_respected_with_one_warning(tmp_pa
           scouting: { multicast: { enabled: true, }, }, // gossip not mentioned
         }
         """))
-    with caplog.at_level("WARNING", logger="gcs.zenoh_config"):
+    with caplog.at_level("WARNING", logger="protocol.zenoh_session"):
         s = config_from_args(None, str(path))
     assert _get(s, "scouting/multicast/enabled") is True
     assert _get(s, "scouting/gossip/enabled") is False

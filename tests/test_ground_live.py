@@ -18,10 +18,10 @@ from zenoh_helpers import (
     zenoh_router,
 )
 
-from gcs import ground_protocol as proto
 from gcs.ground import GroundBridge
-from gcs.zenoh_config import loopback_config, open_session
 from planner.geo import enu2_to_latlon
+from protocol import ground as proto
+from protocol.zenoh_session import loopback_config, open_session
 from vehicles_sim.clock import SimClock
 from vehicles_sim.ground_fleet import GroundFleet
 from vehicles_sim.ground_robot import RobotSpec, SimGroundRobot

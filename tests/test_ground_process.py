@@ -20,7 +20,7 @@ from zenoh_helpers import (
 )
 
 from gcs.ground import GroundBridge
-from gcs.zenoh_config import loopback_config
+from protocol.zenoh_session import loopback_config
 
 ROBOTS = {"ugv-1", "ugv-2", "ugv-3"}
 

@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from gcs import ground_protocol as proto
 from planner.geo import enu2_to_latlon
 from planner.scenario import Origin
+from protocol import ground as proto
 from vehicles_sim.ground_robot import advance
 
 ORIGIN = Origin(lat=27.338, lon=-82.528, alt_m=5.0)

@@ -14,8 +14,8 @@ import yaml
 from zenoh_helpers import SARASOTA, endpoint, free_port, isolated_scenario, wait_until
 
 from gcs.ground import GroundBridge
-from gcs.zenoh_config import loopback_config
 from planner.scenario import read_mapping
+from protocol.zenoh_session import loopback_config
 from vehicles_sim import cli
 from vehicles_sim._drone_testkit import Gcs, M
 

@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import math
-import os
 import time
 
-os.environ["MAVLINK20"] = "1"
+import pytest
 
-import pytest  # noqa: E402
-
-from planner.geo import enu2_to_latlon  # noqa: E402
-from vehicles_sim._drone_testkit import Gcs, M, small_scenario  # noqa: E402
-from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+from planner.geo import enu2_to_latlon
+from vehicles_sim._drone_testkit import Gcs, M, small_scenario
+from vehicles_sim.drone_fleet import DroneFleet
 
 SPEEDUP = 20.0
 SCENARIO = small_scenario()

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 
-os.environ["MAVLINK20"] = "1"
+import pytest
 
-import pytest  # noqa: E402
-
-from planner.geo import enu2_to_latlon  # noqa: E402
-from vehicles_sim._drone_testkit import Gcs, M, small_scenario  # noqa: E402
-from vehicles_sim.drone_fleet import DroneFleet, DropReport  # noqa: E402
+from planner.geo import enu2_to_latlon
+from vehicles_sim._drone_testkit import Gcs, M, small_scenario
+from vehicles_sim.drone_fleet import DroneFleet, DropReport
 
 SPEEDUP = 20.0
 REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import os
+import pytest
 
-os.environ["MAVLINK20"] = "1"
-
-import pytest  # noqa: E402
-
-from planner.geo import enu2_to_latlon  # noqa: E402
-from vehicles_sim._drone_testkit import Gcs, M, small_scenario  # noqa: E402
-from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+from planner.geo import enu2_to_latlon
+from vehicles_sim._drone_testkit import Gcs, M, small_scenario
+from vehicles_sim.drone_fleet import DroneFleet
 
 SPEEDUP = 20.0
 SCENARIO = small_scenario()

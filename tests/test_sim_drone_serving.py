@@ -10,13 +10,11 @@ import subprocess
 import sys
 import time
 
-os.environ["MAVLINK20"] = "1"
+import pytest
 
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-
-from vehicles_sim._drone_testkit import Gcs, M, small_scenario  # noqa: E402
-from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+from protocol.mavlink import mavutil
+from vehicles_sim._drone_testkit import Gcs, M, small_scenario
+from vehicles_sim.drone_fleet import DroneFleet
 
 SPEEDUP = 20.0
 

@@ -10,13 +10,11 @@ import threading
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
+import pytest
 
-import pytest  # noqa: E402
-
-from planner.geo import enu2_to_latlon  # noqa: E402
-from vehicles_sim._drone_testkit import Gcs, M, small_scenario  # noqa: E402
-from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+from planner.geo import enu2_to_latlon
+from vehicles_sim._drone_testkit import Gcs, M, small_scenario
+from vehicles_sim.drone_fleet import DroneFleet
 
 MAVPROXY = shutil.which("mavproxy.py", path=os.path.dirname(sys.executable))
 # Lean: no terrain module (it reaches for the internet), no GUI modules.

@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import asyncio
-import os
 import threading
 
-os.environ["MAVLINK20"] = "1"
-
-import pytest  # noqa: E402
+import pytest
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError  # noqa: E402

@@ -15,8 +15,8 @@ from pathlib import Path
 import yaml
 import zenoh
 
-from gcs.zenoh_config import loopback_config, open_session
 from planner.scenario import Scenario, load, read_mapping
+from protocol.zenoh_session import loopback_config, open_session
 
 REPO = Path(__file__).resolve().parents[1]
 SARASOTA = REPO / "configs" / "sarasota.yaml"

@@ -13,13 +13,10 @@
 
 from __future__ import annotations
 
-import os
 from typing import TYPE_CHECKING
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from vehicles_sim.mission_store import MissionItem  # noqa: E402
+from protocol.mavlink import mavlink
+from vehicles_sim.mission_store import MissionItem
 
 if TYPE_CHECKING:
     from vehicles_sim.drone import SimDrone

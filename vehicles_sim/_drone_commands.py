@@ -10,13 +10,10 @@ acknowledged with COMMAND_ACK command = 11, as ArduPilot does.
 from __future__ import annotations
 
 import math
-import os
 from typing import TYPE_CHECKING
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from vehicles_sim import _drone_telemetry as telemetry  # noqa: E402
+from protocol.mavlink import mavlink
+from vehicles_sim import _drone_telemetry as telemetry
 
 if TYPE_CHECKING:
     from vehicles_sim.drone import SimDrone

@@ -8,11 +8,9 @@ Rates are in vehicle time, so at 10x speedup a 4 Hz stream arrives at 40 Hz of w
 from __future__ import annotations
 
 import math
-import os
 from typing import TYPE_CHECKING
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from protocol.mavlink import mavlink
 
 if TYPE_CHECKING:
     from vehicles_sim.drone import SimDrone

@@ -6,16 +6,12 @@
 
 from __future__ import annotations
 
-import os
 import time
 from collections import deque
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from planner.scenario import Scenario, from_dict  # noqa: E402
+from planner.scenario import Scenario, from_dict
+from protocol.mavlink import mavlink, mavutil
 
 M = mavlink
 

@@ -19,8 +19,8 @@ import signal
 import sys
 import threading
 
-from gcs.zenoh_config import LOCAL_ENDPOINT, ZenohConfigError, config_from_args
 from planner.scenario import ScenarioError, load
+from protocol.zenoh_session import LOCAL_ENDPOINT, ZenohConfigError, config_from_args
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
 from vehicles_sim.drone_fleet import DroneFleet, FleetStartError
 from vehicles_sim.ground_fleet import GroundFleet

@@ -22,24 +22,21 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from planner import geo  # noqa: E402
-from planner.scenario import Agent, Scenario  # noqa: E402
-from vehicles_sim import _drone_commands as commands  # noqa: E402
-from vehicles_sim import _drone_telemetry as telemetry  # noqa: E402
-from vehicles_sim._drone_auto import AutoEngine, LandHere, ReturnHome  # noqa: E402
-from vehicles_sim._drone_flight import Kinematics  # noqa: E402
-from vehicles_sim._drone_geo import LocalGeodetic  # noqa: E402
-from vehicles_sim._drone_gripper import Gripper, GripperEvent  # noqa: E402
-from vehicles_sim.clock import SimClock  # noqa: E402
-from vehicles_sim.mission_store import MissionItem, MissionStore  # noqa: E402
-from vehicles_sim.params import ParamTable, default_params  # noqa: E402
+from planner import geo
+from planner.scenario import Agent, Scenario
+from protocol.mavlink import mavlink
+from vehicles_sim import _drone_commands as commands
+from vehicles_sim import _drone_telemetry as telemetry
+from vehicles_sim._drone_auto import AutoEngine, LandHere, ReturnHome
+from vehicles_sim._drone_flight import Kinematics
+from vehicles_sim._drone_geo import LocalGeodetic
+from vehicles_sim._drone_gripper import Gripper, GripperEvent
+from vehicles_sim.clock import SimClock
+from vehicles_sim.mission_store import MissionItem, MissionStore
+from vehicles_sim.params import ParamTable, default_params
 
 M = mavlink
 log = logging.getLogger(__name__)

@@ -30,8 +30,10 @@ from types import TracebackType
 import numpy as np
 import zenoh
 
-from gcs import ground_protocol as proto
-from gcs.zenoh_config import (
+from planner.geo import enu_to_geodetic
+from planner.scenario import GROUND_TYPES, Scenario, ScenarioError, load
+from protocol import ground as proto
+from protocol.zenoh_session import (
     LOCAL_ENDPOINT,
     ZenohConfigError,
     ZenohSettings,
@@ -39,8 +41,6 @@ from gcs.zenoh_config import (
     loopback_config,
     open_session,
 )
-from planner.geo import enu_to_geodetic
-from planner.scenario import GROUND_TYPES, Scenario, ScenarioError, load
 from vehicles_sim.clock import SimClock
 from vehicles_sim.ground_robot import GoalListener, RobotSpec, SimGroundRobot
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from gcs import ground_protocol as proto
 from planner.scenario import Origin
+from protocol import ground as proto
 
 log = logging.getLogger(__name__)
 

@@ -18,16 +18,13 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
-import os
 import selectors
 import socket
 import threading
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from vehicles_sim.clock import SimClock  # noqa: E402
-from vehicles_sim.drone import SimDrone  # noqa: E402
+from protocol.mavlink import mavlink
+from vehicles_sim.clock import SimClock
+from vehicles_sim.drone import SimDrone
 
 log = logging.getLogger(__name__)
 

@@ -23,12 +23,10 @@ Times are vehicle (simulated) seconds passed in by the caller.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from protocol.mavlink import mavlink
 
 REREQUEST_AFTER_S = 1.0
 UPLOAD_TIMEOUT_S = 8.0
