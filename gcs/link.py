@@ -13,8 +13,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import queue
-import re
 import socket
 import struct
 import threading
@@ -25,11 +23,16 @@ from pathlib import Path
 from typing import Any
 
 from gcs.autopilot import Autopilot, mode_name
+from gcs.link_inbox import ClockEstimate, Inbox
+from gcs.link_transport import Endpoint, LinkError, open_connection, parse_url
 from gcs.vehicle_state import Position, VehicleState
 from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
 log = logging.getLogger(__name__)
+
+__all__ = ["Inbox", "LinkError", "LinkEvent", "MavLink", "Message", "VehicleNotFound",
+           "mavlink", "parse_url", "statustext"]
 
 HEARTBEAT_PERIOD_S = 1.0
 # A vehicle silent this long is lost; checked every 0.05 s, so it is reported within 3 s.
@@ -46,33 +49,13 @@ _IGNORED_TYPES = frozenset(
         mavlink.MAV_TYPE_CAMERA,
     }
 )
-_USAGE = (
-    "expected tcp:HOST:PORT, tcpin:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT, "
-    "udp:HOST:PORT or serial:/dev/DEVICE[:BAUD]"
-)
 
 Message = Any  # a pymavlink MAVLink_message
 Sender = tuple[int, int]
 
 
-class LinkError(RuntimeError):
-    """A connection that cannot be used; the message is one line naming the URL."""
-
-
 class VehicleNotFound(LinkError):
     """No autopilot with that sysid (and compid) has sent a HEARTBEAT on this link."""
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection string."""
-
-    url: str
-    scheme: str  # tcp, tcpin, udpin, udpout, udp, udpbcast, serial
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 57600
 
 
 @dataclass(frozen=True)
@@ -87,139 +70,12 @@ class LinkEvent:
     detail: str = ""
 
 
-_NET_RE = re.compile(r"^(tcp|tcpin|udpin|udpout|udp|udpbcast):([^:\s]+):(\d{1,5})$")
-_SERIAL_RE = re.compile(r"^(?:serial:)?(/dev/[^:,\s]+|COM\d+)(?:[:,](\d{3,7}))?$")
-
-
-def parse_url(url: str) -> Endpoint:
-    """Parse a connection string; LinkError with one line if it is not one."""
-    text = url.strip() if isinstance(url, str) else ""
-    m = _NET_RE.match(text)
-    if m:
-        scheme, host, port_text = m.groups()
-        port = int(port_text)
-        listening = scheme in ("tcpin", "udpin", "udp")
-        if port > 65535 or (port == 0 and not listening):
-            raise LinkError(f"{url}: port {port} is out of range (1-65535)")
-        return Endpoint(url=text, scheme=scheme, host=host, port=port)
-    m = _SERIAL_RE.match(text)
-    if m and (text.startswith("serial:") or text.startswith("/dev/") or text.startswith("COM")):
-        device, baud = m.groups()
-        return Endpoint(url=text, scheme="serial", device=device, baud=int(baud or 57600))
-    raise LinkError(f"{url!r}: not a connection string ({_USAGE})")
-
-
-class _Tcp(mavutil.mavtcp):
-    """pymavlink's TCP client with a bounded connect and EOF reported instead of printed."""
-
-    def __init__(self, device: str, *, connect_timeout_s: float, **ids: int) -> None:
-        self.connect_timeout_s = connect_timeout_s
-        super().__init__(device, retries=0, **ids)
-
-    def do_connect(self) -> None:
-        self.eof = True  # until connected: the reader keeps trying to reconnect
-        self.port = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.port.settimeout(self.connect_timeout_s)
-        try:
-            self.port.connect(self.destination_addr)
-        except BaseException:
-            self.port.close()
-            self.port = None
-            raise
-        self.eof = False
-        self.port.setblocking(False)
-        self.port.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
-        if hasattr(self, "fd"):
-            self.fd = self.port.fileno()
-
-    def handle_disconnect(self) -> None:
-        self.eof = True
-
-    def handle_eof(self) -> None:
-        self.eof = True
-
-    def recv(self, n: int | None = None) -> bytes:
-        if self.port is None or self.eof:
-            return b""
-        return super().recv(n)
-
-    def write(self, buf: bytes) -> None:
-        if self.port is None or self.eof:
-            return
-        super().write(buf)
-
-    def close(self) -> None:
-        if self.port is not None:
-            self.port.close()
-
-
-def _open_connection(ep: Endpoint, source_system: int, source_component: int,
-                     connect_timeout_s: float) -> Any:
-    ids = {"source_system": source_system, "source_component": source_component}
-    if ep.scheme == "tcp":
-        return _Tcp(f"{ep.host}:{ep.port}", connect_timeout_s=connect_timeout_s, **ids)
-    if ep.scheme == "serial":
-        return mavutil.mavlink_connection(ep.device, baud=ep.baud, **ids)
-    return mavutil.mavlink_connection(f"{ep.scheme}:{ep.host}:{ep.port}", **ids)
-
-
 def _is_vehicle_heartbeat(msg: Message) -> bool:
     return (
         msg.type not in _IGNORED_TYPES
         and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
         and msg.get_srcComponent() != mavlink.MAV_COMP_ID_GIMBAL
     )
-
-
-class Inbox:
-    """Messages of some types from one sender, queued from the moment it was opened."""
-
-    def __init__(self, sysid: int, compid: int | None, types: frozenset[str]) -> None:
-        self.sysid = sysid
-        self.compid = compid
-        self.types = types
-        self._queue: queue.Queue[Message] = queue.Queue()
-
-    def matches(self, msg: Message) -> bool:
-        return (
-            msg.get_srcSystem() == self.sysid
-            and (self.compid is None or msg.get_srcComponent() == self.compid)
-            and msg.get_type() in self.types
-        )
-
-    def put(self, msg: Message) -> None:
-        self._queue.put(msg)
-
-    def get(self, timeout: float) -> Message | None:
-        """The next message, or None after `timeout` seconds of wall time."""
-        try:
-            return self._queue.get(timeout=max(0.0, timeout))
-        except queue.Empty:
-            return None
-
-    def get_until(self, deadline: float, predicate: Callable[[Message], bool] | None = None
-                  ) -> Message | None:
-        """The next message satisfying `predicate` before time.monotonic() reaches deadline."""
-        while True:
-            msg = self.get(deadline - time.monotonic())
-            if msg is None or predicate is None or predicate(msg):
-                return msg
-
-
-class _ClockEstimate:
-    """Vehicle seconds per wall second, from time_boot_ms against the monotonic clock."""
-
-    def __init__(self) -> None:
-        self.ref: tuple[float, int] | None = None
-
-    def update(self, wall: float, boot_ms: int) -> float | None:
-        if self.ref is None or boot_ms < self.ref[1]:  # first sample or the vehicle rebooted
-            self.ref = (wall, boot_ms)
-            return None
-        dt_wall = wall - self.ref[0]
-        if dt_wall < 0.25:
-            return None
-        return (boot_ms - self.ref[1]) / 1000.0 / dt_wall
 
 
 class MavLink:
@@ -234,7 +90,7 @@ class MavLink:
         self._send_lock = threading.Lock()
         self._lock = threading.RLock()
         self._vehicles: dict[Sender, VehicleState] = {}
-        self._clocks: dict[Sender, _ClockEstimate] = {}
+        self._clocks: dict[Sender, ClockEstimate] = {}
         self._subscribers: list[Callable[[Message, Sender], None]] = []
         self._sent_subscribers: list[Callable[[Message], None]] = []
         self._event_callbacks: list[Callable[[LinkEvent], None]] = []
@@ -264,7 +120,7 @@ class MavLink:
         """
         ep = parse_url(url)
         try:
-            conn = _open_connection(ep, source_system, source_component, connect_timeout_s)
+            conn = open_connection(ep, source_system, source_component, connect_timeout_s)
         except ConnectionRefusedError:
             raise LinkError(f"{url}: connection refused (nothing is listening there)") from None
         except TimeoutError:
@@ -574,7 +430,7 @@ class MavLink:
             state = VehicleState(sysid=sender[0], compid=sender[1], autopilot=autopilot,
                                  mav_type=msg.type, link_url=self.url)
             self._vehicles[sender] = state
-            self._clocks[sender] = _ClockEstimate()
+            self._clocks[sender] = ClockEstimate()
             event = LinkEvent("vehicle_found", self.url, sender[0], sender[1], None, now)
         elif state.lost:
             state.lost = False
