@@ -12,19 +12,18 @@ import contextlib
 import math
 import os
 import sys
+import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
+
+from gcs.errors import RunFailed, UserError
 
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1
 EXIT_USER_ERROR = 2
 
 MAIN_JOB = "gcs plan --scenario configs/sarasota.yaml --speedup 20 --yes"
-
-
-class UserError(Exception):
-    """Bad input from the user; the message is one line."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -118,6 +117,84 @@ def default_run_dir() -> Path:
     return Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
 
 
+def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: Path) -> Any:
+    """Check every flag of `gcs plan` against the scenario; RunOptions, or UserError."""
+    from gcs.link import LinkError, parse_url
+    from gcs.run_options import LOCAL_ZENOH_ENDPOINT, RunOptions
+    from protocol.zenoh_session import (
+        ZenohConfigError,
+        config_from_args,
+        loopback_config,
+        parse_endpoint,
+    )
+
+    for url in args.connect:
+        try:
+            parse_url(url)
+        except LinkError as exc:
+            raise UserError(f"--connect {exc}") from None
+    zenoh_config = args.zenoh_config
+    if args.zenoh is not None:
+        try:
+            parse_endpoint(args.zenoh, what="--zenoh")
+        except ZenohConfigError as exc:
+            raise UserError(str(exc)) from None
+    if zenoh_config is not None:
+        try:
+            config_from_args(args.zenoh, zenoh_config)
+        except ZenohConfigError as exc:
+            raise UserError(f"--zenoh-config {exc}") from None
+    if (args.zenoh is not None or zenoh_config) and args.zenoh_listen:
+        raise UserError("--zenoh-listen is where the embedded robots listen; with --zenoh "
+                        "or --zenoh-config the GCS steers the robots there instead")
+    listen = args.zenoh_listen or LOCAL_ZENOH_ENDPOINT
+    try:
+        loopback_config(listen=[listen])
+    except ZenohConfigError as exc:
+        raise UserError(f"--zenoh-listen: {exc}") from None
+    if args.connect and not args.yes and not args.dry_run and not sys.stdin.isatty():
+        raise UserError(
+            "--connect: arming real vehicles needs the operator's confirmation and there "
+            "is no terminal to ask on; pass --yes to arm without asking"
+        )
+    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir
+    options = RunOptions(
+        scenario=scenario,
+        scenario_path=str(args.scenario),
+        connect=list(args.connect),
+        zenoh=args.zenoh,
+        zenoh_listen=listen,
+        speedup=float(args.speedup),
+        run_dir=run_dir,
+        events_path=Path(args.events) if args.events else run_dir / "events.jsonl",
+        report_path=Path(args.report) if args.report else run_dir / "report.json",
+        plan_out=Path(args.plan_out) if args.plan_out else None,
+        dry_run=bool(args.dry_run),
+        yes=bool(args.yes),
+        t_final=float(args.t_final or scenario.control.t_final_s),
+        zenoh_config=zenoh_config,
+    )
+    _check_writable(options)
+    return options
+
+
+def _check_writable(options: Any) -> None:
+    """Every output can be written: a bad path is the user's error, found before flying."""
+    outputs = [("--events", options.events_path), ("--report", options.report_path),
+               ("--plan-out", options.plan_out)]
+    dirs = [("--run-dir", options.run_dir)] if not options.dry_run else []
+    dirs += [(flag, p.parent) for flag, p in outputs if p is not None]
+    for flag, folder in dirs:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"{flag} {folder}: cannot create: {exc.strerror}") from None
+        try:  # os.access says yes to root everywhere: try for real
+            tempfile.TemporaryFile(dir=folder).close()
+        except OSError as exc:
+            raise UserError(f"{flag} {folder}: not writable: {exc.strerror}") from None
+
+
 def _report_refused_run(args: argparse.Namespace, run_dir: Path, reason: str) -> None:
     """A run refused for its flags still leaves a report saying that nothing happened."""
     from gcs.report import RunReport
@@ -132,7 +209,7 @@ def _report_refused_run(args: argparse.Namespace, run_dir: Path, reason: str) ->
 
 def _plan_command(args: argparse.Namespace) -> int:
     # Imported here so `gcs --help` and flag errors stay fast.
-    from gcs.run import RunFailed, RunOptions, execute
+    from gcs.run import execute
     from planner.scenario import ScenarioError, load
 
     try:
@@ -142,7 +219,7 @@ def _plan_command(args: argparse.Namespace) -> int:
         return EXIT_USER_ERROR
     run_dir = default_run_dir()
     try:
-        options = RunOptions.from_args(args, scenario, run_dir)
+        options = options_from_args(args, scenario, run_dir)
     except UserError as exc:
         print(f"gcs plan: {exc}", file=sys.stderr)
         _report_refused_run(args, run_dir, str(exc))

@@ -389,7 +389,7 @@ def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: fl
             # Climbing counts unless a HEARTBEAT since the start says it is disarmed.
             fresh = v.last_heartbeat_wall >= since
             return (v.armed and v.custom_mode == auto) or (
-                _airborne(v) and (v.armed or not fresh))
+                v.in_air and (v.armed or not fresh))
 
         if _wait_state(link, vehicle, started, settle_s):
             return ack
@@ -399,12 +399,6 @@ def start_mission(link: MavLink, vehicle: VehicleState, *, arm_retry_until_s: fl
                                f"{'armed' if state.armed else 'disarmed'} in {state.mode}, "
                                f"not armed in AUTO")
         step = _restart_step(state, accepted_wall, guided)
-
-
-def _airborne(v: VehicleState) -> bool:
-    in_air = v.landed_state in (mavlink.MAV_LANDED_STATE_IN_AIR,
-                                mavlink.MAV_LANDED_STATE_TAKEOFF)
-    return in_air or (v.position is not None and v.position.relative_alt_m > 1.0)
 
 
 def _restart_step(state: VehicleState, accepted_wall: float, guided: int) -> str:
@@ -420,7 +414,7 @@ def _restart_step(state: VehicleState, accepted_wall: float, guided: int) -> str
         return "wait"
     if state.armed:
         return "start" if state.custom_mode == guided else "wait"
-    return "wait" if _airborne(state) else "guided"
+    return "wait" if state.in_air else "guided"
 
 
 def gripper(link: MavLink, sysid: int, compid: int, *, release: bool = True, instance: int = 1,

@@ -10,6 +10,18 @@ from dataclasses import dataclass, field, replace
 
 from gcs.autopilot import Autopilot
 
+# MAV_LANDED_STATE (common.xml)
+LANDED_STATE_ON_GROUND = 1
+LANDED_STATE_IN_AIR = 2
+LANDED_STATE_TAKEOFF = 3
+AIRBORNE_ALT_M = 1.0  # above home: off the ground, whatever the landed state says
+
+
+def off_the_ground(landed_state: int | None, relative_alt_m: float | None) -> bool:
+    """The one test of "in the air": the landed state, or the height above home."""
+    return landed_state in (LANDED_STATE_IN_AIR, LANDED_STATE_TAKEOFF) or (
+        relative_alt_m is not None and relative_alt_m > AIRBORNE_ALT_M)
+
 
 @dataclass(frozen=True)
 class Position:
@@ -58,6 +70,17 @@ class VehicleState:
     @property
     def key(self) -> tuple[int, int]:
         return (self.sysid, self.compid)
+
+    @property
+    def in_air(self) -> bool:
+        """Off the ground, by the landed state or the height above home (armed or not)."""
+        rel = self.position.relative_alt_m if self.position is not None else None
+        return off_the_ground(self.landed_state, rel)
+
+    @property
+    def flying(self) -> bool:
+        """Armed and off the ground: a vehicle that would refuse a disarm."""
+        return self.armed and self.in_air
 
     @property
     def vehicle_time_s(self) -> float | None:

@@ -26,7 +26,6 @@ from test_gcs_plan_e2e import (  # noqa: E402
     free_port,
     run_gcs,
     vehicles_sim,
-    warm_kernels,  # noqa: F401 - a fixture
 )
 
 from gcs.events import read_events  # noqa: E402
@@ -35,7 +34,7 @@ from planner.scenario import from_dict  # noqa: E402
 
 
 @pytest.fixture()
-def scenario_file(tmp_path: Path, warm_kernels: None) -> Path:  # noqa: F811
+def scenario_file(tmp_path: Path) -> Path:
     path = tmp_path / "small.yaml"
     path.write_text(yaml.safe_dump(SMALL_INCIDENT), encoding="utf-8")
     return path
@@ -163,8 +162,7 @@ class _RefusesToStart(Px4LikeVehicle):
 
 # slow: two PX4-like drones at 40x, one flies and is brought home, ~8 s
 @pytest.mark.timeout(300)
-def test_a_failed_start_brings_the_airborne_drone_home_and_watches_it_land(tmp_path,
-                                                                           warm_kernels):  # noqa: F811
+def test_a_failed_start_brings_the_airborne_drone_home_and_watches_it_land(tmp_path):
     two = {**SMALL_INCIDENT, "agents": [
         *SMALL_INCIDENT["agents"],
         {"id": "drone-2", "type": "drone", "speed_mps": 15, "sysid": 4, "altitude_m": 10,
@@ -267,7 +265,9 @@ def test_vehicle_lost_is_reported_within_3_s(tmp_path, scenario_file):
 
 
 def test_real_endpoint_asks_before_arming_and_a_no_arms_nothing(tmp_path, scenario_file):
-    from gcs.run import RunFailed, RunOptions, execute
+    from gcs.errors import RunFailed
+    from gcs.run import execute
+    from gcs.run_options import RunOptions
     from planner.scenario import load
 
     vehicle = Px4LikeVehicle("tcpin:127.0.0.1:0", sysid=3, speedup=SPEEDUP,

@@ -1,0 +1,46 @@
+"""What a `gcs plan` run was asked to do: plain data, validated by gcs.cli before it is built."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from planner.scenario import Scenario
+
+LOCAL_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass
+class RunOptions:
+    scenario: Scenario
+    scenario_path: str
+    connect: list[str]
+    zenoh: str | None
+    zenoh_listen: str
+    speedup: float
+    run_dir: Path
+    events_path: Path
+    report_path: Path
+    plan_out: Path | None
+    dry_run: bool
+    yes: bool
+    t_final: float
+    confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
+    zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (protocol.zenoh_session)
+
+    @property
+    def joins_zenoh(self) -> bool:
+        """The GCS joins robots elsewhere instead of simulating its own."""
+        return self.zenoh is not None or self.zenoh_config is not None
+
+    @property
+    def embedded(self) -> bool:
+        """The drones are the built-in simulators (no --connect)."""
+        return not self.connect
+
+    @property
+    def mode(self) -> str:
+        if self.dry_run:
+            return "dry-run"
+        return "connect" if self.connect else "embedded"
