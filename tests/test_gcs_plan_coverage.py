@@ -10,12 +10,6 @@ import pytest
 from gcs.live_coverage import LiveCoverage
 from gcs.plan_drops import plan_air_layer
 from planner.geo import latlon_to_enu2
-from planner.scenario import load
-
-
-@pytest.fixture(scope="module")
-def sarasota():
-    return load("configs/sarasota.yaml")
 
 
 @pytest.fixture(scope="module")

@@ -89,20 +89,8 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-@pytest.fixture(scope="session")
-def warm_kernels() -> None:
-    """Compile (or load) the planner's numba kernels here, not inside a timed subprocess."""
-    from gcs.live_coverage import LiveCoverage
-    from gcs.plan_drops import plan_air_layer
-    from planner.scenario import from_dict
-
-    scenario = from_dict(SMALL_INCIDENT)
-    plan_air_layer(scenario)
-    LiveCoverage(scenario).warm_up()
-
-
 @pytest.fixture()
-def scenario_file(tmp_path: Path, warm_kernels: None) -> Path:
+def scenario_file(tmp_path: Path) -> Path:
     path = tmp_path / "small.yaml"
     path.write_text(yaml.safe_dump(SMALL_INCIDENT), encoding="utf-8")
     return path

@@ -24,7 +24,6 @@ from test_gcs_plan_e2e import (  # noqa: E402
     SMALL_INCIDENT,
     SPEEDUP,
     free_port,
-    warm_kernels,  # noqa: F401 - a fixture
 )
 
 from gcs.events import read_events  # noqa: E402
@@ -108,7 +107,7 @@ def finish(proc: subprocess.Popen[str], timeout: float = 90) -> tuple[str, str]:
 
 # slow: a whole mission at 40x with a robot killed after the drop, ~8 s
 @pytest.mark.timeout(300)
-def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path, warm_kernels):  # noqa: F811
+def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path):
     published: list[dict] = []
     with Vehicles() as vehicles:
         watcher = open_session(loopback_config(connect=[vehicles.zenoh_endpoint]))
@@ -154,7 +153,7 @@ def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path, warm
 # 40x: retried commands take wall seconds, and ArduPilot disarms 10 s of vehicle time after
 # an arm without take-off.
 @pytest.mark.timeout(300)
-def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path, warm_kernels):  # noqa: F811
+def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path):
     gcs_port = free_port()
     speedup = 20
     with LossyUdpProxy(("127.0.0.1", gcs_port), 0.2, seed=7) as proxy, \
@@ -179,8 +178,7 @@ def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path, warm_kernels):  
 
 # slow: a whole mission at 40x, ~6 s
 @pytest.mark.timeout(300)
-def test_a_release_whose_lines_are_lost_is_still_reported_once(tmp_path, monkeypatch,
-                                                               warm_kernels):  # noqa: F811
+def test_a_release_whose_lines_are_lost_is_still_reported_once(tmp_path, monkeypatch):
     """Both "Gripper load releas(ing|ed)" lines lost: the sensor announcing itself on the
     ground is the evidence, reported once, at the sensor's landing point."""
     from vehicles_sim.drone import SimDrone
@@ -211,7 +209,7 @@ def test_a_release_whose_lines_are_lost_is_still_reported_once(tmp_path, monkeyp
 
 # slow: a two-drone mission at 40x over one UDP link, ~5 s
 @pytest.mark.timeout(300)
-def test_two_drones_on_one_link_are_kept_apart_by_sysid(tmp_path, warm_kernels):  # noqa: F811
+def test_two_drones_on_one_link_are_kept_apart_by_sysid(tmp_path):
     incident = json.loads(json.dumps(SMALL_INCIDENT))
     incident["agents"].insert(1, {"id": "drone-2", "type": "drone", "speed_mps": 12,
                                   "sysid": 4, "altitude_m": 15,

@@ -16,11 +16,6 @@ BOUNDS = (-225.0, 325.0, -225.0, 225.0)
 SPILL = (266.5, 30.0)
 
 
-@pytest.fixture(scope="module")
-def sarasota():
-    return scenario.load(SARASOTA)
-
-
 def _raw_of(imp: importance.Importance) -> RawPhi:
     return RawPhi(imp.spill, imp.sigma_x, imp.sigma_y, imp.wind, imp.attraction, imp.offset,
                   imp.bounds)
