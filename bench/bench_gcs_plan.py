@@ -2,13 +2,11 @@
 
 1. The Sarasota mission end to end at 20x (`gcs plan` in its own process, embedded
    simulators): wall time and CPU, against the ideal wall time (vehicle time / speedup).
-2. The GCS loop's own time per step with 10 drones and 100 ground robots (real Zenoh
-   robots, synthetic drone states): partition + goals over Zenoh + events + console,
-   against the bare partition of the same 100 positions and against the step budget.
-3. Release to drop line: from the simulated drone sending "Gripper load releasing" to the
+2. Release to drop line: from the simulated drone sending "Gripper load releasing" to the
    DROP line written by the console (plain and live), over MAVLink TCP, target < 100 ms.
 
-Prints medians. Short by design: the machine is shared. `--skip-mission` skips part 1.
+The loop step at scale is bench/bench_gcs_loop.py. Prints medians. Short by design: the
+machine is shared. `--skip-mission` skips part 1.
 """
 
 from __future__ import annotations
@@ -33,26 +31,20 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
 
-from gcs import commands  # noqa: E402
 from gcs.autopilot import Autopilot  # noqa: E402
 from gcs.console import RunConsole  # noqa: E402
 from gcs.events import EventLog  # noqa: E402
-from gcs.ground import GroundBridge  # noqa: E402
 from gcs.link import MavLink  # noqa: E402
-from gcs.live_coverage import LiveCoverage  # noqa: E402
-from gcs.payload import DropDetector  # noqa: E402
 from gcs.plan_drops import AirPlan, PlannedDrop, home_of  # noqa: E402
 from gcs.report import RunReport  # noqa: E402
-from gcs.run import DroneTrack, LiveRun, RunClock, RunOptions  # noqa: E402
-from gcs.vehicle_state import Position, VehicleState  # noqa: E402
-from planner.importance import from_scenario  # noqa: E402
-from planner.integrals import partition  # noqa: E402
+from gcs.run import LiveRun  # noqa: E402
+from gcs.run_clock import RunClock  # noqa: E402
+from gcs.run_module import DroneTrack  # noqa: E402
+from gcs.run_options import RunOptions  # noqa: E402
+from gcs.vehicle import Vehicle  # noqa: E402
 from planner.scenario import Scenario, from_dict, load, read_mapping  # noqa: E402
-from protocol.zenoh_session import loopback_config  # noqa: E402
 from vehicles_sim import drone as sim_drone  # noqa: E402
-from vehicles_sim.clock import SimClock  # noqa: E402
 from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
-from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402
 
 SARASOTA = ROOT / "configs" / "sarasota.yaml"
 STEPS = 150
@@ -97,9 +89,11 @@ def live_run(scenario: Scenario, tmp: Path, console: RunConsole) -> LiveRun:
         t_final=scenario.control.t_final_s,
     )
     run = LiveRun(options, plan, RunReport("bench", "embedded"))
-    run.console = console
-    run.events = EventLog(options.events_path)
-    run.events.add_listener(console.on_event)
+    ctx = run.ctx
+    ctx.console = console
+    ctx.events.close()
+    ctx.events = EventLog(options.events_path)
+    ctx.events.add_listener(console.on_event)
     return run
 
 
@@ -135,78 +129,6 @@ def bench_mission(speedup: float = 20.0) -> None:
 
 
 # 2 ------------------------------------------------------------------------------------------
-class _StateLink:
-    """A synthetic link: fixed vehicle states, as gcs.link hands them out."""
-
-    url = "synthetic"
-
-    def __init__(self, states: dict[int, VehicleState]) -> None:
-        self._states = states
-
-    def vehicle(self, sysid: int, compid: int | None = None) -> VehicleState:
-        return self._states[sysid]
-
-
-def bench_loop_step(n_drones: int = 10, n_ground: int = 100) -> None:
-    scenario = big_team(n_drones, n_ground)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    clock = SimClock(1.0)
-    fleet = GroundFleet(scenario, clock=clock, zenoh_config=loopback_config(listen=[endpoint]))
-    fleet.start()
-    with tempfile.TemporaryDirectory() as tmp:
-        run = live_run(scenario, Path(tmp), RunConsole(Console(file=io.StringIO(), width=200)))
-        try:
-            run.bridge = GroundBridge(scenario.incident, scenario.origin,
-                                      loopback_config(connect=[endpoint]), clock=run.now)
-            run.events.set_publisher(run.bridge.publish_event)
-            run.clock = RunClock(clock.now)
-            run.coverage = LiveCoverage(scenario)
-            run.coverage.warm_up()
-            ids = {a.id for a in scenario.ground_agents}
-            deadline = time.monotonic() + 30
-            while not ids <= set(run._ground_layer_positions()):
-                if time.monotonic() > deadline:
-                    raise SystemExit("   the 100 robots did not report in 30 s")
-                time.sleep(0.05)
-            states = {}
-            for i, d in enumerate(scenario.drones):
-                sysid = scenario.sysid_of(d)
-                states[sysid] = VehicleState(
-                    sysid=sysid, compid=1, autopilot=Autopilot.ARDUPILOT, mav_type=2,
-                    mode="AUTO", armed=True, ground_speed_mps=15.0, battery_pct=90,
-                    position=Position(27.338 + 1e-4 * i, -82.528, 35.0, 30.0, 1000))
-            link = _StateLink(states)
-            run.drones = [DroneTrack(d, None, link, scenario.sysid_of(d), 1, Autopilot.ARDUPILOT,
-                                     armed=True, airborne=True) for d in scenario.drones]
-            step_s, part_s = [], []
-            positions = run._ground_layer_positions()
-            pts = np.array(list(positions.values()))
-            phi = from_scenario(scenario)
-            for _ in range(STEPS):
-                t0 = time.perf_counter()
-                run._watch_drones()
-                run._update_console()
-                run._ground_step(run.now())
-                step_s.append(time.perf_counter() - t0)
-                t0 = time.perf_counter()
-                partition(pts, scenario.region.bounds, phi)
-                part_s.append(time.perf_counter() - t0)
-                time.sleep(0.01)
-        finally:
-            if run.bridge is not None:
-                run.bridge.close()
-            run.events.close()
-            fleet.stop()
-    step = statistics.median(step_s)
-    part = statistics.median(part_s)
-    budget = scenario.ground.replan_period_s / 20.0
-    print(f"2. GCS loop step, {n_drones} drones + {n_ground} ground robots: median "
-          f"{1e3 * step:.2f} ms (p90 {1e3 * np.percentile(step_s, 90):.2f} ms); bare partition "
-          f"{1e3 * part:.2f} ms (ratio {step / part:.1f}); budget at 20x "
-          f"{1e3 * budget:.0f} ms per step ({100 * step / budget:.0f} % used)")
-
-
-# 3 ------------------------------------------------------------------------------------------
 class _StampedFile(io.StringIO):
     """Console output that notes when each drone's DROP line was written."""
 
@@ -239,23 +161,25 @@ def bench_drop_latency(n_drones: int = 8) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         run = live_run(scenario, Path(tmp), RunConsole(Console(file=plain, width=200),
                                                       live=False))
+        ctx = run.ctx
         live_console = RunConsole(Console(file=live, width=200, force_terminal=True), live=True)
-        run.events.add_listener(live_console.on_event)
+        ctx.events.add_listener(live_console.on_event)
         live_console.start("bench")
-        run.clock = RunClock(fleet.clock.now)
+        ctx.clock = RunClock(fleet.clock.now)
         try:
             for agent, sysid, url in fleet.endpoints:
                 link = MavLink.open(url, wait_heartbeat_s=10)
                 links.append(link)
                 drone = next(d for d in scenario.drones if d.id == agent)
-                track = DroneTrack(drone, run.plan.drop_of(agent), link, sysid, 1,
-                                   Autopilot.ARDUPILOT)
-                run.drones.append(track)
-                commands.request_streams(link, sysid, 1)
-                run._watch_drops(track, DropDetector(Autopilot.ARDUPILOT, None, sysid=sysid))
+                track = DroneTrack(drone, ctx.plan.drop_of(agent),
+                                   Vehicle(link, sysid, 1, Autopilot.ARDUPILOT))
+                ctx.drones.append(track)
+                link.subscribe(run._dispatcher(link))
+                track.vehicle.commands.request_streams()
+                run.drops.on_prepared(track)
             time.sleep(0.3)  # positions streaming
-            for track in run.drones:
-                commands.gripper(track.link, track.sysid, 1, release=True)
+            for track in ctx.drones:
+                track.vehicle.commands.gripper(release=True)
                 time.sleep(0.15)
             deadline = time.monotonic() + 5
             names = {d.id for d in scenario.drones}
@@ -266,15 +190,15 @@ def bench_drop_latency(n_drones: int = 8) -> None:
             for link in links:
                 link.close()
             fleet.stop()
-            run.events.close()
+            ctx.events.close()
             sim_drone.SimDrone.statustext = original  # type: ignore[method-assign]
     for label, out in (("plain", plain), ("live", live)):
         lat = [out.seen[d.id] - released[scenario.sysid_of(d)] for d in scenario.drones
                if d.id in out.seen and scenario.sysid_of(d) in released]
         if not lat:
-            print(f"3. release to DROP line ({label}): no drop line seen")
+            print(f"2. release to DROP line ({label}): no drop line seen")
             continue
-        print(f"3. release to DROP line ({label} console, {len(lat)} drops over MAVLink TCP): "
+        print(f"2. release to DROP line ({label} console, {len(lat)} drops over MAVLink TCP): "
               f"median {1e3 * statistics.median(lat):.1f} ms, max {1e3 * max(lat):.1f} ms "
               f"(target < 100 ms: {'met' if max(lat) < 0.1 else 'MISSED'})")
 
@@ -283,7 +207,6 @@ def main() -> None:
     load(SARASOTA)  # fail early on a broken scenario
     if "--skip-mission" not in sys.argv:
         bench_mission()
-    bench_loop_step()
     bench_drop_latency()
 
 

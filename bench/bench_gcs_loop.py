@@ -1,0 +1,187 @@
+"""The live run's loop step at scale, against the bare partition measured in the same run.
+
+One step is every RunModule's `on_tick` (gcs.run): flight phases of every drone from its
+latest state, the ground layer (partition at the reported poses, goals published over
+Zenoh, events), the console table. Ground robots are real (a GroundFleet in this process on
+a loopback Zenoh session); drone states are synthetic copies on several links, as gcs.link
+hands them out, so the numbers are the GCS's own work, not the simulators'.
+
+Teams: 10 drones + 100 robots (1 link), 50 drones on 5 links + 500 robots. Prints median
+and p99 of the step and of each module, the bare partition of the same positions, and the
+step against the replan budget at 20x.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+
+from gcs.autopilot import Autopilot  # noqa: E402
+from gcs.console import RunConsole  # noqa: E402
+from gcs.events import EventLog  # noqa: E402
+from gcs.plan_drops import AirPlan, PlannedDrop, home_of  # noqa: E402
+from gcs.report import RunReport  # noqa: E402
+from gcs.run import LiveRun  # noqa: E402
+from gcs.run_clock import RunClock  # noqa: E402
+from gcs.run_module import DroneTrack  # noqa: E402
+from gcs.run_options import RunOptions  # noqa: E402
+from gcs.vehicle import Vehicle  # noqa: E402
+from gcs.vehicle_state import Position, VehicleState  # noqa: E402
+from planner.importance import from_scenario  # noqa: E402
+from planner.integrals import partition  # noqa: E402
+from planner.scenario import Scenario, from_dict, read_mapping  # noqa: E402
+from protocol.zenoh_session import loopback_config  # noqa: E402
+from vehicles_sim.clock import SimClock  # noqa: E402
+from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402
+
+SARASOTA = ROOT / "configs" / "sarasota.yaml"
+STEPS = int(os.environ.get("BENCH_STEPS", "120"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def big_team(n_drones: int, n_ground: int, seed: int = 1) -> Scenario:
+    """Sarasota with n drones (sysid 1..n) and n ground robots spread over the region."""
+    data = read_mapping(SARASOTA)
+    rng = np.random.default_rng(seed)
+    r = data["region"]
+    agents = [{"id": f"drone-{i + 1}", "type": "drone", "speed_mps": 15, "sysid": i + 1,
+               "altitude_m": 30, "payload": {"id": f"sensor-{i + 1}", "speed_mps": 1.25}}
+              for i in range(n_drones)]
+    for i in range(n_ground):
+        start = [float(rng.uniform(r["xmin"], r["xmax"])),
+                 float(rng.uniform(r["ymin"], r["ymax"]))]
+        agents.append({"id": f"ugv-{i + 1}", "type": "ground_robot", "speed_mps": 1.25,
+                       "start": start})
+    data["agents"] = agents
+    data["incident"] = "bench-gcs-loop"
+    return from_dict(data)
+
+
+class StateLink:
+    """A synthetic link: fixed vehicle states, handed out as copies like gcs.link does."""
+
+    def __init__(self, url: str, states: dict[int, VehicleState]) -> None:
+        self.url = url
+        self._states = states
+        self.lost_after_s = 2.5
+
+    def vehicle(self, sysid: int, compid: int | None = None) -> VehicleState:
+        return self._states[sysid].snapshot(time.monotonic())
+
+    def clock_rate(self, sysid: int) -> float:
+        return 1.0
+
+
+def bench_run(scenario: Scenario, tmp: Path) -> LiveRun:
+    """A LiveRun whose parts the benchmark wires up itself (no planning, no fleets)."""
+    drops = []
+    for d in scenario.drones:
+        home = home_of(scenario, d)
+        drops.append(PlannedDrop(d.id, scenario.sysid_of(d), scenario.payload_id(d), 1.25, 1.0,
+                                 home.enu, home.lat, home.lon, d.altitude_m, d.speed_mps))
+    homes = {a.id: home_of(scenario, a) for a in scenario.agents}
+    plan = AirPlan(drops=drops, homes=homes, offline=None, converged=True)  # type: ignore[arg-type]
+    options = RunOptions(
+        scenario=scenario, scenario_path="bench", connect=["bench"], zenoh="bench",
+        zenoh_listen="tcp/127.0.0.1:0", speedup=1.0, run_dir=tmp,
+        events_path=tmp / "ev.jsonl", report_path=tmp / "report.json", plan_out=None,
+        dry_run=False, yes=True, t_final=scenario.control.t_final_s,
+    )
+    run = LiveRun(options, plan, RunReport("bench", "connect"))
+    ctx = run.ctx
+    ctx.console = RunConsole(Console(file=io.StringIO(), width=200), live=False)
+    ctx.events.close()
+    ctx.events = EventLog(tmp / "ev.jsonl")
+    ctx.events.add_listener(ctx.console.on_event)
+    return run
+
+
+def pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q))
+
+
+def bench_loop(n_drones: int, n_ground: int, n_links: int) -> None:
+    scenario = big_team(n_drones, n_ground)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    clock = SimClock(1.0)
+    fleet = GroundFleet(scenario, clock=clock, zenoh_config=loopback_config(listen=[endpoint]))
+    fleet.start()
+    with tempfile.TemporaryDirectory() as tmp:
+        run = bench_run(scenario, Path(tmp))
+        ctx = run.ctx
+        try:
+            ctx.clock = RunClock(clock.now)
+            run.ground.warm_up()
+            run.ground.connect(loopback_config(connect=[endpoint]), all_required=True)
+            links = [StateLink(f"synthetic-{k}", {}) for k in range(n_links)]
+            for i, d in enumerate(scenario.drones):
+                sysid = scenario.sysid_of(d)
+                link = links[i % n_links]
+                link._states[sysid] = VehicleState(
+                    sysid=sysid, compid=1, autopilot=Autopilot.ARDUPILOT, mav_type=2,
+                    mode="AUTO", armed=True, ground_speed_mps=15.0, battery_pct=90,
+                    landed_state=2, last_heartbeat_wall=time.monotonic(),
+                    position=Position(27.338 + 1e-4 * i, -82.528, 35.0, 30.0, 1000))
+                track = DroneTrack(d, ctx.plan.drop_of(d.id),
+                                   Vehicle(link, sysid, 1, Autopilot.ARDUPILOT))
+                track.machine.prepared()
+                track.machine.start_accepted(time.monotonic())
+                ctx.drones.append(track)
+            per_module: dict[str, list[float]] = {type(m).__name__: [] for m in run.modules}
+            step_s, part_s = [], []
+            phi = from_scenario(scenario)
+            pts = np.array(list(run.ground.positions().values()))
+            for _ in range(STEPS):
+                t = ctx.now()
+                t0 = time.perf_counter()
+                for module in run.modules:
+                    m0 = time.perf_counter()
+                    module.on_tick(t)
+                    per_module[type(module).__name__].append(time.perf_counter() - m0)
+                step_s.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                partition(pts, scenario.region.bounds, phi)
+                part_s.append(time.perf_counter() - t0)
+                time.sleep(0.005)
+        finally:
+            run.ground.close()
+            ctx.events.close()
+            fleet.stop()
+    step, part = statistics.median(step_s), statistics.median(part_s)
+    budget = scenario.ground.replan_period_s / 20.0
+    print(f"{n_drones} drones on {n_links} link(s) + {n_ground} robots: step median "
+          f"{1e3 * step:.2f} ms, p99 {1e3 * pct(step_s, 99):.2f} ms; bare partition median "
+          f"{1e3 * part:.2f} ms, p99 {1e3 * pct(part_s, 99):.2f} ms (step / partition "
+          f"{step / part:.1f}x); {100 * step / budget:.0f} % of the {1e3 * budget:.0f} ms "
+          "budget at 20x")
+    for name, values in per_module.items():
+        if statistics.median(values) > 1e-5:
+            print(f"   {name:16s} median {1e3 * statistics.median(values):7.3f} ms, "
+                  f"p99 {1e3 * pct(values, 99):7.3f} ms")
+
+
+def main() -> None:
+    bench_loop(10, 100, 1)
+    bench_loop(50, 500, 5)
+
+
+if __name__ == "__main__":
+    main()
