@@ -28,6 +28,8 @@ from gcs.vehicle_state import (
 )
 
 ARMED_HEARTBEAT_LAG_S = 2.0  # wall seconds; older disarmed HEARTBEATs lag an armed ACK
+LANDED_HOLD_S = 1.0  # vehicle seconds that down-and-disarmed must hold to be a landing
+STILL_MPS = 1.0  # ground speed of a vehicle standing on the ground
 
 
 class Phase(IntEnum):
@@ -46,11 +48,13 @@ class FlightSnapshot:
     armed: bool
     landed_state: int | None  # MAV_LANDED_STATE, None if the autopilot does not send it
     relative_alt_m: float | None  # above home, None before the first position
+    ground_speed_mps: float | None = None
 
     @classmethod
     def of(cls, state: VehicleState) -> FlightSnapshot:
         rel = state.position.relative_alt_m if state.position is not None else None
-        return cls(armed=state.armed, landed_state=state.landed_state, relative_alt_m=rel)
+        return cls(armed=state.armed, landed_state=state.landed_state, relative_alt_m=rel,
+                   ground_speed_mps=state.ground_speed_mps)
 
     @property
     def in_air(self) -> bool:
@@ -58,10 +62,14 @@ class FlightSnapshot:
 
     @property
     def on_ground(self) -> bool:
-        """Down: the landed state says so, or it is within a metre of home."""
+        """Down by every sign there is: the autopilot's landed state (where it sends one),
+        within a metre of home, and not moving."""
         rel = self.relative_alt_m
-        return self.landed_state == LANDED_STATE_ON_GROUND or (
-            rel is not None and rel < AIRBORNE_ALT_M)
+        if rel is None or rel >= AIRBORNE_ALT_M:
+            return False
+        if self.landed_state is not None and self.landed_state != LANDED_STATE_ON_GROUND:
+            return False
+        return self.ground_speed_mps is None or self.ground_speed_mps < STILL_MPS
 
 
 class DroneMachine:
@@ -73,6 +81,7 @@ class DroneMachine:
         self.has_dropped = False
         self._armed_by_ack_wall: float | None = None
         self._reached: set[int] = set()
+        self._down_since: float | None = None  # vehicle time it was first seen down
 
     # Derived views ---------------------------------------------------------------------
     @property
@@ -128,14 +137,21 @@ class DroneMachine:
         self.armed = armed
         return ["armed" if armed else "disarmed"]
 
-    def observe(self, snap: FlightSnapshot) -> list[str]:
-        """The latest reported state: take-off once started and in the air; landed once
-        down and disarmed (both autopilots disarm after an RTL landing; the landed state
-        alone lags a take-off by up to a stream period)."""
+    def observe(self, snap: FlightSnapshot, t: float) -> list[str]:
+        """The latest reported state at vehicle time `t`: take-off once started and in the
+        air; landed once disarmed and down by every sign for LANDED_HOLD_S (both autopilots
+        disarm after an RTL landing; one forged or glitched message is not a landing)."""
         if self.phase < Phase.AIRBORNE and self.started and snap.armed and snap.in_air:
             self._advance(Phase.AIRBORNE)
             return ["takeoff"]
-        if self.airborne and not self.landed and not snap.armed and snap.on_ground:
+        if not self.airborne or self.landed:
+            return []
+        if snap.armed or not snap.on_ground:
+            self._down_since = None
+            return []
+        if self._down_since is None:
+            self._down_since = t
+        if t - self._down_since >= LANDED_HOLD_S:
             self._advance(Phase.LANDED)
             return ["landed"]
         return []

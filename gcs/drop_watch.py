@@ -9,6 +9,7 @@ hosts simulated ground robots for real drones, spawns the sensor robot there.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from gcs import mission
@@ -22,6 +23,7 @@ class DropWatch(RunModule):
         super().__init__(ctx)
         self._detectors: dict[str, DropDetector] = {}
         self.sensor_spawner: Any = None  # embedded ground robots for real drones, if any
+        self.rejected: dict[str, int] = {}  # releases not believed, by reason
 
     def on_prepared(self, track: DroneTrack) -> None:
         v = track.vehicle
@@ -42,9 +44,54 @@ class DropWatch(RunModule):
             detector.feed_sent(msg)
 
     def _on_drop(self, track: DroneTrack, drop: Drop) -> None:
+        why = self._implausible(track, drop)
+        if why is not None:
+            self._reject(track, drop, why)
+            return
         self.record(track, drop.lat, drop.lon, drop.relative_alt, drop.source,
                     detail=drop.detail, vehicle_time_s=drop.t_boot_s,
                     at=self._run_time_of(track, drop.t_boot_s))
+
+    def _implausible(self, track: DroneTrack, drop: Drop) -> str | None:
+        """Why this release cannot be the drone's drop, or None.
+
+        A release counts only after take-off, with the mission at or past the drop
+        waypoint (the reached or current item; a direct release the GCS commanded is
+        exempt) and within flight.release_radius_m of the planned point. The component
+        is already the autopilot's: DropWatch only ever sees the drone's own messages.
+        """
+        with track.lock:
+            if not track.machine.airborne:
+                return "the drone has not taken off"
+        direct = drop.source == "command_ack"
+        waypoint = _drop_waypoint_seq(track.items)
+        state = track.vehicle.state()
+        if not direct and waypoint is not None and state is not None:
+            progress = max(state.mission_reached if state.mission_reached is not None else -1,
+                           state.mission_current if state.mission_current is not None else -1)
+            if progress < waypoint:
+                return (f"the mission is at item {progress}, before the drop waypoint "
+                        f"(item {waypoint})")
+        if drop.lat is None or drop.lon is None or track.drop is None:
+            return None  # no position: recorded as a drop without one (report failure)
+        enu = latlon_to_enu2(drop.lat, drop.lon, self.ctx.scenario.origin)
+        off = math.dist(enu, track.drop.enu)
+        radius = self.ctx.scenario.flight.release_radius_m
+        if not direct and off > radius:
+            return f"{off:.0f} m from the planned drop point (release_radius_m {radius:g})"
+        return None
+
+    def _reject(self, track: DroneTrack, drop: Drop, why: str) -> None:
+        """Logged with its reason; the detector waits for the real release."""
+        detector = self._detectors.get(track.name)
+        if detector is not None:
+            detector.rearm()
+        self.rejected[why.split(" ", 1)[0]] = self.rejected.get(why.split(" ", 1)[0], 0) + 1
+        fields: dict[str, Any] = {"evidence": drop.source, "reason": why}
+        if drop.lat is not None and drop.lon is not None:
+            fields.update(lat=drop.lat, lon=drop.lon, alt=drop.relative_alt)
+        self.ctx.emit("rejected_release", track.name, message=f"release not believed: {why}",
+                      **fields)
 
     def _run_time_of(self, track: DroneTrack, boot_s: float | None) -> float | None:
         """The run's t of a moment the vehicle stamped with its time_boot_ms, if known."""
@@ -106,3 +153,14 @@ class DropWatch(RunModule):
             report.stage("dropped")
         elif missing and self.ctx.launch_t is not None:
             report.fail(f"no drop from {', '.join(missing)}")
+        if self.rejected:
+            report.extra.setdefault("rejected", {})["releases"] = dict(self.rejected)
+
+
+def _drop_waypoint_seq(items: list[Any]) -> int | None:
+    """The NAV item the gripper item follows: where the drone must be to release."""
+    gripper = mission.gripper_seq(items)
+    if gripper is None:
+        return None
+    navs = [it.seq for it in items if it.seq < gripper and not it.is_do]
+    return max(navs) if navs else None

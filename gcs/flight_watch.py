@@ -14,6 +14,7 @@ from typing import Any
 from gcs.autopilot import MAV_MODE_FLAG_SAFETY_ARMED
 from gcs.drone_machine import FlightSnapshot
 from gcs.link import LinkEvent
+from gcs.run_clock import BootTimeMap
 from gcs.run_module import DroneTrack, RunModule
 
 CLOCK_RATE_TOLERANCE = 0.2  # a vehicle clock this far off --speedup is worth a warning
@@ -49,6 +50,15 @@ class FlightWatch(RunModule):
             track.machine.link_found()
             self.ctx.emit("vehicle_found", name, sysid=event.sysid, link=event.link_url,
                           again=True)
+        elif event.kind == "vehicle_rebooted":
+            if track is not None:  # its time_boot_ms restarted: map it onto the run afresh
+                track.boot_map = BootTimeMap()
+            self.ctx.emit("vehicle_rebooted", name, sysid=event.sysid, link=event.link_url,
+                          message=event.detail)
+        elif event.kind == "telemetry_rejected":
+            self.ctx.emit("warning", name, sysid=event.sysid, link=event.link_url,
+                          message=f"implausible telemetry dropped (counted in the report; "
+                                  f"first: {event.detail})")
         elif event.kind in ("link_closed", "link_restored"):
             self.ctx.emit(event.kind, None, link=event.link_url, message=event.detail)
 
@@ -59,7 +69,7 @@ class FlightWatch(RunModule):
                 continue
             self._check_clock_rate(track, state.clock_rate)
             with track.lock:
-                self.ctx.emit_transitions(track, track.machine.observe(FlightSnapshot.of(state)))
+                self.ctx.emit_transitions(track, track.machine.observe(FlightSnapshot.of(state), t))
 
     def _check_clock_rate(self, track: DroneTrack, rate: float | None) -> None:
         """--connect: t is wall time x --speedup; say once if the vehicle's clock disagrees."""
@@ -83,11 +93,13 @@ class FlightWatch(RunModule):
         for track in self.ctx.drones:  # the cause first: a lost vehicle explains a missing drop
             m = track.machine
             entry = report.vehicle(track.name)
+            state = track.vehicle.state()
             if entry is not None:
                 entry.update(landed=m.landed, lost=m.lost, dropped=m.has_dropped)
+                if state is not None and state.rejected:
+                    entry["rejected_telemetry"] = dict(state.rejected)
                 if track.home_alt_m is not None:  # what the AMSL take-off was built on
                     entry["mission_home_alt_m"] = track.home_alt_m
-                state = track.vehicle.state()
                 home = state.home if state is not None else None
                 if home is not None:  # where the autopilot says home is (HOME_POSITION)
                     entry["home_reported"] = {"lat": home.lat, "lon": home.lon,

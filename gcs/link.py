@@ -25,6 +25,7 @@ from typing import Any
 from gcs.autopilot import Autopilot, mode_name
 from gcs.link_inbox import ClockEstimate, Inbox
 from gcs.link_transport import Endpoint, LinkError, open_connection, parse_url
+from gcs.plausibility import TelemetryGate
 from gcs.vehicle_state import Position, VehicleState
 from protocol.mavlink import mavutil
 
@@ -60,7 +61,9 @@ class VehicleNotFound(LinkError):
 
 @dataclass(frozen=True)
 class LinkEvent:
-    kind: str  # vehicle_found | vehicle_lost | link_closed | link_restored
+    # vehicle_found | vehicle_lost | vehicle_rebooted | telemetry_rejected | link_closed |
+    # link_restored
+    kind: str
     link_url: str
     sysid: int | None = None
     compid: int | None = None
@@ -91,6 +94,8 @@ class MavLink:
         self._lock = threading.RLock()
         self._vehicles: dict[Sender, VehicleState] = {}
         self._clocks: dict[Sender, ClockEstimate] = {}
+        self._gates: dict[Sender, TelemetryGate] = {}  # plausibility, per vehicle
+        self._emit_later: list[LinkEvent] = []
         self._subscribers: list[Callable[[Message, Sender], None]] = []
         self._sent_subscribers: list[Callable[[Message], None]] = []
         self._event_callbacks: list[Callable[[LinkEvent], None]] = []
@@ -406,16 +411,38 @@ class MavLink:
                 self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
         sender: Sender = (msg.get_srcSystem(), msg.get_srcComponent())
         event: LinkEvent | None = None
+        rejected: LinkEvent | None = None
         with self._lock:
             if mtype == "HEARTBEAT" and _is_vehicle_heartbeat(msg):
                 event = self._on_heartbeat(msg, sender, buf[0] == _MAVLINK2_MAGIC)
             state = self._vehicles.get(sender)
             if state is not None:
-                self._update_state(state, msg, mtype)
-            inboxes = [i for i in self._inboxes if i.matches(msg)]
-            subscribers = list(self._subscribers)
-        if event is not None:
-            self._emit(event)
+                gate = self._gates[sender]
+                why = gate.check(msg)
+                if gate.rebooted:
+                    gate.rebooted = False
+                    rebooted = LinkEvent("vehicle_rebooted", self.url, sender[0], sender[1],
+                                         wall_time=time.monotonic(),
+                                         detail=f"time_boot_ms went back to {msg.time_boot_ms}")
+                    self._emit_later.append(rebooted)
+                if why is not None:
+                    key = why.split(" ", 1)[0].rstrip(":")
+                    state.rejected[key] = state.rejected.get(key, 0) + 1
+                    if sum(state.rejected.values()) == 1:  # one warning per vehicle
+                        rejected = LinkEvent("telemetry_rejected", self.url, sender[0],
+                                             sender[1], wall_time=time.monotonic(), detail=why)
+                    mtype = "BAD_DATA"  # dropped: neither the state nor anyone else sees it
+                else:
+                    self._update_state(state, msg, mtype)
+            if mtype == "BAD_DATA":
+                inboxes, subscribers = [], []
+            else:
+                inboxes = [i for i in self._inboxes if i.matches(msg)]
+                subscribers = list(self._subscribers)
+            later, self._emit_later = self._emit_later, []
+        for ev in (event, *later, rejected):
+            if ev is not None:
+                self._emit(ev)
         for inbox in inboxes:
             inbox.put(msg)
         for cb in subscribers:
@@ -431,6 +458,7 @@ class MavLink:
                                  mav_type=msg.type, link_url=self.url)
             self._vehicles[sender] = state
             self._clocks[sender] = ClockEstimate()
+            self._gates[sender] = TelemetryGate()
             event = LinkEvent("vehicle_found", self.url, sender[0], sender[1], None, now)
         elif state.lost:
             state.lost = False

@@ -225,9 +225,12 @@ class LiveRun:
 
     # Hooks -------------------------------------------------------------------------------
     def _dispatcher(self, link: MavLink) -> Any:
+        foreign: set[tuple[int, int]] = set()
+
         def on_message(msg: Any, sender: tuple[int, int]) -> None:
             track = self.ctx.track_of(link, sender)
             if track is None:
+                self._foreign(link, sender, foreign)
                 return
             boot_ms = getattr(msg, "time_boot_ms", None)
             if boot_ms is not None and self.ctx.clock is not None:
@@ -236,6 +239,20 @@ class LiveRun:
                 module.on_message(track, msg)
 
         return on_message
+
+    def _foreign(self, link: MavLink, sender: tuple[int, int],
+                 seen: set[tuple[int, int]]) -> None:
+        """Another component of a drone's sysid: never that drone's; said once."""
+        if sender in seen:
+            return
+        owner = next((d for d in self.ctx.drones if d.vehicle.link is link
+                      and d.vehicle.sysid == sender[0]), None)
+        if owner is not None:
+            seen.add(sender)
+            self.ctx.emit("foreign_component", owner.name, sysid=sender[0], compid=sender[1],
+                          link=link.url, message=f"messages from sysid {sender[0]} compid "
+                          f"{sender[1]} are not {owner.name}'s (compid "
+                          f"{owner.vehicle.compid}); ignored")
 
     def _sent_dispatcher(self, link: MavLink) -> Any:
         def on_sent(msg: Any) -> None:
@@ -249,7 +266,8 @@ class LiveRun:
 
     def _on_link_event(self, event: LinkEvent) -> None:
         track = next((d for d in self.ctx.drones if d.vehicle.link.url == event.link_url
-                      and d.vehicle.sysid == event.sysid), None)
+                      and (d.vehicle.sysid, d.vehicle.compid) == (event.sysid, event.compid)),
+                     None)
         for module in self.modules:
             module.on_link_event(event, track)
 

@@ -66,6 +66,7 @@ class VehicleState:
     loss_fraction: float = 0.0  # recent share of this vehicle's packets lost (sequence gaps)
     last_seq: int | None = None
     counts: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)  # implausible messages, by reason
 
     @property
     def key(self) -> tuple[int, int]:
@@ -91,4 +92,5 @@ class VehicleState:
             self,
             heartbeat_age_s=max(0.0, now_wall - self.last_heartbeat_wall),
             counts=dict(self.counts),
+            rejected=dict(self.rejected),
         )

@@ -154,6 +154,8 @@ class Flight(_Model):
     accel_mps2: PositiveFloat = 5.0
     acceptance_radius_m: PositiveFloat = 0.5
     hold_s: Annotated[float, Field(ge=0)] = 1.0
+    # A release farther than this from its planned point is not believed (gcs drop checks).
+    release_radius_m: PositiveFloat = 25.0
 
 
 class Ground(_Model):
