@@ -27,7 +27,7 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$ST
 fi
 
 export MAVLINK20=1
-# The planner keys a sub-folder of this on a hash of its sources (planner/__init__.py).
+# The planner keys a sub-folder of this on a hash of its sources (planner/jit.py).
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"
 export MPLBACKEND=Agg
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from planner.importance import (
     P_D,
@@ -45,6 +44,7 @@ from planner.importance import (
     P_XB_START,
     P_Y0,
 )
+from planner.jit import njit
 
 _T5, _W5 = np.polynomial.legendre.leggauss(5)
 _U5 = 0.5 * (_T5 + 1.0)

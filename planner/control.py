@@ -14,7 +14,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from planner.jit import njit
 
 
 def velocity(positions: np.ndarray, centroids: np.ndarray, speed_limits: np.ndarray,

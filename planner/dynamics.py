@@ -17,17 +17,17 @@ Steps where no agent moves (everyone inside the deadband) are skipped exactly: t
 right-hand side does not depend on time, so nothing changes.
 
 The numba cache of `integrate` embeds the kernels it calls from planner.integrals and
-planner.control, and numba only checks this file's timestamp: planner/__init__.py keys the
-cache folder on a hash of every planner source, so an edit to those kernels rebuilds it.
+planner.control, and numba only checks this file's timestamp: planner/jit.py keys the
+cache folder on a hash of the compiled planner sources, so an edit to those kernels rebuilds it.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from planner.control import seek_centroids_kernel
 from planner.integrals import partition_kernel
+from planner.jit import njit
 
 AIR = 0
 GROUND = 1

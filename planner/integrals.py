@@ -29,11 +29,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from planner._cells import bounded_cells_flat
 from planner._quadrature import polygon_integrals
 from planner.importance import P_SCALE, Importance
+from planner.jit import njit
 
 
 @njit(cache=True)

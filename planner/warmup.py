@@ -9,12 +9,10 @@ array dtypes and dimensions only, so a small scenario compiles what the real one
 
 from __future__ import annotations
 
-import os
 import sys
 import time
-from pathlib import Path
 
-import planner  # keys NUMBA_CACHE_DIR on the compiled sources  # noqa: F401
+from planner.jit import CACHE_DIR  # keys NUMBA_CACHE_DIR on the compiled sources
 
 _SMALL = {
     "name": "warm-up", "incident": "warm-up",
@@ -33,8 +31,7 @@ _SMALL = {
 
 
 def _is_warm() -> bool:
-    cache = os.environ.get("NUMBA_CACHE_DIR")
-    return cache is not None and any(Path(cache).rglob("dynamics.integrate-*.nbi"))
+    return any(CACHE_DIR.rglob("dynamics.integrate-*.nbi"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     partition(np.array([[0.0, 0.0], [10.0, 5.0]]), scenario.region.bounds, importance)
     elapsed = time.perf_counter() - start
     print(f"planner: numba kernels ready in {elapsed:.1f} s "
-          f"(cache {os.environ.get('NUMBA_CACHE_DIR')})", file=sys.stderr)
+          f"(cache {CACHE_DIR})", file=sys.stderr)
     return 0
 
 

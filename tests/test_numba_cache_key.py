@@ -1,9 +1,10 @@
-"""numba's cache lives in a folder keyed on the planner's sources (planner/__init__.py)."""
+"""numba's cache lives in a folder keyed on the planner's sources (planner/jit.py)."""
 
 from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -33,19 +34,28 @@ def test_cache_folder_follows_the_sources(tmp_path: Path) -> None:
     assert Path(_run(keyed, repo)) == keyed
     # An edit to a compiled source gets a folder of its own; an edit elsewhere keeps it.
     def edited_copy(name: str) -> Path:
-        copy = tmp_path / f"edited-{name}"
-        (copy / "planner").mkdir(parents=True)
-        for src in (repo / "planner").glob("*.py"):
-            text = src.read_text()
-            if src.name == name:
-                text += "\n# edited\n"
-            (copy / "planner" / src.name).write_text(text)
+        copy = tmp_path / f"edited-{name.replace('/', '-')}"
+        shutil.copytree(repo / "planner", copy / "planner",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        edited = copy / "planner" / name
+        edited.write_text(edited.read_text() + "\n# edited\n")
         return copy
 
     other = Path(_run(tmp_path / "cache", edited_copy("control.py")))
     assert other.parent == keyed.parent and other != keyed
     assert Path(_run(tmp_path / "cache", edited_copy("importance.py"))) not in (keyed, other)
-    assert Path(_run(tmp_path / "cache", edited_copy("figures.py"))) == keyed
+    # Sources that compile nothing: their edits keep the folder.
+    for name in ("figures.py", "warmup.py", "strategies.py"):
+        assert Path(_run(tmp_path / "cache", edited_copy(name))) == keyed, name
+
+
+def test_importing_the_method_leaves_the_environment_alone() -> None:
+    code = ("import os; before = dict(os.environ); "
+            "import planner, planner.scenario, planner.geo, planner.strategies; "
+            "print(before == dict(os.environ))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=60)
+    assert out.stdout.strip() == "True"
 
 
 def test_warmup_fills_the_cache_and_then_returns_at_once() -> None:
@@ -54,8 +64,8 @@ def test_warmup_fills_the_cache_and_then_returns_at_once() -> None:
     cmd = [sys.executable, "-m", "planner.warmup", "--if-cold"]
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr
-    keyed = Path(subprocess.run([sys.executable, "-c", "import planner, os; "
-                                 "print(os.environ['NUMBA_CACHE_DIR'])"], capture_output=True,
+    keyed = Path(subprocess.run([sys.executable, "-c", "from planner.jit import CACHE_DIR; "
+                                 "print(CACHE_DIR)"], capture_output=True,
                                 text=True, check=True).stdout.strip())
     assert any(keyed.rglob("dynamics.integrate-*.nbi"))
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
