@@ -28,7 +28,7 @@ os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner import scenario as scenario_mod  # noqa: E402
-from planner import sweep  # noqa: E402
+from planner.lab import sweep  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES: tuple[tuple[str, float | None], ...] = (
@@ -136,7 +136,7 @@ def main() -> int:
         for r in rows:
             store.add({**r, "study": study_of[r["key"]]})
         print(findings(rows, named))
-        from planner import figures
+        from planner.lab import figures
 
         axes = [sweep.parse_vary(text) for text, _ in STUDIES]
         pictures = figures.write_sweep_figures(rows, axes, args.out)

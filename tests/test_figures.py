@@ -16,7 +16,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from planner import animation, figures, scenario  # noqa: E402
+from planner import scenario  # noqa: E402
+from planner.lab import animation, figures, plotting  # noqa: E402
 from planner.record import DropEvent, RunRecord  # noqa: E402
 from planner.scenario import Scenario  # noqa: E402
 
@@ -152,21 +153,21 @@ def test_run_figures_from_a_synthetic_record(tmp_path, sarasota, synthetic):
 
 
 def test_drop_rows_split_the_drop_instant(synthetic):
-    before, after = figures.drop_rows(synthetic)
+    before, after = plotting.drop_rows(synthetic)
     assert after == before + 1
     assert synthetic.t[before] == pytest.approx(synthetic.drop_time_s)
     assert synthetic.t[after] == pytest.approx(synthetic.drop_time_s)
     assert synthetic.active[before, 0] and not synthetic.active[before, -1]  # drone flying
     assert synthetic.active[after, -1] and not synthetic.active[after, 0]  # sensor landed
-    labels = [label for label, _ in figures.snapshot_times(synthetic)]
+    labels = [label for label, _ in plotting.snapshot_times(synthetic)]
     assert [lab.split(" (")[0] for lab in labels] == ["start", "before drop", "after drop",
                                                       "end"]
 
 
 def test_layers_follow_the_record(synthetic):
-    before, after = figures.drop_rows(synthetic)
-    assert figures.layers_at(synthetic, before) == {"air": [0], "ground": [1, 2, 3]}
-    assert figures.layers_at(synthetic, after) == {"ground": [1, 2, 3, 4]}
+    before, after = plotting.drop_rows(synthetic)
+    assert plotting.layers_at(synthetic, before) == {"air": [0], "ground": [1, 2, 3]}
+    assert plotting.layers_at(synthetic, after) == {"ground": [1, 2, 3, 4]}
 
 
 def test_three_panel_draws_the_recorded_curves(synthetic, sarasota):
@@ -201,7 +202,7 @@ def test_animation_gif_frames_move(tmp_path, synthetic, sarasota):
 
 def test_frame_samples_keep_the_drop_and_the_end(synthetic):
     samples = animation.frame_samples(synthetic, 10)
-    before, after = figures.drop_rows(synthetic)
+    before, after = plotting.drop_rows(synthetic)
     assert {before, after, len(synthetic.t) - 1} <= set(samples.tolist())
     assert len(samples) <= 13 and np.all(np.diff(samples) > 0)
 
@@ -248,7 +249,7 @@ def test_cells_are_the_planners_partition(short_runs):
     short, records = short_runs
     rec = records[1]
     k = len(rec.t) // 2
-    members, cells = figures.CellCache(rec, short).cells(k, "ground")
+    members, cells = plotting.CellCache(rec, short).cells(k, "ground")
     expected = partition(rec.positions[k, members], rec.bounds, importance.from_scenario(short))
     assert len(cells) == len(members) == len(rec.agent_ids)
     for got, want in zip(cells, expected.cells, strict=True):
@@ -256,7 +257,7 @@ def test_cells_are_the_planners_partition(short_runs):
 
 
 def test_sweep_summary_figure(tmp_path):
-    from planner.sweep import parse_vary
+    from planner.lab.sweep import parse_vary
 
     axis = parse_vary("drone.speed=2,5,10")
     rows = []

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from planner import metrics
+from planner.lab.summary import summarise
 from planner.record import RunRecord
-from planner.summary import summarise
 
 
 def make_record(t: np.ndarray, speeds: np.ndarray, limits: list[float],

@@ -44,14 +44,14 @@ def test_cache_folder_follows_the_sources(tmp_path: Path) -> None:
     other = Path(_run(tmp_path / "cache", edited_copy("control.py")))
     assert other.parent == keyed.parent and other != keyed
     assert Path(_run(tmp_path / "cache", edited_copy("importance.py"))) not in (keyed, other)
-    # Sources that compile nothing: their edits keep the folder.
-    for name in ("figures.py", "warmup.py", "strategies.py"):
+    # The lab and the rest of the method compile nothing: their edits keep the folder.
+    for name in ("lab/figures.py", "warmup.py", "strategies.py"):
         assert Path(_run(tmp_path / "cache", edited_copy(name))) == keyed, name
 
 
 def test_importing_the_method_leaves_the_environment_alone() -> None:
     code = ("import os; before = dict(os.environ); "
-            "import planner, planner.scenario, planner.geo, planner.strategies; "
+            "import planner, planner.scenario, planner.geo, planner.strategies, planner.lab; "
             "print(before == dict(os.environ))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=60)

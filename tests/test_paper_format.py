@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from planner import paper_format
+from planner.lab import paper_format
 from planner.scenario import ScenarioError
 
 # The appendix's example, verbatim.

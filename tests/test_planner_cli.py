@@ -36,7 +36,7 @@ SMALL = {
 def planner(*args: str | Path) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ)
     env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
-    return subprocess.run([sys.executable, "-m", "planner.cli", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "planner.lab.cli", *map(str, args)],
                           capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
 
 
@@ -181,7 +181,7 @@ def test_user_errors_are_one_line_and_exit_2(tmp_path: Path, make, args: list[st
 
 
 def test_help_and_errors_do_not_load_numba() -> None:
-    code = ("import sys\nfrom planner.cli import main\n"
+    code = ("import sys\nfrom planner.lab.cli import main\n"
             "rc = main(['simulate', '--scenario', 'missing.yaml', '--strategy', 'standard'])\n"
             "print(rc, 'numba' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

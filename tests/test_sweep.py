@@ -21,7 +21,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from planner import scenario, sweep, sweep_cli  # noqa: E402
+from planner import scenario  # noqa: E402
+from planner.lab import sweep, sweep_cli  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SARASOTA = ROOT / "configs" / "sarasota.yaml"
@@ -210,7 +211,7 @@ def test_local_sweep_on_a_tiny_grid(tmp_path):
     # (a pytest-xdist worker has some).
     out = tmp_path / "sweep"
     done = subprocess.run([
-        sys.executable, "-m", "planner.sweep_cli",
+        sys.executable, "-m", "planner.lab.sweep_cli",
         "--scenario", str(SARASOTA), "--vary", "drone.speed=10,15",
         "--strategy", "two-layer", "--strategy", "ground-only",
         "--t-final", "60", "--workers", "2", "--out", str(out),
@@ -396,7 +397,7 @@ def _out_cases() -> list:
 
 @pytest.mark.parametrize("out", _out_cases())
 def test_out_that_cannot_be_written_is_a_user_error(tmp_path, capsys, out):
-    from planner import cli
+    from planner.lab import cli
 
     (tmp_path / "a-file").write_text("not a folder\n")
     target = out if out.startswith("/") else str(tmp_path / out)
@@ -413,7 +414,7 @@ def test_out_that_cannot_be_written_is_a_user_error(tmp_path, capsys, out):
 def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
     out = tmp_path / "resume"
     args = [
-        sys.executable, "-m", "planner.sweep_cli", "--scenario", str(SARASOTA),
+        sys.executable, "-m", "planner.lab.sweep_cli", "--scenario", str(SARASOTA),
         "--vary", "drone.speed=2:20:10", "--strategy", "two-layer", "--strategy", "standard",
         "--t-final", "150", "--workers", "1", "--out", str(out), "--no-figures",
     ]
@@ -454,7 +455,7 @@ def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
 
 
 def test_planner_cli_routes_the_sweep_subcommand(capsys, tmp_path):
-    from planner import cli
+    from planner.lab import cli
 
     code = cli.main(["sweep", "--scenario", str(SARASOTA), "--vary", "team.ground=3:x",
                      "--out", str(tmp_path / "s")])

@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 from matplotlib import animation as mpl_animation  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from planner import figures  # noqa: E402
+from planner.lab import plotting  # noqa: E402
 from planner.record import RunRecord  # noqa: E402
 from planner.scenario import Scenario  # noqa: E402
 
@@ -43,24 +43,24 @@ def frame_samples(record: RunRecord, max_frames: int = DEFAULT_FRAMES) -> np.nda
     idx = np.searchsorted(t, wanted, side="left").clip(0, n - 1)
     extra = [n - 1]
     if record.drop_time_s is not None:
-        extra += list(figures.drop_rows(record))
+        extra += list(plotting.drop_rows(record))
     return np.unique(np.concatenate([idx, extra]))
 
 
 def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
                     max_frames: int = DEFAULT_FRAMES, fps: int = DEFAULT_FPS,
-                    cache: figures.CellCache | None = None, progress: bool = True,
+                    cache: plotting.CellCache | None = None, progress: bool = True,
                     mp4: bool = True, dpi: int = 90) -> list[Path]:
     """Write `<out_stem>.gif` (and `<out_stem>.mp4` if ffmpeg exists); returns the paths."""
     stem = Path(out_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    cache = cache or figures.CellCache(record, scenario)
-    grid = figures.importance_grid(scenario, record.bounds, resolution=160)
+    cache = cache or plotting.CellCache(record, scenario)
+    grid = plotting.importance_grid(scenario, record.bounds, resolution=160)
     samples = frame_samples(record, max_frames)
-    colors = figures.agent_colors(record)
+    colors = plotting.agent_colors(record)
 
-    fig, ax = plt.subplots(figsize=figures._bounds_figsize(record.bounds, width=7.0))
-    figures._heatmap(ax, grid, alpha=0.85)
+    fig, ax = plt.subplots(figsize=plotting.bounds_figsize(record.bounds, width=7.0))
+    plotting.heatmap(ax, grid, alpha=0.85)
     title = ax.set_title(" \n ")
     dynamic: list = []
 
@@ -69,7 +69,7 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
             artist.remove()
         dynamic.clear()
         k = int(samples[frame])
-        for layer, members in figures.layers_at(record, k).items():
+        for layer, members in plotting.layers_at(record, k).items():
             _, cells = cache.cells(k, layer)
             ls = "--" if layer == "air" else "-"
             for i, cell in zip(members, cells, strict=True):
@@ -92,7 +92,7 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
                                    alpha=0.9, ls="--" if drone else "-"))
             p = record.positions[k, i]
             dynamic.append(ax.scatter(
-                [p[0]], [p[1]], s=70, marker=figures.TYPE_MARKER.get(record.agent_types[i], "o"),
+                [p[0]], [p[1]], s=70, marker=plotting.TYPE_MARKER.get(record.agent_types[i], "o"),
                 color=colors[i], edgecolors="white", linewidths=1.1, zorder=5))
             goal = record.goals[k, i]
             if np.all(np.isfinite(goal)):
@@ -102,7 +102,7 @@ def write_animation(record: RunRecord, scenario: Scenario, out_stem, *,
                        f"sensor loss {record.loss[k]:.1%} of H(0); air cells dashed")
         return dynamic
 
-    handles = [*figures._agent_legend(record, colors),
+    handles = [*plotting.agent_legend(record, colors),
                plt.Line2D([], [], marker="+", color="grey", ls="none", label="goal (centroid)")]
     ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
     fig.tight_layout()

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,227 +23,34 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from planner.lab.plotting import (  # noqa: E402
+    HEATMAP_CMAP,
+    LOSS_LEVELS,
+    STRATEGY_STYLE,
+    TYPE_MARKER,
+    CellCache,
+    ImportanceGrid,
+    agent_colors,
+    agent_legend,
+    agent_marker,
+    bounds_figsize,
+    draw_cells,
+    drop_rows,
+    final_sample,
+    heatmap,
+    importance_grid,
+    layers_at,
+    mark_drops,
+    save,
+    snapshot_times,
+    title,
+    type_legend,
+)
 from planner.record import RunRecord  # noqa: E402
 from planner.scenario import Scenario  # noqa: E402
-
-LOSS_LEVELS = (0.5, 0.185)
-DPI = 130
-HEATMAP_CMAP = "viridis"
-STRATEGY_STYLE = {
-    "ground-only": {"color": "tab:blue", "label": "ground-only"},
-    "standard": {"color": "tab:orange", "label": "standard (one layer)"},
-    "two-layer": {"color": "tab:green", "label": "two-layer"},
-}
-TYPE_MARKER = {"drone": "^", "ground_robot": "o", "firefighter": "D", "dropped_sensor": "s"}
-TYPE_LABEL = {
-    "drone": "drone (air)",
-    "ground_robot": "ground robot",
-    "firefighter": "firefighter",
-    "dropped_sensor": "dropped sensor",
-}
-
-
-# Data drawn from a record --------------------------------------------------------------
-
-
-def agent_colors(record: RunRecord) -> list[Any]:
-    cmap = plt.get_cmap("tab10")
-    return [cmap(i % 10) for i in range(len(record.agent_ids))]
-
-
-@dataclass(frozen=True)
-class ImportanceGrid:
-    x: np.ndarray  # (nx,)
-    y: np.ndarray  # (ny,)
-    phi: np.ndarray  # (ny, nx), normalised importance, 1/m^2
-    bounds: tuple[float, float, float, float]
-
-
-def importance_grid(scenario: Scenario, bounds=None, resolution: int = 220) -> ImportanceGrid:
-    """phi on a regular grid over Q (cell centres), from planner.importance."""
-    from planner import importance
-
-    xmin, xmax, ymin, ymax = bounds if bounds is not None else scenario.region.bounds
-    aspect = (ymax - ymin) / (xmax - xmin)
-    nx = resolution
-    ny = max(20, int(round(resolution * aspect)))
-    x = xmin + (np.arange(nx) + 0.5) * (xmax - xmin) / nx
-    y = ymin + (np.arange(ny) + 0.5) * (ymax - ymin) / ny
-    xx, yy = np.meshgrid(x, y)
-    phi = np.asarray(importance.from_scenario(scenario).evaluate(xx, yy), dtype=float)
-    return ImportanceGrid(x, y, phi.reshape(xx.shape), (xmin, xmax, ymin, ymax))
-
-
-def layers_at(record: RunRecord, k: int) -> dict[str, list[int]]:
-    """Active agent indices at sample k, grouped by the layer they plan in."""
-    out: dict[str, list[int]] = {}
-    for i, layer in enumerate(record.agent_layers):
-        if record.active[k, i] and np.all(np.isfinite(record.positions[k, i])):
-            out.setdefault(layer, []).append(i)
-    return out
-
-
-class CellCache:
-    """Voronoi cells of each layer at recorded samples, computed once per (sample, layer)."""
-
-    def __init__(self, record: RunRecord, scenario: Scenario) -> None:
-        from planner import importance
-
-        self.record = record
-        self.importance = importance.from_scenario(scenario)
-        self._cells: dict[tuple[int, str], list[np.ndarray]] = {}
-
-    def cells(self, k: int, layer: str) -> tuple[list[int], list[np.ndarray]]:
-        members = layers_at(self.record, k).get(layer, [])
-        if not members:
-            return [], []
-        key = (k, layer)
-        if key not in self._cells:
-            from planner.integrals import partition
-
-            pts = np.ascontiguousarray(self.record.positions[k, members], dtype=float)
-            part = partition(pts, tuple(self.record.bounds), self.importance)
-            self._cells[key] = [np.asarray(c, dtype=float) for c in part.cells]
-        return members, self._cells[key]
-
-
-def sample_index(record: RunRecord, t: float) -> int:
-    """Index of the last sample at or before time t (the first sample for t <= t[0])."""
-    k = int(np.searchsorted(record.t, t, side="right")) - 1
-    return min(max(k, 0), len(record.t) - 1)
-
-
-def snapshot_times(record: RunRecord) -> list[tuple[str, int]]:
-    """(label, sample index): start, before drop, after drop, end (thirds without a drop)."""
-    t = record.t
-    last = len(t) - 1
-    if record.drop_time_s is None:
-        picks = [("start", 0), ("t = 1/3", last // 3), ("t = 2/3", 2 * last // 3), ("end", last)]
-    else:
-        before, after = drop_rows(record)
-        picks = [("start", 0), ("before drop", before), ("after drop", after), ("end", last)]
-    return [(f"{label} (t = {t[k]:.1f} s)", k) for label, k in picks]
-
-
-def drop_rows(record: RunRecord) -> tuple[int, int]:
-    """(last sample before the first drop, first sample after it); the record holds the drop
-    instant twice, once with the drone and once with its sensor on the ground."""
-    last = len(record.t) - 1
-    if record.drop_time_s is None:
-        return last, last
-    sensors = [record.agent_ids.index(d.sensor_id) for d in record.drops
-               if d.sensor_id in record.agent_ids]
-    after = None
-    if sensors:
-        # The first sample at or after the drop in which a dropped sensor is active.
-        live = record.active[:, sensors].any(axis=1) & (record.t >= record.drop_time_s - 1e-9)
-        hits = np.flatnonzero(live)
-        after = int(hits[0]) if hits.size else None
-    if after is None:
-        after = min(int(np.searchsorted(record.t, record.drop_time_s, side="right")), last)
-    return max(after - 1, 0), after
-
-
-def final_sample(record: RunRecord) -> int:
-    return len(record.t) - 1
-
-
-# Drawing primitives --------------------------------------------------------------------
-
-
-def _phi_scale(grid: ImportanceGrid) -> tuple[float, str]:
-    """A power of ten (a multiple of 3) that brings phi's peak into 1..1000, and its unit."""
-    peak = float(np.nanmax(grid.phi))
-    exponent = 3 * int(np.floor(np.log10(peak) / 3)) if peak > 0 else 0
-    unit = "1/m²" if exponent == 0 else f"10^{exponent} /m²"
-    return 10.0**exponent, unit
-
-
-def _heatmap(ax: Axes, grid: ImportanceGrid, with_colorbar: bool = True, alpha: float = 1.0):
-    xmin, xmax, ymin, ymax = grid.bounds
-    scale, unit = _phi_scale(grid)
-    im = ax.imshow(
-        grid.phi / scale,
-        extent=(xmin, xmax, ymin, ymax),
-        origin="lower",
-        cmap=HEATMAP_CMAP,
-        alpha=alpha,
-        interpolation="bilinear",
-        aspect="equal",
-    )
-    if with_colorbar:
-        cb = ax.figure.colorbar(im, ax=ax, fraction=0.046, pad=0.02)
-        cb.set_label(f"importance φ ({unit}), ∫_Q φ = 1")
-    ax.set_xlim(xmin, xmax)
-    ax.set_ylim(ymin, ymax)
-    ax.set_xlabel("east x (m)")
-    ax.set_ylabel("north y (m)")
-    return im
-
-
-def _cells(ax: Axes, cells: Sequence[np.ndarray], colors: Sequence[Any], lw: float = 1.4):
-    """Each cell tinted in its agent's colour, edges in white (shared edges drawn once)."""
-    for cell, color in zip(cells, colors, strict=True):
-        if len(cell) < 3:
-            continue
-        ax.fill(cell[:, 0], cell[:, 1], color=color, alpha=0.22, lw=0)
-        closed = np.vstack([cell, cell[:1]])
-        ax.plot(closed[:, 0], closed[:, 1], color="white", lw=lw)
-
-
-def _agent_marker(ax: Axes, record: RunRecord, i: int, p: np.ndarray, color: Any, size=80):
-    ax.scatter(
-        [p[0]], [p[1]], s=size, marker=TYPE_MARKER.get(record.agent_types[i], "o"),
-        color=color, edgecolors="white", linewidths=1.2, zorder=5,
-    )
-
-
-def _type_legend(record: RunRecord) -> list[Line2D]:
-    present = list(dict.fromkeys(record.agent_types))
-    return [
-        Line2D([], [], marker=TYPE_MARKER.get(t, "o"), color="grey", ls="none",
-               markeredgecolor="white", markersize=8, label=TYPE_LABEL.get(t, t))
-        for t in present
-    ]
-
-
-def _agent_legend(record: RunRecord, colors: Sequence[Any]) -> list[Line2D]:
-    out = []
-    for i, agent_id in enumerate(record.agent_ids):
-        kind = record.agent_types[i]
-        out.append(Line2D([], [], color=colors[i], marker=TYPE_MARKER.get(kind, "o"),
-                          ls="--" if kind == "drone" else "-", label=agent_id))
-    return out
-
-
-def _mark_drops(ax: Axes, record: RunRecord, label: bool = True) -> None:
-    if record.drop_time_s is None:
-        return
-    times = sorted({d.t for d in record.drops}) or [record.drop_time_s]
-    for n, td in enumerate(times):
-        ax.axvline(td, color="crimson", ls=":", lw=1.5,
-                   label=f"drop (t = {td:.1f} s)" if label and n == 0 else None)
-
-
-def _title(record: RunRecord, scenario: Scenario, what: str) -> str:
-    return f"{scenario.name} ({record.strategy})\n{what}"
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
-    plt.close(fig)
-    return path
-
-
-def _bounds_figsize(bounds, width: float = 8.0) -> tuple[float, float]:
-    xmin, xmax, ymin, ymax = bounds
-    return width, max(3.5, width * (ymax - ymin) / (xmax - xmin) * 0.9 + 0.8)
-
 
 # Figures -------------------------------------------------------------------------------
 
@@ -255,23 +61,23 @@ def plot_importance(record: RunRecord, scenario: Scenario, cache: CellCache | No
     grid = grid or importance_grid(scenario, record.bounds)
     cache = cache or CellCache(record, scenario)
     colors = agent_colors(record)
-    fig, ax = plt.subplots(figsize=_bounds_figsize(record.bounds))
-    _heatmap(ax, grid)
+    fig, ax = plt.subplots(figsize=bounds_figsize(record.bounds))
+    heatmap(ax, grid)
     k = final_sample(record)
     for layer in layers_at(record, k):
         members, cells = cache.cells(k, layer)
-        _cells(ax, cells, [colors[i] for i in members])
+        draw_cells(ax, cells, [colors[i] for i in members])
         for i in members:
-            _agent_marker(ax, record, i, record.positions[k, i], colors[i])
+            agent_marker(ax, record, i, record.positions[k, i], colors[i])
             ax.annotate(record.agent_ids[i], record.positions[k, i], xytext=(6, 6),
                         textcoords="offset points", color="white", fontsize=8)
     ax.scatter(*scenario.importance.spill, marker="*", s=140, color="red", edgecolors="white",
                zorder=6, label="spill")
     ax.scatter(*scenario.staging, marker="P", s=110, color="white", edgecolors="black",
                zorder=6, label="staging")
-    ax.legend(handles=[*ax.get_legend_handles_labels()[0], *_type_legend(record)],
+    ax.legend(handles=[*ax.get_legend_handles_labels()[0], *type_legend(record)],
               loc="upper left", fontsize=8, framealpha=0.85)
-    ax.set_title(_title(record, scenario, f"importance and final cells, t = {record.t[k]:.0f} s"))
+    ax.set_title(title(record, scenario, f"importance and final cells, t = {record.t[k]:.0f} s"))
     return fig
 
 
@@ -315,12 +121,12 @@ def plot_three_panel(record: RunRecord, scenario: Scenario) -> Figure:
             labelled.add(ev.agent_id)
             speed.axvspan(ev.t_start, ev.t_end, color=color, alpha=0.15, lw=0, label=label)
     for ax in axes:
-        _mark_drops(ax, record, label=ax is loss)
+        mark_drops(ax, record, label=ax is loss)
         ax.grid(alpha=0.3)
     if record.trapping:
         speed.legend(fontsize=8, loc="upper right")
     loss.legend(fontsize=8, loc="upper right")
-    axes[0].set_title(_title(record, scenario, "coverage over time"))
+    axes[0].set_title(title(record, scenario, "coverage over time"))
     fig.tight_layout()
     return fig
 
@@ -330,8 +136,8 @@ def plot_trajectories(record: RunRecord, scenario: Scenario,
     """Every agent's path over the importance heatmap; drones dashed, ground agents solid."""
     grid = grid or importance_grid(scenario, record.bounds)
     colors = agent_colors(record)
-    fig, ax = plt.subplots(figsize=_bounds_figsize(record.bounds))
-    _heatmap(ax, grid, alpha=0.85)
+    fig, ax = plt.subplots(figsize=bounds_figsize(record.bounds))
+    heatmap(ax, grid, alpha=0.85)
     for i in range(len(record.agent_ids)):
         alive = np.flatnonzero(record.active[:, i])
         if alive.size == 0:
@@ -341,17 +147,17 @@ def plot_trajectories(record: RunRecord, scenario: Scenario,
         ax.plot(path[:, 0], path[:, 1], color="white", lw=3.2 if drone else 2.8, alpha=0.6)
         ax.plot(path[:, 0], path[:, 1], color=colors[i], lw=1.8, ls="--" if drone else "-")
         ax.scatter(*path[0], color=colors[i], marker="o", s=25, edgecolors="white", zorder=5)
-        _agent_marker(ax, record, i, path[-1], colors[i])
+        agent_marker(ax, record, i, path[-1], colors[i])
     for d in record.drops:
         ax.scatter(*d.position, marker="X", s=140, color="crimson", edgecolors="white",
                    zorder=6)
         ax.annotate(f"drop {d.t:.1f} s", d.position, xytext=(8, -12), textcoords="offset points",
                     color="white", fontsize=8)
-    handles = _agent_legend(record, colors)
+    handles = agent_legend(record, colors)
     if record.drops:
         handles.append(Line2D([], [], marker="X", color="crimson", ls="none", label="drop"))
     ax.legend(handles=handles, fontsize=8, loc="upper left", framealpha=0.85)
-    ax.set_title(_title(record, scenario, "trajectories (drones dashed)"))
+    ax.set_title(title(record, scenario, "trajectories (drones dashed)"))
     return fig
 
 
@@ -365,18 +171,18 @@ def plot_voronoi_evolution(record: RunRecord, scenario: Scenario, cache: CellCac
     layer_names = [n for n in ("air", "ground") if n in record.agent_layers]
     layer_names += [n for n in dict.fromkeys(record.agent_layers) if n not in layer_names]
     colors = agent_colors(record)
-    w, h = _bounds_figsize(record.bounds, width=3.6)
+    w, h = bounds_figsize(record.bounds, width=3.6)
     fig, axes = plt.subplots(len(layer_names), len(picks), figsize=(w * len(picks), h * len(
         layer_names) + 0.8), squeeze=False, sharex=True, sharey=True, layout="constrained")
     for r, layer in enumerate(layer_names):
         for c, (label, k) in enumerate(picks):
             ax = axes[r, c]
-            _heatmap(ax, grid, with_colorbar=False, alpha=0.8)
+            heatmap(ax, grid, with_colorbar=False, alpha=0.8)
             members, cells = cache.cells(k, layer)
             if members:
-                _cells(ax, cells, [colors[i] for i in members], lw=1.2)
+                draw_cells(ax, cells, [colors[i] for i in members], lw=1.2)
                 for i in members:
-                    _agent_marker(ax, record, i, record.positions[k, i], colors[i], size=45)
+                    agent_marker(ax, record, i, record.positions[k, i], colors[i], size=45)
                     goal = record.goals[k, i]
                     if np.all(np.isfinite(goal)):
                         ax.scatter(*goal, marker="+", color=colors[i], s=50, zorder=6)
@@ -388,10 +194,10 @@ def plot_voronoi_evolution(record: RunRecord, scenario: Scenario, cache: CellCac
                 ax.set_xlabel("")
             if c > 0:
                 ax.set_ylabel("")
-    fig.legend(handles=[*_agent_legend(record, colors),
+    fig.legend(handles=[*agent_legend(record, colors),
                         Line2D([], [], marker="+", color="grey", ls="none", label="goal")],
                loc="outside lower center", ncol=min(8, len(record.agent_ids) + 1), fontsize=8)
-    fig.suptitle(_title(record, scenario, "Voronoi cells per layer over time (+: goal)"))
+    fig.suptitle(title(record, scenario, "Voronoi cells per layer over time (+: goal)"))
     return fig
 
 
@@ -452,10 +258,10 @@ def plot_two_layer_3d(record: RunRecord, scenario: Scenario, cache: CellCache | 
     xmin, xmax, ymin, ymax = record.bounds
     ax.set_box_aspect((xmax - xmin, ymax - ymin, 0.6 * max(xmax - xmin, ymax - ymin)))
     ax.view_init(elev=24, azim=-62)
-    ax.legend(handles=[*_agent_legend(record, colors),
+    ax.legend(handles=[*agent_legend(record, colors),
                        Line2D([], [], color="crimson", ls=":", label="airdrop")],
               loc="upper left", fontsize=8)
-    ax.set_title(_title(record, scenario, f"two layers at t = {record.t[k]:.1f} s"))
+    ax.set_title(title(record, scenario, f"two layers at t = {record.t[k]:.1f} s"))
     return fig
 
 
@@ -562,7 +368,7 @@ def _is_number(text: Any) -> bool:
 
 
 def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out_dir) -> list:
-    """One `sweep_<param>.png` per varied parameter (axes: planner.sweep.Axis)."""
+    """One `sweep_<param>.png` per varied parameter (axes: planner.lab.sweep.Axis)."""
     out = Path(out_dir)
     written = []
     for axis in axes:
@@ -571,7 +377,7 @@ def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out
         if others:
             title += f"\nline: median over {', '.join(others)}; band: min to max"
         fig = plot_sweep_parameter(rows, axis.name, axis.labels(), title=title)
-        written.append(_save(fig, out / f"sweep_{axis.name.replace('.', '_')}.png"))
+        written.append(save(fig, out / f"sweep_{axis.name.replace('.', '_')}.png"))
     return written
 
 
@@ -586,15 +392,15 @@ def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
     cache = CellCache(record, scenario)
     grid = importance_grid(scenario, record.bounds)
     written = [
-        _save(plot_importance(record, scenario, cache, grid), out / f"{stem}_importance.png"),
-        _save(plot_three_panel(record, scenario), out / f"{stem}_three_panel.png"),
-        _save(plot_trajectories(record, scenario, grid), out / f"{stem}_trajectories.png"),
-        _save(plot_voronoi_evolution(record, scenario, cache), out / f"{stem}_voronoi.png"),
+        save(plot_importance(record, scenario, cache, grid), out / f"{stem}_importance.png"),
+        save(plot_three_panel(record, scenario), out / f"{stem}_three_panel.png"),
+        save(plot_trajectories(record, scenario, grid), out / f"{stem}_trajectories.png"),
+        save(plot_voronoi_evolution(record, scenario, cache), out / f"{stem}_voronoi.png"),
     ]
     if "air" in record.agent_layers:
-        written.append(_save(plot_two_layer_3d(record, scenario, cache), out / f"{stem}_3d.png"))
+        written.append(save(plot_two_layer_3d(record, scenario, cache), out / f"{stem}_3d.png"))
     if animation:
-        from planner.animation import write_animation
+        from planner.lab.animation import write_animation
 
         written += write_animation(record, scenario, out / f"{stem}_run", cache=cache)
     return written
@@ -605,7 +411,7 @@ def write_comparison_figures(records: Sequence[RunRecord], scenario: Scenario, o
     """The comparison figure, then every record's own figures; with `animation`, the GIF
     (and MP4) of the two-layer run only, the one whose drop is worth watching."""
     out = Path(out_dir)
-    written = [_save(plot_comparison(records, scenario), out / "comparison.png")]
+    written = [save(plot_comparison(records, scenario), out / "comparison.png")]
     animated = next((r for r in records if r.strategy == "two-layer"), None)
     for rec in records:
         written += write_run_figures(rec, scenario, out, animation=animation and rec is animated)

@@ -448,7 +448,7 @@ def _seconds(value: Any) -> float | None:
 
 def summarise_record(record: Any) -> dict[str, Any]:
     """Metric columns of one RunRecord: the `planner simulate --json` object, flattened."""
-    from planner.summary import summarise
+    from planner.lab.summary import summarise
 
     return metric_row(summarise(record))
 
@@ -481,7 +481,6 @@ def execute_run(base_json: dict[str, Any], spec: RunSpec) -> dict:
     Takes the base scenario as plain JSON so that it travels to worker processes and Dask
     workers without pickling pydantic classes. A failing run gives a row with `error`.
     """
-    os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
     t0 = time.perf_counter()
     row: dict[str, Any] = {"key": spec.key, **spec.params, "strategy": spec.strategy}
     try:

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from planner import sweep
+from planner.lab import sweep
 from planner.scenario import Scenario, ScenarioError, load
 
 
@@ -159,7 +159,7 @@ def _run_and_summarise(
     (out / "summary.md").write_text(sweep.markdown_table(rows, names), encoding="utf-8")
     written = [out / "results.csv", out / "results.jsonl", out / "summary.md"]
     if not args.no_figures and axes:
-        from planner import figures
+        from planner.lab import figures
 
         written += figures.write_sweep_figures(rows, axes, out)
     for path in written:
@@ -172,7 +172,7 @@ def _run_and_summarise(
 
 def _load_base(path: str):  # -> Scenario
     """A scenario file, or a paper-format experiments file holding exactly one experiment."""
-    from planner import paper_format
+    from planner.lab import paper_format
     from planner.scenario import read_mapping
 
     data = read_mapping(path)
@@ -233,7 +233,7 @@ class _Progress:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (`python -m planner.sweep_cli ...`), same flags as `planner sweep`."""
+    """Standalone entry (`python -m planner.lab.sweep_cli ...`), same flags as `planner sweep`."""
     parser = argparse.ArgumentParser(prog="planner sweep")
     add_sweep_arguments(parser)
     return run_sweep(parser.parse_args(argv))
