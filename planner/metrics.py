@@ -33,14 +33,6 @@ class TrappingRule:
     min_distance_m: float = 10.0
 
 
-def normalised(loss_raw: np.ndarray) -> np.ndarray:
-    """H(t) / H(0); the paper's normalisation, so every curve starts at 1."""
-    h0 = float(loss_raw[0])
-    if not h0 > 0:
-        raise ValueError(f"the loss at t = 0 is {h0}; cannot normalise")
-    return np.asarray(loss_raw, dtype=float) / h0
-
-
 def time_to_loss(t: np.ndarray, loss: np.ndarray, level: float) -> float | None:
     """First time the loss reaches `level`, linearly interpolated between samples.
 

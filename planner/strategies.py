@@ -12,8 +12,9 @@
   each sensor appears at its drone's position, joins the ground layer at its own speed and
   gain, and the drones leave the coverage task.
 
-The loss is H(t) of the sensing agents, normalised by H(0): the ground layer (drones only
-deliver sensors); in the standard strategy every agent is in the one layer and counts.
+The loss is H(t) of the sensing agents: the ground layer (drones only deliver sensors); in
+the standard strategy every agent is in the one layer and counts. It is normalised by H(0)
+with planner.coverage.normalised, the function the live ground layer's controller uses.
 `drones_sense=True` counts the drones as sensors before the drop in the two-layer strategy
 (H of drones and ground agents together), the alternative reported in docs/results.md.
 """
@@ -149,8 +150,9 @@ def simulate(
     """Simulate one strategy from t = 0 to control.t_final_s into a RunRecord."""
     # Imported here so that the CLI's --help and error paths never load numba.
     from planner import importance as importance_mod
+    from planner.coverage import normalised
     from planner.dynamics import integrate
-    from planner.metrics import normalised, trapping_events
+    from planner.metrics import trapping_events
 
     if not sample_dt > 0:
         raise StrategyError(f"sample_dt = {sample_dt}: expected a number > 0")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from planner import metrics
+from planner import coverage, metrics
 from planner.lab.summary import summarise
 from planner.record import RunRecord
 
@@ -40,10 +40,10 @@ def make_record(t: np.ndarray, speeds: np.ndarray, limits: list[float],
 
 
 def test_normalised_starts_at_one() -> None:
-    curve = metrics.normalised(np.array([4.0, 2.0, 1.0]))
+    curve = coverage.normalised(np.array([4.0, 2.0, 1.0]))
     assert curve.tolist() == [1.0, 0.5, 0.25]
     with pytest.raises(ValueError):
-        metrics.normalised(np.array([0.0, 1.0]))
+        coverage.normalised(np.array([0.0, 1.0]))
 
 
 def test_time_to_loss_interpolates_between_samples() -> None:
