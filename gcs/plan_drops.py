@@ -1,10 +1,9 @@
 """The air-layer plan: where each drone drops its sensor robot, and where it takes off.
 
-The drop points are the converged air-layer centroids of the drones' own Voronoi layer
-(paper section 7, phase 1), taken from the planner's offline two-layer simulation, so the
-live run flies to exactly the points the offline method computes: each drone's goal at the
-last sample before the drop, when the air layer is within control.drop_tolerance_m of its
-centroids. Points are converted from ENU to WGS84 around the scenario origin.
+The drop points come from planner.drop_points: the converged air-layer centroids of the
+drones' own Voronoi layer (paper section 7, phase 1) in the offline two-layer simulation. Here
+they become missions: converted from ENU to WGS84 around the scenario origin, with each
+drone's sensor, altitude and speed.
 """
 
 from __future__ import annotations
@@ -12,8 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
+from planner.drop_points import DropPoints, drop_points, from_record
 from planner.geo import enu2_to_latlon
 from planner.record import RunRecord
 from planner.scenario import Agent, Scenario
@@ -64,20 +62,6 @@ def home_of(scenario: Scenario, agent: Agent) -> Home:
     return Home(agent.id, (float(enu[0]), float(enu[1])), lat, lon, scenario.origin.alt_m)
 
 
-def converged_air_centroids(record: RunRecord) -> tuple[dict[str, tuple[float, float]], bool]:
-    """Each drone's air-layer centroid at its last active sample (just before the drop)."""
-    out: dict[str, tuple[float, float]] = {}
-    for i, (agent_id, layer) in enumerate(zip(record.agent_ids, record.agent_layers, strict=True)):
-        if layer != "air":
-            continue
-        rows = np.flatnonzero(record.active[:, i] & np.isfinite(record.goals[:, i, 0]))
-        if rows.size == 0:
-            raise ValueError(f"the offline simulation never planned drone {agent_id!r}")
-        goal = record.goals[rows[-1], i]
-        out[agent_id] = (float(goal[0]), float(goal[1]))
-    return out, record.drop_time_s is not None
-
-
 def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
                   home_alt_m: float | None = None) -> list[Any]:
     """The drop mission of one drone, shaped for `autopilot` (gcs.mission items): take off
@@ -106,7 +90,12 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
 
 
 def plan_from_record(scenario: Scenario, record: RunRecord) -> AirPlan:
-    centroids, converged = converged_air_centroids(record)
+    """The plan from an offline two-layer record (planner.drop_points reads the points)."""
+    return plan_from_drop_points(scenario, from_record(record))
+
+
+def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
+    centroids = points.points
     drops: list[PlannedDrop] = []
     for drone in scenario.drones:
         enu = centroids[drone.id]
@@ -127,11 +116,10 @@ def plan_from_record(scenario: Scenario, record: RunRecord) -> AirPlan:
             )
         )
     homes = {a.id: home_of(scenario, a) for a in scenario.agents}
-    return AirPlan(drops=drops, homes=homes, offline=record, converged=converged)
+    return AirPlan(drops=drops, homes=homes, offline=points.record,
+                   converged=points.converged)
 
 
 def plan_air_layer(scenario: Scenario) -> AirPlan:
     """Run the offline two-layer simulation and take the drop points from it."""
-    from planner.strategies import simulate  # numba-backed: load only when planning
-
-    return plan_from_record(scenario, simulate(scenario, "two-layer"))
+    return plan_from_drop_points(scenario, drop_points(scenario))
