@@ -11,13 +11,14 @@ import argparse
 import contextlib
 import math
 import os
+import signal
 import sys
 import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NoReturn
 
-from gcs.errors import RunFailed, UserError
+from gcs.errors import Interrupted, RunFailed, UserError
 
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1
@@ -243,7 +244,17 @@ def _plan_command(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _stop_on(signame: str):
+    def handler(_signum: int, _frame: object) -> None:
+        raise Interrupted(f"by {signame}")
+
+    return handler
+
+
 def main(argv: list[str] | None = None) -> int:
+    # SIGTERM and SIGHUP end a run as Ctrl-C does: report written, `done` logged.
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _stop_on(sig.name))
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

@@ -9,3 +9,11 @@ class UserError(Exception):
 
 class RunFailed(RuntimeError):
     """The run could not do what it was asked: exit 1; the report says the rest."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """The operator or the system asked the run to stop (SIGINT, SIGTERM, SIGHUP)."""
+
+    def __init__(self, how: str) -> None:
+        super().__init__(how)
+        self.how = how

@@ -112,3 +112,28 @@ class FlightWatch(RunModule):
         # Vehicles are never commanded on the way out: those still flying fly their own
         # mission to its end (return to launch).
         report.extra["airborne_at_exit"] = [d.name for d in self.ctx.drones if d.machine.flying]
+
+
+def describe_drones(ctx: Any) -> list[str]:
+    """Per drone, one line: what it is doing and what it will do without the GCS."""
+    lines = []
+    for track in ctx.drones:
+        state, m = track.vehicle.state(), track.machine
+        if state is None or m.lost:
+            lines.append(f"  {track.name}: no link; it flies whatever it was flying")
+            continue
+        rel = state.position.relative_alt_m if state.position is not None else None
+        where = f"{rel:.0f} m above home" if rel is not None else "position unknown"
+        doing = f"{state.mode or 'mode ?'}, {'armed' if state.armed else 'disarmed'}, {where}"
+        if not state.armed:
+            plan = "stays on the ground"
+        elif state.mode in ("RTL", "AUTO.RTL", "LAND", "AUTO.LAND"):
+            plan = "is coming home and will land"
+        elif state.mode in ("AUTO", "AUTO.MISSION"):
+            item = state.mission_current
+            plan = (f"flies its mission to its end (item {item}, then RTL)" if item is not None
+                    else "flies its mission to its end (then RTL)")
+        else:
+            plan = "holds its mode: the pilot or its failsafes decide"
+        lines.append(f"  {track.name} (sysid {track.vehicle.sysid}): {doing}; it {plan}")
+    return ["gcs plan: stopping; the drones:", *lines] if lines else []

@@ -118,9 +118,18 @@ class GroundLayer(RunModule):
         self.ctx.console.update_loss(t, step.loss)
 
     def converged(self) -> bool:
-        sensors = {d.sensor_id for d in self.ctx.plan.drops}
+        """Centroidal, with every sensor that can still come in the layer (a drone lost
+        before its drop will not bring one)."""
+        gone = {d.drop.sensor_id for d in self.ctx.drones
+                if d.drop is not None and d.machine.lost and not d.machine.has_dropped}
+        sensors = {d.sensor_id for d in self.ctx.plan.drops} - gone
         with self._lock:
             return self.coverage.converged(sensors <= self.layer)
+
+    @property
+    def gone(self) -> bool:
+        """No robot is left alive to cover anything."""
+        return self.bridge is not None and not self.bridge.alive()
 
     def on_finish(self) -> None:
         report = self.ctx.report

@@ -39,8 +39,8 @@ from gcs import launch
 from gcs.console_feed import ConsoleFeed
 from gcs.drop_watch import DropWatch
 from gcs.embedded import EmbeddedVehicles
-from gcs.errors import RunFailed
-from gcs.flight_watch import FlightWatch
+from gcs.errors import Interrupted, RunFailed
+from gcs.flight_watch import FlightWatch, describe_drones
 from gcs.ground_layer import GroundLayer
 from gcs.link import LinkError, LinkEvent, MavLink
 from gcs.plan_drops import AirPlan, plan_air_layer
@@ -52,6 +52,8 @@ from gcs.run_options import RunOptions
 from protocol.zenoh_session import ZenohConfigError, config_from_args
 
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
+REPORT_REFRESH_WALL_S = 2.0  # the report on disk is at most this old during a run
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 __all__ = ["RunFailed", "RunOptions", "execute", "LiveRun"]
 
@@ -154,8 +156,12 @@ class LiveRun:
             self._wait_end()
         except RunFailed as exc:
             failed = str(exc)
-        except KeyboardInterrupt:
-            failed = "interrupted by the operator (Ctrl-C)"
+        except KeyboardInterrupt as exc:
+            how = exc.how if isinstance(exc, Interrupted) else "by the operator (Ctrl-C)"
+            failed = f"interrupted {how}"
+            ctx.console.stop()
+            for line in describe_drones(ctx):
+                print(line, flush=True)
         except Exception as exc:  # a bug or an unforeseen fault: one line, details on file
             trace = options.run_dir / "error.txt"
             trace.write_text(traceback.format_exc(), encoding="utf-8")
@@ -318,6 +324,7 @@ class LiveRun:
         ctx = self.ctx
         step_s = ctx.scenario.ground.replan_period_s
         end_t: float | None = None
+        next_report = time.monotonic()
         while True:
             if ctx.tick_error is not None:
                 raise RunFailed(ctx.tick_error)
@@ -331,8 +338,16 @@ class LiveRun:
                         ctx.report.stage("ground_converged")
                     ctx.emit("ground_done", None, converged=converged,
                              loss=self.ground.coverage.final_loss)
-            if end_t is not None and all(d.machine.settled for d in ctx.drones):
+            settled = all(d.machine.settled for d in ctx.drones)
+            if end_t is not None and settled:
                 return
+            if end_t is None and settled and ctx.launch_t is not None and self.ground.gone:
+                ctx.emit("ground_done", None, converged=False, message="no vehicle is left "
+                         "to fly and no robot to cover")
+                return
+            if time.monotonic() >= next_report:  # a SIGKILL leaves the last one whole
+                self._write_report_in_progress()
+                next_report = time.monotonic() + REPORT_REFRESH_WALL_S
             if end_t is not None and t - end_t > LAND_WAIT_S:
                 waiting = [d.name for d in ctx.drones if not d.machine.settled]
                 ctx.report.fail(f"{', '.join(waiting)} had not landed {LAND_WAIT_S:g} s "
@@ -340,13 +355,21 @@ class LiveRun:
                 return
             time.sleep(ctx.wall_s(step_s))
 
+    def _write_report_in_progress(self) -> None:
+        report = self.ctx.report
+        report.extra["in_progress"] = {"t": round(self.ctx.now(), 3)}
+        # RuntimeError: a drop was recorded mid-copy; the next refresh writes it.
+        with contextlib.suppress(OSError, RuntimeError):
+            report.write(self.ctx.options.report_path)
+
     # The end -------------------------------------------------------------------------------
     def _finish(self) -> None:
         ctx, report = self.ctx, self.ctx.report
         restore = None
         if threading.current_thread() is threading.main_thread():
             # A second Ctrl-C must not cut the report short.
-            restore = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            restore = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
+        report.extra.pop("in_progress", None)
         try:
             for module in self.modules:
                 try:
@@ -364,8 +387,8 @@ class LiveRun:
             report.write(ctx.options.report_path)
             ctx.console.info(f"gcs plan: report {ctx.options.report_path}, events "
                              f"{ctx.options.events_path}")
-            if restore is not None:
-                signal.signal(signal.SIGINT, restore)
+            for sig, handler in (restore or {}).items():
+                signal.signal(sig, handler)
 
     def _close_all(self) -> None:
         for unsubscribe in self._unsubscribe:
