@@ -16,6 +16,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import NoReturn
 
+from gcs.keys_cmd import add_keys_parser, run_keys
+from gcs.router_cmd import add_router_parser, run_router
+
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1
 EXIT_USER_ERROR = 2
@@ -111,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
+    add_keys_parser(sub)
+    add_router_parser(sub)
     return parser
 
 
@@ -173,6 +178,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         print(f"\nthe main job: {MAIN_JOB}")
         return EXIT_USER_ERROR
+    if args.command == "keys":
+        return run_keys(args)
+    if args.command == "router":
+        return run_router(args)
     return _plan_command(args)
 
 

@@ -292,7 +292,8 @@ def client_config(
 
 def dumps(config: dict[str, Any]) -> str:
     """JSON is valid JSON5; a header says what wrote it."""
-    return "// written by `gcs keys zenoh`; see docs/zenoh.md\n" + json.dumps(config, indent=2) + "\n"
+    header = "// written by `gcs keys zenoh`; see docs/zenoh.md\n"
+    return header + json.dumps(config, indent=2) + "\n"
 
 
 # Writing an incident's files ------------------------------------------------------------
