@@ -2,13 +2,15 @@
 
     vehicles-sim --scenario FILE [--speedup N] [--base-port P] [--out URL ...]
                  [--zenoh ENDPOINT | --zenoh-listen ENDPOINT] [--zenoh-config FILE]
+                 [--zenoh-identities DIR]
                  [--no-ground] [--gps-delay S]
 
 Drone i listens on tcp:127.0.0.1:(P + 10*i) (P = 5760 by default); every drone also talks
 to each `--out udpout:HOST:PORT`. The scenario's ground robots run on Zenoh with the same
 simulated clock, listening on tcp/127.0.0.1:7447 (or joining `--zenoh ENDPOINT` as a
 client); a drop spawns the drone's sensor robot where it landed. SIGINT / SIGTERM end the
-run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2.
+run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2. With
+`--zenoh-identities DIR` each robot joins as itself, with DIR/<robot>.json5.
 """
 
 from __future__ import annotations
@@ -49,6 +51,9 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"loopback endpoint to listen on instead of {LOCAL_ENDPOINT}")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="Zenoh JSON5 configuration file for the ground robots")
+    p.add_argument("--zenoh-identities", default=None, metavar="DIR",
+                   help="one Zenoh session per robot with DIR/<robot>.json5 (from gcs keys "
+                        "zenoh), so the router's access control sees each robot as itself")
     p.add_argument("--no-ground", action="store_true",
                    help="serve the drones only; no ground robots on Zenoh")
     p.add_argument("--gps-delay", type=float, default=DEFAULT_GPS_FIX_DELAY_S, metavar="S",
@@ -87,6 +92,11 @@ def main(argv: list[str] | None = None) -> int:
                                    "--zenoh or --zenoh-config")
         listen = (args.zenoh_listen,) if args.zenoh_listen else (LOCAL_ENDPOINT,)
         zenoh_settings = config_from_args(args.zenoh, args.zenoh_config, default_listen=listen)
+        if args.zenoh_identities is not None:
+            if args.zenoh or args.zenoh_config or args.zenoh_listen:
+                raise ZenohConfigError("--zenoh-identities: not with --zenoh, --zenoh-config "
+                                       "or --zenoh-listen (each robot uses its own file)")
+            zenoh_settings = None
     except (ScenarioError, ValueError) as exc:
         print(f"vehicles-sim: {exc}", file=sys.stderr)
         return 2
@@ -128,13 +138,15 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.no_ground:
         try:
-            ground = GroundFleet(scenario, clock=fleet.clock, zenoh_config=zenoh_settings)
+            ground = GroundFleet(scenario, clock=fleet.clock, zenoh_config=zenoh_settings,
+                                 identities=args.zenoh_identities)
             ground.start()
         except (ZenohConfigError, ValueError, RuntimeError) as exc:
             fleet.stop()
+            where = (zenoh_settings.describe() if zenoh_settings is not None
+                     else f"identities in {args.zenoh_identities}")
             ground = None
-            print(f"vehicles-sim: {_zenoh_failure(zenoh_settings.describe(), exc)}",
-                  file=sys.stderr)
+            print(f"vehicles-sim: {_zenoh_failure(where, exc)}", file=sys.stderr)
             return 2
 
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -147,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  every drone also sends to {url}", flush=True)
         if ground is not None:
             print(f"  ground robots {', '.join(ground.robot_ids()) or '(none yet)'} on zenoh "
-                  f"({zenoh_settings.describe()}), incident {scenario.incident}", flush=True)
+                  f"({ground.describe_zenoh()}), incident {scenario.incident}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:

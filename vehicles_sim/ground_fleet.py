@@ -7,10 +7,15 @@ keys, token and pose publisher; goals come in through one fleet subscriber on
 `hazmat/{incident}/ground/*/goal` and are handed to the robot they are addressed to. Poses go out at
 `scenario.ground.pose_rate_hz` of simulated time.
 
+With `identities=DIR` (the folder `gcs keys zenoh` writes) every robot is a participant of
+its own instead: it opens its own client session with DIR/<robot>.json5 (its certificate or
+password), declares its own goal subscriber, and so the router's access control sees each
+robot as itself. A dropped sensor joins the same way if DIR holds its file.
+
 Run robots in their own process (tests, benchmarks, a fleet on another machine):
 
     python -m vehicles_sim.ground_fleet --scenario FILE [--zenoh ENDPOINT | --listen ENDPOINT]
-        [--zenoh-config FILE.json5] [--speedup N] [--trace FILE.jsonl]
+        [--zenoh-config FILE.json5 | --zenoh-identities DIR] [--speedup N] [--trace FILE.jsonl]
 """
 
 from __future__ import annotations
@@ -58,7 +63,8 @@ class GroundFleet:
         scenario: Scenario,
         *,
         clock: SimClock,
-        zenoh_config: ZenohSettings,
+        zenoh_config: ZenohSettings | None,
+        identities: str | Path | None = None,
         pose_rate_hz: float | None = None,
         goal_listener: GoalListener | None = None,
         pose_listener: PoseListener | None = None,
@@ -69,7 +75,11 @@ class GroundFleet:
         self.scenario = scenario
         self.incident = scenario.incident
         self.clock = clock
+        if (zenoh_config is None) == (identities is None):
+            raise ValueError("GroundFleet: give zenoh_config (one session) or identities (a "
+                             "session per robot), not both")
         self.zenoh_config = zenoh_config
+        self.identities = Path(identities) if identities is not None else None
         self.pose_period_s = 1.0 / rate
         self._goal_listener = goal_listener
         self._pose_listener = pose_listener
@@ -77,6 +87,8 @@ class GroundFleet:
         self._robots: dict[str, SimGroundRobot] = {}
         self._by_goal_key: dict[str, SimGroundRobot] = {}
         self._session: zenoh.Session | None = None
+        self._started = False
+        self._robot_sessions: dict[str, zenoh.Session] = {}
         self._goal_sub: zenoh.Subscriber | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -87,14 +99,21 @@ class GroundFleet:
 
     # Lifecycle -----------------------------------------------------------------------
     def start(self) -> GroundFleet:
-        if self._session is not None:
+        if self._started:
             raise RuntimeError("GroundFleet already started")
-        self._session = open_session(self.zenoh_config)
+        if self.identities is not None:
+            missing = [s.robot_id for s in self._specs if not self.identity_file(s.robot_id)]
+            if missing:
+                raise ValueError(f"{self.identities}: no {missing[0]}.json5 for robot "
+                                 f"{missing[0]} (gcs keys zenoh --robots ...)")
+        self._started = True
         try:
-            # Declared before any robot's token: a GCS that sees a robot can reach it.
-            self._goal_sub = self._session.declare_subscriber(
-                proto.all_tokens_key(self.incident) + "/goal", self._on_goal_sample
-            )
+            if self.zenoh_config is not None:
+                self._session = open_session(self.zenoh_config)
+                # Declared before any robot's token: a GCS that sees a robot can reach it.
+                self._goal_sub = self._session.declare_subscriber(
+                    proto.all_tokens_key(self.incident) + "/goal", self._on_goal_sample
+                )
             for spec in self._specs:
                 self._add(spec)
         except Exception:
@@ -116,6 +135,7 @@ class GroundFleet:
             self._by_goal_key.clear()
         for robot in robots:
             robot.detach()
+            self._close_robot_session(robot.robot_id)
         if self._goal_sub is not None:
             with contextlib.suppress(zenoh.ZError):
                 self._goal_sub.undeclare()
@@ -123,6 +143,20 @@ class GroundFleet:
         if self._session is not None:
             self._session.close()
             self._session = None
+        self._started = False
+
+    def identity_file(self, robot_id: str) -> Path | None:
+        """DIR/<robot>.json5 if this fleet runs on identities and the file is there."""
+        if self.identities is None:
+            return None
+        path = self.identities / f"{robot_id}.json5"
+        return path if path.is_file() else None
+
+    def _close_robot_session(self, robot_id: str) -> None:
+        session = self._robot_sessions.pop(robot_id, None)
+        if session is not None:
+            with contextlib.suppress(zenoh.ZError):
+                session.close()
 
     def __enter__(self) -> GroundFleet:
         return self.start()
@@ -162,20 +196,42 @@ class GroundFleet:
         if robot is None:
             raise KeyError(f"no robot {robot_id!r} in this fleet")
         robot.detach()
+        self._close_robot_session(robot_id)
 
     def _add(self, spec: RobotSpec) -> None:
-        if self._session is None:
+        if not self._started:
             raise RuntimeError("GroundFleet is not started")
+        session = self._session
+        if self.identities is not None:
+            path = self.identity_file(spec.robot_id)
+            if path is None:
+                raise ValueError(f"{self.identities}: no {spec.robot_id}.json5, so robot "
+                                 f"{spec.robot_id} has no identity to join with")
+            with self._lock:
+                if spec.robot_id in self._robots:
+                    raise ValueError(f"robot id {spec.robot_id!r} is already in the fleet")
+            session = open_session(config_from_args(None, str(path)))
         robot = SimGroundRobot(
             spec, self.incident, self.scenario.origin, self.scenario.control.deadband_m,
             self._goal_listener,
         )
         with self._lock:
             if spec.robot_id in self._robots:
+                if session is not self._session:
+                    session.close()
                 raise ValueError(f"robot id {spec.robot_id!r} is already in the fleet")
             self._robots[spec.robot_id] = robot
-            self._by_goal_key[robot.goal_key] = robot
-        robot.attach(self._session, own_goal_subscriber=False)
+            if session is self._session:
+                self._by_goal_key[robot.goal_key] = robot
+            else:
+                self._robot_sessions[spec.robot_id] = session
+        # Its own session: its own goal subscriber, so the router checks it as this robot.
+        robot.attach(session, own_goal_subscriber=session is not self._session)
+
+    def describe_zenoh(self) -> str:
+        if self.zenoh_config is not None:
+            return self.zenoh_config.describe()
+        return f"one session per robot, identities in {self.identities}"
 
     def robot_ids(self) -> list[str]:
         with self._lock:
@@ -257,6 +313,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, help="scenario file (YAML or JSON)")
     p.add_argument("--zenoh", metavar="ENDPOINT", help="connect to this Zenoh peer or router")
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
+    p.add_argument("--zenoh-identities", metavar="DIR",
+                   help="a session per robot with DIR/<robot>.json5 (from gcs keys zenoh)")
     p.add_argument(
         "--listen", metavar="ENDPOINT", action="append",
         help=f"loopback endpoint to listen on (default {LOCAL_ENDPOINT}; repeatable)",
@@ -274,7 +332,12 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load(args.scenario)
         if args.listen and (args.zenoh or args.zenoh_config):
             raise ZenohConfigError("--listen is for the loopback default; not with --zenoh")
-        if args.listen:
+        if args.zenoh_identities and (args.listen or args.zenoh or args.zenoh_config):
+            raise ZenohConfigError("--zenoh-identities: not with --listen, --zenoh or "
+                                   "--zenoh-config (each robot uses its own file)")
+        if args.zenoh_identities:
+            settings = None
+        elif args.listen:
             settings = loopback_config(listen=args.listen)
         else:
             settings = config_from_args(args.zenoh, args.zenoh_config)
@@ -286,7 +349,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     trace = _Trace() if args.trace else None
     fleet = GroundFleet(
-        scenario, clock=clock, zenoh_config=settings, pose_rate_hz=args.pose_rate,
+        scenario, clock=clock, zenoh_config=settings, identities=args.zenoh_identities,
+        pose_rate_hz=args.pose_rate,
         goal_listener=trace.goal if trace else None, pose_listener=trace.pose if trace else None,
     )
     stop = threading.Event()
@@ -294,12 +358,13 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         fleet.start()
-    except ZenohConfigError as exc:
+    except (ZenohConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
         ids = ", ".join(fleet.robot_ids())
-        print(f"ground robots of {scenario.incident} on zenoh ({settings.describe()}): {ids}")
+        where = fleet.describe_zenoh()
+        print(f"ground robots of {scenario.incident} on zenoh ({where}): {ids}")
         print("READY", flush=True)
         while not stop.wait(0.5):
             pass

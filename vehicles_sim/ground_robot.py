@@ -9,7 +9,9 @@ is a straight line toward g, so `step` integrates it exactly (saturated at S whi
 K d > S, then exponential decay of d at rate K) and any step length is accurate.
 
 Each robot is its own participant on the keys (its goal subscriber, its pose publisher, its
-liveliness token), but robots share the session and stepping thread of their GroundFleet.
+liveliness token). Robots share the stepping thread of their GroundFleet, and its session
+unless the fleet runs on identities: then each robot attaches to a session of its own,
+opened with its own certificate, so a router's access control can tell robots apart.
 """
 
 from __future__ import annotations
