@@ -143,10 +143,14 @@ def test_a_robot_cannot_announce_another_robot(mtls):
     with _clients(mtls, "gcs", "ugv-1") as (gcs, ugv1):
         gcs.liveliness().declare_subscriber(k1["all_tokens"],
                                             lambda s: alive.put(str(s.key_expr)), history=True)
+        # A round trip first: a token declared while the subscriber's history request is
+        # still in flight can be missed (zenoh 1.10, with or without ACL).
+        list(gcs.liveliness().get(k1["all_tokens"]))
         ugv1.liveliness().declare_token(k2["token"])
         ugv1.liveliness().declare_token(k1["token"])
         assert alive.get(timeout=5.0) == k1["token"]
-        assert alive.empty()
+        # ugv-1's token may come twice (history and live declaration), ugv-2's never.
+        assert {alive.get_nowait() for _ in range(alive.qsize())} <= {k1["token"]}
 
 
 def test_anyone_authenticated_may_follow_events(mtls):
@@ -294,3 +298,61 @@ def test_gcs_router_serves_until_sigterm_and_rejects_a_bad_file(tmp_path):
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
+
+
+# slow: the Sarasota mission at 60x through `gcs router`, robots each with their own identity
+@pytest.mark.timeout(300)
+def test_sarasota_run_completes_through_the_secured_router(tmp_path):
+    from test_gcs_plan_e2e import BIN, warm_kernels  # noqa: F401  (the fixture, used below)
+
+    from gcs.live_coverage import LiveCoverage
+    from planner.scenario import load
+
+    sarasota = Path(__file__).resolve().parents[1] / "configs" / "sarasota.yaml"
+    LiveCoverage(load(sarasota)).warm_up()  # compile here, not inside the timed run
+    assert gcs_main(["keys", "zenoh", "--out", str(tmp_path / "keys"), "--scenario",
+                     str(sarasota), "--listen", f"tls/127.0.0.1:{free_port()}"]) == 0
+    keys = tmp_path / "keys"
+    env = dict(os.environ, MAVLINK20="1")
+    port = free_port()
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        router = subprocess.Popen([str(BIN / "gcs"), "router", "--config",
+                                   str(keys / "router.json5")],
+                                  stdout=subprocess.PIPE, text=True, env=env)
+        procs.append(router)
+        assert router.stdout is not None and "listening" in router.stdout.readline()
+        sim = subprocess.Popen(
+            [str(BIN / "vehicles-sim"), "--scenario", str(sarasota), "--speedup", "60",
+             "--base-port", str(port), "--gps-delay", "5", "--zenoh-identities", str(keys)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        )
+        procs.append(sim)
+        assert sim.stdout is not None
+        lines = [sim.stdout.readline() for _ in range(3)]
+        assert "one session per robot" in lines[-1], lines
+        run = subprocess.run(
+            [str(BIN / "gcs"), "plan", "--scenario", str(sarasota), "--speedup", "60",
+             "--connect", f"tcp:127.0.0.1:{port}", "--zenoh-config", str(keys / "gcs.json5"),
+             "--yes", "--run-dir", str(tmp_path / "run")],
+            capture_output=True, text=True, timeout=240, env=env, stdin=subprocess.DEVNULL,
+        )
+        assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert report["completed"] is True and report["failures"] == []
+    assert report["ground_converged"] is True
+    vehicles = {v["id"] for v in report["vehicles"]}
+    assert {"drone-1", "ugv-1", "ugv-2", "ugv-3", "sensor-1"} <= vehicles
+    # The dropped sensor joined with its own identity and was steered.
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").open()]
+    assert any(ev["type"] == "ground_goal" and ev.get("vehicle") == "sensor-1" for ev in events)
+    assert sim.returncode == 0 and router.returncode == 0
