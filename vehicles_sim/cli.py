@@ -2,7 +2,7 @@
 
     vehicles-sim --scenario FILE [--speedup N] [--base-port P] [--out URL ...]
                  [--zenoh ENDPOINT | --zenoh-listen ENDPOINT] [--zenoh-config FILE]
-                 [--no-ground] [--gps-delay S] [--gcs-sysid N]
+                 [--zenoh-identities DIR] [--no-ground] [--gps-delay S] [--gcs-sysid N]
 
 Drone i listens on tcp:127.0.0.1:(P + 10*i) (P = 5760 by default); every drone also talks
 to each `--out udpout:HOST:PORT`. The scenario's ground robots run on Zenoh with the same
@@ -11,7 +11,8 @@ client); a drop spawns the drone's sensor robot where it landed (all of it is
 `vehicles_sim.team.SimTeam`, the launcher `gcs plan` embeds too). While a drone is armed it
 obeys commands and mission writes only from `--gcs-sysid N`, or by default from the GCS
 sysid that armed it (others get DENIED). SIGINT / SIGTERM end the
-run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2.
+run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2. With
+`--zenoh-identities DIR` each robot joins as itself, with DIR/<robot>.json5.
 """
 
 from __future__ import annotations
@@ -52,6 +53,9 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"loopback endpoint to listen on instead of {LOCAL_ENDPOINT}")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="Zenoh JSON5 configuration file for the ground robots")
+    p.add_argument("--zenoh-identities", default=None, metavar="DIR",
+                   help="one Zenoh session per robot with DIR/<robot>.json5 (from gcs keys "
+                        "zenoh), so the router's access control sees each robot as itself")
     p.add_argument("--no-ground", action="store_true",
                    help="serve the drones only; no ground robots on Zenoh")
     p.add_argument("--gps-delay", type=float, default=DEFAULT_GPS_FIX_DELAY_S, metavar="S",
@@ -97,6 +101,11 @@ def main(argv: list[str] | None = None) -> int:
                                    "--zenoh or --zenoh-config")
         listen = (args.zenoh_listen,) if args.zenoh_listen else (LOCAL_ENDPOINT,)
         zenoh_settings = config_from_args(args.zenoh, args.zenoh_config, default_listen=listen)
+        if args.zenoh_identities is not None:
+            if args.zenoh or args.zenoh_config or args.zenoh_listen:
+                raise ZenohConfigError("--zenoh-identities: not with --zenoh, --zenoh-config "
+                                       "or --zenoh-listen (each robot uses its own file)")
+            zenoh_settings = None
     except (ScenarioError, ValueError) as exc:
         print(f"vehicles-sim: {exc}", file=sys.stderr)
         return 2
@@ -115,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         team = SimTeam(scenario, speedup=args.speedup, base_port=args.base_port,
                        outputs=args.out, gps_fix_delay_s=args.gps_delay,
                        zenoh=None if args.no_ground else zenoh_settings,
+                       zenoh_identities=None if args.no_ground else args.zenoh_identities,
                        gcs_sysid=args.gcs_sysid, on_drop=on_drop)
     except ValueError as exc:
         print(f"vehicles-sim: {args.scenario}: {exc}", file=sys.stderr)
@@ -125,8 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vehicles-sim: {exc}", file=sys.stderr)
         return 2
     except (ZenohConfigError, ValueError, RuntimeError) as exc:
-        print(f"vehicles-sim: {_zenoh_failure(zenoh_settings.describe(), exc)}",
-              file=sys.stderr)
+        where = (zenoh_settings.describe() if zenoh_settings is not None
+                 else f"identities in {args.zenoh_identities}")
+        print(f"vehicles-sim: {_zenoh_failure(where, exc)}", file=sys.stderr)
         return 2
 
     stop = threading.Event()
@@ -140,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  every drone also sends to {url}", flush=True)
         if team.ground is not None:
             print(f"  ground robots {', '.join(team.ground.robot_ids()) or '(none yet)'} on zenoh "
-                  f"({zenoh_settings.describe()}), incident {scenario.incident}", flush=True)
+                  f"({team.ground.describe_zenoh()}), incident {scenario.incident}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from types import TracebackType
 
 from planner.scenario import Scenario
@@ -47,12 +48,14 @@ class SimTeam:
         outputs: Iterable[str] = (),
         gps_fix_delay_s: float = DEFAULT_GPS_FIX_DELAY_S,
         zenoh: ZenohSettings | None = None,
+        zenoh_identities: str | Path | None = None,
         gcs_sysid: int | None = None,
         on_drop: Callable[[DropReport], None] | None = None,
     ) -> None:
         self.scenario = scenario
         self.clock = SimClock(speedup)
         self.zenoh = zenoh
+        self.zenoh_identities = zenoh_identities  # one Zenoh identity per robot (a folder)
         self.ground: GroundFleet | None = None
         self._on_drop = on_drop
         self._lock = threading.Lock()
@@ -64,6 +67,10 @@ class SimTeam:
         self.fleet = DroneFleet(scenario, base_port=base_port, outputs=outputs,
                                 on_drop=self._drop, clock=self.clock,
                                 gps_fix_delay_s=gps_fix_delay_s, gcs_sysid=gcs_sysid)
+
+    @property
+    def simulates_ground(self) -> bool:
+        return self.zenoh is not None or self.zenoh_identities is not None
 
     @property
     def endpoints(self) -> list[tuple[str, int, str]]:
@@ -80,8 +87,9 @@ class SimTeam:
         if self._started:
             return self
         self.fleet.start()
-        if self.zenoh is not None:
-            ground = GroundFleet(self.scenario, clock=self.clock, zenoh_config=self.zenoh)
+        if self.simulates_ground:
+            ground = GroundFleet(self.scenario, clock=self.clock, zenoh_config=self.zenoh,
+                                 identities=self.zenoh_identities)
             try:
                 ground.start()
             except BaseException:
@@ -118,7 +126,7 @@ class SimTeam:
         with self._lock:
             self._drops.append(drop)
             ground = self.ground
-            if ground is None and self.zenoh is not None:
+            if ground is None and self.simulates_ground:
                 self._pending.append(drop)
         if ground is not None:
             self._spawn(ground, drop)
