@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from gcs.errors import Interrupted, RunFailed, UserError
-
 from gcs.keys_cmd import add_keys_parser, run_keys
 from gcs.router_cmd import add_router_parser, run_router
 
