@@ -2,12 +2,15 @@
 
     vehicles-sim --scenario FILE [--speedup N] [--base-port P] [--out URL ...]
                  [--zenoh ENDPOINT | --zenoh-listen ENDPOINT] [--zenoh-config FILE]
-                 [--no-ground] [--gps-delay S]
+                 [--no-ground] [--gps-delay S] [--gcs-sysid N]
 
 Drone i listens on tcp:127.0.0.1:(P + 10*i) (P = 5760 by default); every drone also talks
 to each `--out udpout:HOST:PORT`. The scenario's ground robots run on Zenoh with the same
 simulated clock, listening on tcp/127.0.0.1:7447 (or joining `--zenoh ENDPOINT` as a
-client); a drop spawns the drone's sensor robot where it landed. SIGINT / SIGTERM end the
+client); a drop spawns the drone's sensor robot where it landed (all of it is
+`vehicles_sim.team.SimTeam`, the launcher `gcs plan` embeds too). While a drone is armed it
+obeys commands and mission writes only from `--gcs-sysid N`, or by default from the GCS
+sysid that armed it (others get DENIED). SIGINT / SIGTERM end the
 run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2.
 """
 
@@ -22,9 +25,9 @@ import threading
 from planner.scenario import ScenarioError, load
 from protocol.zenoh_session import LOCAL_ENDPOINT, ZenohConfigError, config_from_args
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
-from vehicles_sim.drone_fleet import DroneFleet, FleetStartError
-from vehicles_sim.ground_fleet import GroundFleet
+from vehicles_sim.drone_fleet import FleetStartError
 from vehicles_sim.mavlink_server import parse_output
+from vehicles_sim.team import SimTeam
 
 
 class _ArgumentParser(argparse.ArgumentParser):
@@ -53,6 +56,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="serve the drones only; no ground robots on Zenoh")
     p.add_argument("--gps-delay", type=float, default=DEFAULT_GPS_FIX_DELAY_S, metavar="S",
                    help="vehicle seconds after boot until the EKF uses GPS (arming allowed)")
+    p.add_argument("--gcs-sysid", type=int, default=None, metavar="N",
+                   help="while armed, obey only this GCS sysid (default: the sysid that "
+                        "armed the drone)")
     return p
 
 
@@ -78,6 +84,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vehicles-sim: --gps-delay must be a finite number >= 0, got {args.gps_delay}",
               file=sys.stderr)
         return 2
+    if args.gcs_sysid is not None and not 1 <= args.gcs_sysid <= 255:
+        print(f"vehicles-sim: --gcs-sysid {args.gcs_sysid}: a MAVLink sysid is 1-255",
+              file=sys.stderr)
+        return 2
     try:
         scenario = load(args.scenario)
         for url in args.out:
@@ -96,64 +106,45 @@ def main(argv: list[str] | None = None) -> int:
               f"ports up to {last_port}, above 65535", file=sys.stderr)
         return 2
 
-    stop = threading.Event()
-    ground: GroundFleet | None = None
-
     def on_drop(drop: DropReport) -> None:
         print(f"drop: {drop.drone_id} released {drop.sensor_id} at t={drop.t_sim:.1f} s "
               f"lat={drop.lat:.7f} lon={drop.lon:.7f} enu=({drop.enu[0]:.1f}, "
               f"{drop.enu[1]:.1f})", flush=True)
-        if ground is None:
-            return
-        drone = next(a for a in scenario.drones if a.id == drop.drone_id)
-        payload = scenario.payload_of(drone)
-        try:
-            ground.spawn(drop.sensor_id, "dropped_sensor", drop.enu, payload.speed_mps,
-                         payload.gain)
-        except (ValueError, RuntimeError) as exc:  # e.g. a second drop of the same sensor
-            print(f"vehicles-sim: sensor robot {drop.sensor_id} not spawned: {exc}",
-                  file=sys.stderr, flush=True)
 
     try:
-        fleet = DroneFleet(scenario, speedup=args.speedup, base_port=args.base_port,
-                           outputs=args.out, on_drop=on_drop, gps_fix_delay_s=args.gps_delay)
+        team = SimTeam(scenario, speedup=args.speedup, base_port=args.base_port,
+                       outputs=args.out, gps_fix_delay_s=args.gps_delay,
+                       zenoh=None if args.no_ground else zenoh_settings,
+                       gcs_sysid=args.gcs_sysid, on_drop=on_drop)
     except ValueError as exc:
         print(f"vehicles-sim: {args.scenario}: {exc}", file=sys.stderr)
         return 2
     try:
-        fleet.start()
+        team.start()
     except FleetStartError as exc:  # names the port or --out URL that failed
         print(f"vehicles-sim: {exc}", file=sys.stderr)
         return 2
+    except (ZenohConfigError, ValueError, RuntimeError) as exc:
+        print(f"vehicles-sim: {_zenoh_failure(zenoh_settings.describe(), exc)}",
+              file=sys.stderr)
+        return 2
 
-    if not args.no_ground:
-        try:
-            ground = GroundFleet(scenario, clock=fleet.clock, zenoh_config=zenoh_settings)
-            ground.start()
-        except (ZenohConfigError, ValueError, RuntimeError) as exc:
-            fleet.stop()
-            ground = None
-            print(f"vehicles-sim: {_zenoh_failure(zenoh_settings.describe(), exc)}",
-                  file=sys.stderr)
-            return 2
-
+    stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
         print(f"vehicles-sim: {scenario.name} at {args.speedup:g}x", flush=True)
-        for agent_id, sysid, url in fleet.endpoints:
+        for agent_id, sysid, url in team.endpoints:
             print(f"  drone {agent_id} sysid {sysid}: {url}", flush=True)
         for url in args.out:
             print(f"  every drone also sends to {url}", flush=True)
-        if ground is not None:
-            print(f"  ground robots {', '.join(ground.robot_ids()) or '(none yet)'} on zenoh "
+        if team.ground is not None:
+            print(f"  ground robots {', '.join(team.ground.robot_ids()) or '(none yet)'} on zenoh "
                   f"({zenoh_settings.describe()}), incident {scenario.incident}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:
-        fleet.stop()
-        if ground is not None:
-            ground.stop()
+        team.stop()
     print("vehicles-sim: stopped", flush=True)
     return 0
 

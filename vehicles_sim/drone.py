@@ -128,8 +128,12 @@ class SimDrone:
         clock: SimClock,
         gps_fix_delay_s: float = DEFAULT_GPS_FIX_DELAY_S,
         on_drop: Callable[[DropReport], None] | None = None,
+        gcs_sysid: int | None = None,
     ) -> None:
+        if gcs_sysid is not None and not 1 <= gcs_sysid <= 255:
+            raise ValueError(f"gcs sysid {gcs_sysid}: MAVLink has 1-255")
         self.scenario = scenario
+        self.gcs_sysid = gcs_sysid
         self.agent = agent
         self.agent_id = agent.id
         self.sysid = scenario.sysid_of(agent)

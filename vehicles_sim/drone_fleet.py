@@ -5,7 +5,7 @@
             ...  # connect a GCS with pymavlink to url ("tcp:127.0.0.1:PORT")
 
 `DroneFleet(scenario, *, speedup=1.0, base_port=5760, outputs=(), on_drop=None, clock=None,
-gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S)` serves drone i (scenario order) on
+gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S, gcs_sysid=None)` serves drone i (scenario order) on
 tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free ports (tests).
 `outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. A `clock`
 given by the embedder is used as is (its own speedup wins over `speedup`). More drones than
@@ -53,6 +53,7 @@ class DroneFleet:
         on_drop: Callable[[DropReport], None] | None = None,
         clock: SimClock | None = None,
         gps_fix_delay_s: float = DEFAULT_GPS_FIX_DELAY_S,
+        gcs_sysid: int | None = None,
     ) -> None:
         self.scenario = scenario
         self.clock = clock if clock is not None else SimClock(speedup)
@@ -71,7 +72,7 @@ class DroneFleet:
                              f"{base_port}-{last_port}, outside 1-65535")
         self.drones = [
             SimDrone(scenario, agent, clock=self.clock, gps_fix_delay_s=gps_fix_delay_s,
-                     on_drop=on_drop)
+                     on_drop=on_drop, gcs_sysid=gcs_sysid)
             for agent in scenario.drones
         ]
         self._tcp: list[TcpServerLink] = []
