@@ -108,9 +108,10 @@ def test_a_reconnecting_client_is_served(fleet):
             gcs.recv("PING", condition=lambda m: m.seq == 5)
         finally:
             gcs.close()
-    first, second = Gcs(url), Gcs(url)  # a new client replaces a stale one
+    first, second = Gcs(url), Gcs(url)  # a new client is served beside a stale one
     try:
         second.recv("HEARTBEAT")
+        first.recv("HEARTBEAT")
     finally:
         first.close()
         second.close()

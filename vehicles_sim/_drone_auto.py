@@ -2,6 +2,7 @@
 
 - DO items (DO_CHANGE_SPEED, DO_GRIPPER, DO_SET_SERVO) run when the mission advances past
   them, i.e. once the NAV item before them is complete; MISSION_CURRENT names NAV items only.
+  A DO item whose handler fails is logged and skipped: the mission goes on.
 - MISSION_ITEM_REACHED (and STATUSTEXT "Reached command #N") is sent for NAV items only, when
   they complete: a waypoint after its hold time, a takeoff at its altitude, RTL and LAND
   after touching down (just before "Disarming motors").
@@ -13,6 +14,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING
 
 from protocol.mavlink import mavlink
@@ -22,6 +24,7 @@ if TYPE_CHECKING:
     from vehicles_sim.drone import SimDrone
 
 M = mavlink
+log = logging.getLogger(__name__)
 ALT_REACHED_M = 0.1
 BELOW_GROUND = -1.0  # a landing target under the ground: descend until touchdown
 
@@ -140,7 +143,11 @@ class AutoEngine:
     def _begin(self, index: int, t: float) -> None:
         items = self._items()
         while index < len(items) and not items[index].is_nav:
-            self.d.run_do_item(items[index], t)
+            try:
+                self.d.run_do_item(items[index], t)
+            except Exception:  # noqa: BLE001 - a failing DO item is skipped, never retried
+                log.exception("sysid %d: mission item %d (command %d) failed; skipped",
+                              self.d.sysid, index, items[index].command)
             index += 1
         if index >= len(items):
             self._finish(t)

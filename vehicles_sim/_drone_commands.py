@@ -278,7 +278,7 @@ def _request_data_stream(d: SimDrone, msg) -> None:
         return
     groups = (telemetry.STREAM_GROUPS if msg.req_stream_id == M.MAV_DATA_STREAM_ALL
               else {msg.req_stream_id: telemetry.STREAM_GROUPS.get(msg.req_stream_id, ())})
-    rate = msg.req_message_rate if msg.start_stop else 0
+    rate = min(msg.req_message_rate, telemetry.MAX_RATE_HZ) if msg.start_stop else 0
     for ids in groups.values():
         for msg_id in ids:
             d.streams.set_interval(msg_id, 1.0 / rate if rate > 0 else None, d.now())

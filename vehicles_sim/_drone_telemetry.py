@@ -3,6 +3,9 @@
 Like ArduCopter, nothing but HEARTBEAT streams until a GCS asks: REQUEST_DATA_STREAM sets
 whole groups (ArduPilot's stream ids), MAV_CMD_SET_MESSAGE_INTERVAL sets single messages.
 Rates are in vehicle time, so at 10x speedup a 4 Hz stream arrives at 40 Hz of wall time.
+Every stream is capped at 50 Hz (an interval below 20 ms is raised to it), as ArduPilot's
+SRn_ rates stop at 50 Hz, so no client can make a drone flood its links. Rates belong to
+the drone, not to a client: they hold for every client connected, as on ArduPilot.
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY)
 
 
+MAX_RATE_HZ = 50.0
+MIN_INTERVAL_S = 1.0 / MAX_RATE_HZ
 CATCH_UP_WALL_S = 0.5  # a stall of the process shorter than this loses no telemetry
 
 
@@ -70,11 +75,13 @@ class StreamScheduler:
         self._due: dict[int, float] = {}
 
     def set_interval(self, msg_id: int, interval_s: float | None, now: float) -> None:
-        """Stream `msg_id` every `interval_s` seconds; None or <= 0 stops it."""
-        if interval_s is None or interval_s <= 0:
+        """Stream `msg_id` every `interval_s` seconds (at least MIN_INTERVAL_S); None,
+        <= 0 or NaN stops it."""
+        if interval_s is None or not interval_s > 0:
             self._interval.pop(msg_id, None)
             self._due.pop(msg_id, None)
             return
+        interval_s = max(interval_s, MIN_INTERVAL_S)
         self._interval[msg_id] = interval_s
         self._due[msg_id] = min(self._due.get(msg_id, now), now + interval_s)
 

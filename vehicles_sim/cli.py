@@ -9,8 +9,8 @@ to each `--out udpout:HOST:PORT`. The scenario's ground robots run on Zenoh with
 simulated clock, listening on tcp/127.0.0.1:7447 (or joining `--zenoh ENDPOINT` as a
 client); a drop spawns the drone's sensor robot where it landed (all of it is
 `vehicles_sim.team.SimTeam`, the launcher `gcs plan` embeds too). While a drone is armed it
-obeys commands and mission writes only from `--gcs-sysid N`, or by default from the GCS
-sysid that armed it (others get DENIED). SIGINT / SIGTERM end the
+obeys commands and mission writes only from the GCS sysid that armed it and from
+`--gcs-sysid N` (others get DENIED). SIGINT / SIGTERM end the
 run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2.
 """
 
@@ -57,8 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--gps-delay", type=float, default=DEFAULT_GPS_FIX_DELAY_S, metavar="S",
                    help="vehicle seconds after boot until the EKF uses GPS (arming allowed)")
     p.add_argument("--gcs-sysid", type=int, default=None, metavar="N",
-                   help="while armed, obey only this GCS sysid (default: the sysid that "
-                        "armed the drone)")
+                   help="while armed, a drone obeys the sysid that armed it and this one "
+                        "(default: only the one that armed it)")
     return p
 
 

@@ -1,9 +1,10 @@
 """One simulated ArduCopter: state machine, kinematic flight and its MAVLink face.
 
-`SimDrone(scenario, agent, *, clock, gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S, on_drop=None)`
-is transport-free: `attach(write)` / `detach(write)` add or remove a byte sink (a socket),
-`handle(msg)` takes one parsed pymavlink message, `update()` advances the vehicle to the
-clock's present and sends whatever is due, returning the vehicle time of its next deadline.
+`SimDrone(scenario, agent, *, clock, gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S, on_drop=None,
+gcs_sysid=None)` is transport-free: `attach(write)` / `detach(write)` add or remove a byte
+sink (a socket), `handle(msg)` takes one parsed pymavlink message, `update()` advances the
+vehicle to the clock's present and sends whatever is due, returning the vehicle time of its
+next deadline.
 `drone_fleet.DroneFleet` runs many of them over real sockets.
 
 ArduCopter behaviours kept: HEARTBEAT at 1 Hz (quadrotor, ArduPilotMega, base_mode with
@@ -11,7 +12,9 @@ CUSTOM_MODE_ENABLED and the armed flag); boots in STABILIZE; streams nothing els
 the EKF starts using GPS `gps_fix_delay_s` after boot ("EKF3 IMU0 is using GPS"), which sets
 home; before that arming is refused with "PreArm: Need Position Estimate"; armed on the
 ground without taking off it disarms after DISARM_DELAY (10 s); RTL and LAND disarm on
-touchdown ("Disarming motors"). All timestamps are vehicle time from the shared SimClock.
+touchdown ("Disarming motors"). While armed it obeys only the GCS flying it (`gcs_sysid`,
+else the sysid that armed it; see _drone_authority). All timestamps are vehicle time from
+the shared SimClock.
 
 `DropReport` is handed to `on_drop` once per released load, at the "Gripper load released"
 moment; the load is modelled as landing straight below the drone. `on_drop` runs on the
@@ -28,6 +31,7 @@ from dataclasses import dataclass
 from planner import geo
 from planner.scenario import Agent, Scenario
 from protocol.mavlink import mavlink
+from vehicles_sim import _drone_authority as authority
 from vehicles_sim import _drone_commands as commands
 from vehicles_sim import _drone_telemetry as telemetry
 from vehicles_sim._drone_auto import AutoEngine, LandHere, ReturnHome
@@ -134,6 +138,7 @@ class SimDrone:
             raise ValueError(f"gcs sysid {gcs_sysid}: MAVLink has 1-255")
         self.scenario = scenario
         self.gcs_sysid = gcs_sysid
+        self.armed_by: int | None = None  # sysid whose command armed the drone
         self.agent = agent
         self.agent_id = agent.id
         self.sysid = scenario.sysid_of(agent)
@@ -184,6 +189,7 @@ class SimDrone:
         self._geodetic = LocalGeodetic(scenario.origin)
         self._geo_cache: tuple[float, tuple[float, float, float]] | None = None
         self._item_enu: dict[MissionItem, tuple[float, float, float]] = {}
+        self._failures: set[tuple[str, str]] = set()
         self.statustext("ArduCopter V4.7.0-dev (simulated)")
         self.statustext("Frame: QUAD/X")
 
@@ -420,6 +426,10 @@ class SimDrone:
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.sysid):
             return
+        if authority.refuse(self, msg):
+            self.flush()
+            return
+        was_armed = self.armed
         try:
             if not self.missions.handle(msg, self._t):
                 commands.handle(self, msg)
@@ -427,6 +437,8 @@ class SimDrone:
             # A well-formed non-command frame with absurd content is dropped like garbage:
             # the vehicle must keep flying. (Commands are always answered, see commands.)
             log.debug("sysid %d ignored %s: %s", self.sysid, kind, exc)
+        if self.armed and not was_armed:
+            self.armed_by = msg.get_srcSystem()  # the GCS flying it from now on
         self.flush()
 
     # Simulation --------------------------------------------------------------------
@@ -438,10 +450,10 @@ class SimDrone:
                 while now - self._t > 1e-9:
                     dt = min(TICK_S, now - self._t)
                     self._t += dt
-                    self._tick(dt)
+                    self._safe_tick(dt)
             else:
                 dt, self._t = now - self._t, now
-                self._tick(dt)
+                self._safe_tick(dt)
         self._send_due()
         self.flush()
         nxt = min(self._next_heartbeat, self._next_timesync)
@@ -455,6 +467,21 @@ class SimDrone:
             nxt = min(nxt, self._t + TICK_S)
         return nxt
 
+    def _safe_tick(self, dt: float) -> None:
+        """One step; a failure is logged (once per kind) and the next step runs anyway, so
+        the vehicle keeps its heartbeat and telemetry whatever one handler did."""
+        try:
+            self._tick(dt)
+        except Exception as exc:  # noqa: BLE001 - the loop must outlive any one handler
+            self._log_failure("step", exc)
+
+    def _log_failure(self, where: str, exc: Exception) -> None:
+        key = (where, type(exc).__name__)
+        if key not in self._failures:
+            self._failures.add(key)
+            log.error("sysid %d: %s failed: %s: %s (logged once)", self.sysid, where,
+                      type(exc).__name__, exc, exc_info=exc)
+
     def _send_due(self) -> None:
         t = self._t
         if t >= self._next_heartbeat:
@@ -465,7 +492,10 @@ class SimDrone:
             self._next_timesync = t + TIMESYNC_S
         if self._sink.writers:
             for msg_id in self.streams.pop_due(t):
-                self.emit(telemetry.build(self, msg_id))
+                try:
+                    self.emit(telemetry.build(self, msg_id))
+                except Exception as exc:  # noqa: BLE001 - one bad message, not the stream
+                    self._log_failure(f"message {msg_id}", exc)
         else:
             self.streams.pop_due(t)
 

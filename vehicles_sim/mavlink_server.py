@@ -1,8 +1,10 @@
 """Real sockets for simulated drones: a TCP server per drone plus optional UDP outputs.
 
 `TcpServerLink(drone, port)` listens on tcp:127.0.0.1:PORT like ArduPilot SITL (port 0 picks
-a free one). It holds one client at a time: a new connection replaces the old one, so a GCS
-that reconnects is served at once. `UdpOutputLink(drone, "udpout:HOST:PORT")` sends every
+a free one). Up to MAX_CLIENTS clients are served side by side, each with its own parser and
+backlog, and every one gets the drone's whole stream: a second GCS (or a GCS reconnecting
+before its old socket is gone) never evicts the first. Beyond MAX_CLIENTS a newcomer is
+closed at once. `UdpOutputLink(drone, "udpout:HOST:PORT")` sends every
 message of the drone there and takes replies arriving on the same socket (QGroundControl's
 convention). Each link parses its own byte stream with a robust pymavlink parser: garbage,
 bad-CRC frames and unknown messages are dropped there, before the drone sees anything.
@@ -10,7 +12,7 @@ bad-CRC frames and unknown messages are dropped there, before the drone sees any
 `ServerLoop(clock, drones, links)` drives all of them on one thread with a selector: it
 advances every drone, sends what is due and sleeps until the next deadline or until bytes
 arrive. A client that stops reading loses whole packets (never half of one) once its
-backlog passes `MAX_BACKLOG` bytes.
+backlog passes `MAX_BACKLOG` bytes; the other clients are not slowed by it.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from vehicles_sim.drone import SimDrone
 log = logging.getLogger(__name__)
 
 MAX_BACKLOG = 256 * 1024
+MAX_CLIENTS = 8  # per drone port: a GCS, a MAVProxy, a log tap ... not a flood of sockets
 MAX_WAIT_S = 0.05  # wall-clock cap on one sleep: keeps every drone's state fresh
 LOOPBACK = "127.0.0.1"
 
@@ -46,8 +49,72 @@ def _parse(parser: mavlink.MAVLink, data: bytes) -> list:
         return []
 
 
+class _TcpClient:
+    """One connected GCS: its socket, its own parser and its own send backlog."""
+
+    def __init__(self, link: TcpServerLink, conn: socket.socket) -> None:
+        self.link = link
+        self.conn = conn
+        self.parser = _parser()
+        self.backlog = bytearray()
+
+    def on_event(self, mask: int) -> None:
+        if mask & selectors.EVENT_WRITE:
+            self._flush()
+        if mask & selectors.EVENT_READ and self.conn.fileno() != -1:
+            try:
+                data = self.conn.recv(65536)
+            except BlockingIOError:
+                return
+            except OSError:
+                data = b""
+            if not data:
+                self.link.drop(self)  # this GCS went away; the others are still served
+                return
+            for msg in _parse(self.parser, data):
+                self.link.drone.handle(msg)
+
+    def write(self, data: bytes) -> None:
+        if self.backlog:
+            if len(self.backlog) < MAX_BACKLOG:
+                self.backlog += data
+            else:
+                self.link.dropped_packets += 1
+            return
+        try:
+            sent = self.conn.send(data)
+        except BlockingIOError:
+            sent = 0
+        except OSError:
+            self.link.drop(self)
+            return
+        if sent < len(data):
+            self.backlog += data[sent:]
+            self._want_write(True)
+
+    def _flush(self) -> None:
+        try:
+            sent = self.conn.send(self.backlog)
+        except BlockingIOError:
+            return
+        except OSError:
+            self.link.drop(self)
+            return
+        del self.backlog[:sent]
+        if not self.backlog:
+            self._want_write(False)
+
+    def _want_write(self, on: bool) -> None:
+        sel = self.link.selector
+        if sel is None:
+            return
+        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if on else 0)
+        with contextlib.suppress(KeyError, ValueError):
+            sel.modify(self.conn, events, self.on_event)
+
+
 class TcpServerLink:
-    """tcp:127.0.0.1:PORT for one drone, one client at a time."""
+    """tcp:127.0.0.1:PORT for one drone; up to MAX_CLIENTS clients served side by side."""
 
     def __init__(self, drone: SimDrone, port: int) -> None:
         self.drone = drone
@@ -61,18 +128,17 @@ class TcpServerLink:
         self.listener.listen(4)
         self.listener.setblocking(False)
         self.port = self.listener.getsockname()[1]
-        self.client: socket.socket | None = None
-        self.dropped_packets = 0  # not delivered because the client stopped reading
-        self._backlog = bytearray()
-        self._parser = _parser()
-        self._selector: selectors.BaseSelector | None = None
+        self.clients: list[_TcpClient] = []
+        self.dropped_packets = 0  # not delivered because a client stopped reading
+        self.selector: selectors.BaseSelector | None = None
+        self._attached = False
 
     @property
     def url(self) -> str:
         return f"tcp:{LOOPBACK}:{self.port}"
 
     def register(self, sel: selectors.BaseSelector) -> None:
-        self._selector = sel
+        self.selector = sel
         sel.register(self.listener, selectors.EVENT_READ, self._accept)
 
     def _accept(self, mask: int) -> None:
@@ -80,90 +146,45 @@ class TcpServerLink:
             conn, _ = self.listener.accept()
         except OSError:
             return
-        self._drop_client()
+        if len(self.clients) >= MAX_CLIENTS:
+            # Full: the newcomer is turned away, the GCS already connected keeps its link.
+            log.warning("%s: %d clients already; refusing another", self.url, MAX_CLIENTS)
+            with contextlib.suppress(OSError):
+                conn.close()
+            return
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.client = conn
-        self._parser = _parser()
-        self._backlog.clear()
-        assert self._selector is not None
-        self._selector.register(conn, selectors.EVENT_READ, self._on_client)
-        self.drone.attach(self.write)
+        client = _TcpClient(self, conn)
+        self.clients.append(client)
+        assert self.selector is not None
+        self.selector.register(conn, selectors.EVENT_READ, client.on_event)
+        if not self._attached:
+            self.drone.attach(self.write)
+            self._attached = True
 
-    def _drop_client(self) -> None:
-        if self.client is None:
+    def drop(self, client: _TcpClient) -> None:
+        if client not in self.clients:
             return
-        self.drone.detach(self.write)
-        if self._selector is not None:
+        self.clients.remove(client)
+        if self.selector is not None:
             with contextlib.suppress(KeyError, ValueError):
-                self._selector.unregister(self.client)
+                self.selector.unregister(client.conn)
         with contextlib.suppress(OSError):
-            self.client.close()
-        self.client = None
-        self._backlog.clear()
-
-    def _on_client(self, mask: int) -> None:
-        if mask & selectors.EVENT_WRITE:
-            self._flush()
-        if mask & selectors.EVENT_READ and self.client is not None:
-            try:
-                data = self.client.recv(65536)
-            except BlockingIOError:
-                return
-            except OSError:
-                data = b""
-            if not data:
-                self._drop_client()  # the GCS went away: wait for the next one
-                return
-            for msg in _parse(self._parser, data):
-                self.drone.handle(msg)
+            client.conn.close()
+        if not self.clients and self._attached:
+            self.drone.detach(self.write)  # nobody listening: the drone builds nothing
+            self._attached = False
 
     def write(self, data: bytes) -> None:
-        if self.client is None:
-            return
-        if self._backlog:
-            if len(self._backlog) < MAX_BACKLOG:
-                self._backlog += data
-            else:
-                self.dropped_packets += 1
-            return
-        try:
-            sent = self.client.send(data)
-        except BlockingIOError:
-            sent = 0
-        except OSError:
-            self._drop_client()
-            return
-        if sent < len(data):
-            self._backlog += data[sent:]
-            self._want_write(True)
-
-    def _flush(self) -> None:
-        if self.client is None:
-            return
-        try:
-            sent = self.client.send(self._backlog)
-        except BlockingIOError:
-            return
-        except OSError:
-            self._drop_client()
-            return
-        del self._backlog[:sent]
-        if not self._backlog:
-            self._want_write(False)
-
-    def _want_write(self, on: bool) -> None:
-        if self._selector is None or self.client is None:
-            return
-        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if on else 0)
-        with contextlib.suppress(KeyError, ValueError):
-            self._selector.modify(self.client, events, self._on_client)
+        for client in list(self.clients):
+            client.write(data)
 
     def close(self) -> None:
-        self._drop_client()
-        if self._selector is not None:
+        for client in list(self.clients):
+            self.drop(client)
+        if self.selector is not None:
             with contextlib.suppress(KeyError, ValueError):
-                self._selector.unregister(self.listener)
+                self.selector.unregister(self.listener)
         self.listener.close()
 
 

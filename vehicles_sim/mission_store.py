@@ -9,8 +9,14 @@ MISSION_REQUEST(_INT) / MISSION_CLEAR_ALL / MISSION_ACK. ArduPilot behaviours ke
   8 s; an item out of sequence gets MISSION_ACK INVALID_SEQUENCE and the transfer goes on;
   a second uploader, or a download or clear during an upload, is refused (DENIED / ERROR);
   a bad item (unsupported command or frame, coordinates out of range) ends the upload with
-  the matching error ACK. Unlike ArduPilot, which overwrites its stored mission item by item,
-  a failed upload keeps the previous mission whole;
+  the matching error ACK. As ArduPilot's AP_Mission::sanity_check_params, a NaN parameter
+  (allowed only as param4, the yaw, of WAYPOINT / TAKEOFF / LAND) or an infinite one is
+  MAV_MISSION_INVALID_PARAM1..4; a parameter out of the range its command can use (a speed
+  type other than 0-3, a gripper action other than 0/1, a servo channel or PWM that is not
+  one, a negative hold time) is refused the same way, naming the parameter; NaN or
+  infinite coordinates are INVALID_PARAM5_X / PARAM6_Y / PARAM7, so no item that reaches
+  the mission can stop the flight loop. Unlike ArduPilot, which overwrites its stored
+  mission item by item, a failed upload keeps the previous mission whole;
 - seq 0 of a mission is home: it must be uploaded, its content is ignored, and it reads back
   as the actual home (frame 0, altitude AMSL); the list always holds home, so an empty
   mission has count 1;
@@ -23,6 +29,7 @@ Times are vehicle (simulated) seconds passed in by the caller.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -32,6 +39,8 @@ REREQUEST_AFTER_S = 1.0
 UPLOAD_TIMEOUT_S = 8.0
 MAX_ITEMS = 700
 LOCATION_ALT_MAX_M = 83000.0
+MAX_SPEED_MPS = 100.0  # no copter flies a DO_CHANGE_SPEED above this
+MAX_HOLD_S = 65535.0  # ArduPilot keeps a waypoint's hold time in 16 bits
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
@@ -108,6 +117,9 @@ def check_item(item: MissionItem, upload_type: int) -> int:
         return mavlink.MAV_MISSION_UNSUPPORTED
     if item.frame not in ABSOLUTE_FRAMES | RELATIVE_FRAMES:
         return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    bad_param = _param_error(item)
+    if bad_param is not None:
+        return bad_param
     if item.command in NAV_WITH_LOCATION or upload_type != MISSION:
         if not -900_000_000 <= item.x <= 900_000_000:
             return mavlink.MAV_MISSION_INVALID_PARAM5_X
@@ -118,8 +130,65 @@ def check_item(item: MissionItem, upload_type: int) -> int:
     return mavlink.MAV_MISSION_ACCEPTED
 
 
+_PARAM_ERRORS = (mavlink.MAV_MISSION_INVALID_PARAM1, mavlink.MAV_MISSION_INVALID_PARAM2,
+                 mavlink.MAV_MISSION_INVALID_PARAM3, mavlink.MAV_MISSION_INVALID_PARAM4)
+_YAW_MAY_BE_NAN = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF,
+                             mavlink.MAV_CMD_NAV_LAND})
+
+
+def _in_range(value: float, lo: float, hi: float, *, integer: bool = False) -> bool:
+    return lo <= value <= hi and (not integer or value == int(value))
+
+
+def _param_error(item: MissionItem) -> int | None:
+    """INVALID_PARAMn for the first unusable param1-4, else None."""
+    params = (item.param1, item.param2, item.param3, item.param4)
+    for n, value in enumerate(params):
+        if math.isinf(value) or (math.isnan(value) and not (
+                n == 3 and item.command in _YAW_MAY_BE_NAN)):
+            return _PARAM_ERRORS[n]
+    p1, p2 = item.param1, item.param2
+    cmd = item.command
+    if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+        if not _in_range(p1, 0, 3, integer=True):
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+        if not _in_range(p2, -2, MAX_SPEED_MPS):  # -1: no change, -2: back to default
+            return mavlink.MAV_MISSION_INVALID_PARAM2
+    elif cmd == mavlink.MAV_CMD_DO_GRIPPER:
+        if not _in_range(p1, 0, 255, integer=True):
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+        if not _in_range(p2, 0, 1, integer=True):
+            return mavlink.MAV_MISSION_INVALID_PARAM2
+    elif cmd == mavlink.MAV_CMD_DO_SET_SERVO:
+        if not _in_range(p1, 1, 32, integer=True):
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+        if not _in_range(p2, 0, 65535, integer=True):
+            return mavlink.MAV_MISSION_INVALID_PARAM2
+    elif cmd in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TIME):
+        if not _in_range(p1, 0, MAX_HOLD_S):
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+        if cmd == mavlink.MAV_CMD_NAV_WAYPOINT and not _in_range(p2, 0, 1e6):
+            return mavlink.MAV_MISSION_INVALID_PARAM2  # acceptance radius, metres
+    return None
+
+
+def _coordinate_error(msg) -> int | None:
+    """A float MISSION_ITEM's x / y / z that no int32 or location can hold."""
+    for value, error in ((msg.x, mavlink.MAV_MISSION_INVALID_PARAM5_X),
+                         (msg.y, mavlink.MAV_MISSION_INVALID_PARAM6_Y),
+                         (msg.z, mavlink.MAV_MISSION_INVALID_PARAM7)):
+        if not math.isfinite(value):
+            return error
+    if msg.get_type() == "MISSION_ITEM":
+        if not abs(msg.x) < 214.0:
+            return mavlink.MAV_MISSION_INVALID_PARAM5_X  # beyond int32 degE7
+        if not abs(msg.y) < 214.0:
+            return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    return None
+
+
 def item_from_message(msg) -> MissionItem:
-    """MISSION_ITEM_INT or the float MISSION_ITEM -> MissionItem."""
+    """MISSION_ITEM_INT or the float MISSION_ITEM -> MissionItem (check coordinates first)."""
     if msg.get_type() == "MISSION_ITEM":
         x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
     else:
@@ -264,7 +333,13 @@ class MissionStore:
         if peer != up.peer:
             self._ack(peer, mavlink.MAV_MISSION_DENIED, up.mission_type)
             return
-        item = item_from_message(msg)
+        result = _coordinate_error(msg)
+        if result is not None and not (up.mission_type == MISSION and msg.seq == 0):
+            self._upload = None
+            self._ack(peer, result, up.mission_type)
+            return
+        item = (item_from_message(msg) if result is None else  # home: content ignored
+                MissionItem(seq=0, frame=0, command=mavlink.MAV_CMD_NAV_WAYPOINT))
         result = check_item(item, up.mission_type)
         if result != mavlink.MAV_MISSION_ACCEPTED:
             self._upload = None
