@@ -4,12 +4,21 @@ A scenario is the single source of truth shared by the offline planner, the simu
 vehicles and the live GCS. Validation errors are raised as `ScenarioError` with one line
 naming the file, the field, the value and what was expected, so every CLI can print it and
 exit 2 without a traceback.
+
+A scenario file is untrusted input, so the loader has limits (all checked before any
+arithmetic on the values): a regular file (not a FIFO or device) of at most
+MAX_FILE_BYTES (1 MiB); no YAML aliases (a scenario never needs them, and their expansion
+is the "billion laughs"); nesting at most MAX_DEPTH (32) deep; integers of at most
+MAX_INT_DIGITS (18) digits; at most MAX_AGENTS (1000) agents; and every number inside the
+range of its field (see the Field bounds below and the README's scenario section).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
+import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -22,15 +31,32 @@ GROUND_TYPES: tuple[str, ...] = ("ground_robot", "firefighter", "dropped_sensor"
 # The paper's firefighters walk at 1-2 m/s in protective suits.
 FIREFIGHTER_SPEED_RANGE = (1.0, 2.0)
 
-Point = tuple[float, float]
-PositiveFloat = Annotated[float, Field(gt=0)]
-Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]  # one Zenoh key chunk
 
 # Sanity limits: beyond them a value is a typo, and it would hang or exhaust the planner.
 MAX_SPEED_MPS = 100.0
 MAX_GAIN = 100.0
 MAX_T_FINAL_S = 86_400.0
 MAX_REGION_SIDE_M = 100_000.0
+MAX_COORD_M = 1_000_000.0  # ENU coordinates: a local frame, not the solar system
+MAX_ALT_M = 10_000.0  # origin.alt_m: above Everest is not a ground incident
+MIN_ALT_M = -500.0  # the Dead Sea shore is -430 m
+MAX_WIND_K = 100.0  # 1/m: a wind front 1 cm wide is already a step
+MIN_SIGMA_M = 1e-3
+MAX_RATE_MPS = 50.0  # climb / descent
+MAX_ACCEL_MPS2 = 100.0
+MAX_DISTANCE_M = 10_000.0  # deadband, tolerance, acceptance radius
+MAX_HOLD_S = 3600.0
+MAX_AGENTS = 1000
+MAX_FILE_BYTES = 1 << 20
+MAX_DEPTH = 32
+MAX_INT_DIGITS = 18
+MAX_TEXT = 10_000  # name and description characters
+
+Coord = Annotated[float, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Point = tuple[Coord, Coord]
+PositiveFloat = Annotated[float, Field(gt=0)]
+Distance = Annotated[float, Field(gt=0, le=MAX_DISTANCE_M)]
+Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]  # one Zenoh key chunk
 
 
 class ScenarioError(ValueError):
@@ -46,16 +72,16 @@ class Origin(_Model):
 
     lat: Annotated[float, Field(ge=-90, le=90)]
     lon: Annotated[float, Field(ge=-180, le=180)]
-    alt_m: float = 0.0
+    alt_m: Annotated[float, Field(ge=MIN_ALT_M, le=MAX_ALT_M)] = 0.0
 
 
 class Region(_Model):
     """The rectangle Q = [xmin, xmax] x [ymin, ymax] in ENU metres."""
 
-    xmin: float
-    xmax: float
-    ymin: float
-    ymax: float
+    xmin: Coord
+    xmax: Coord
+    ymin: Coord
+    ymax: Coord
 
     @model_validator(mode="after")
     def _ordered(self) -> Region:
@@ -78,8 +104,8 @@ class Region(_Model):
 class Wind(_Model):
     """Logistic wind term 1 / (1 + exp(-k (y - y0))): wind blows from -y toward +y."""
 
-    k: PositiveFloat = 0.1
-    y0: float = 20.0
+    k: Annotated[float, Field(gt=0, le=MAX_WIND_K)] = 0.1
+    y0: Coord = 20.0
 
 
 class Importance(_Model):
@@ -92,11 +118,11 @@ class Importance(_Model):
 
     kind: Literal["plume", "gaussian"] = "plume"
     spill: Point
-    sigma_x: PositiveFloat
-    sigma_y: PositiveFloat
+    sigma_x: Annotated[float, Field(ge=MIN_SIGMA_M, le=MAX_COORD_M)]
+    sigma_y: Annotated[float, Field(ge=MIN_SIGMA_M, le=MAX_COORD_M)]
     wind: Wind | None = None
     attraction: bool = True
-    offset: Annotated[float, Field(ge=0)] = 1e-12
+    offset: Annotated[float, Field(ge=0, le=1e6)] = 1e-12
     # False: the paper's plain sum. True: plume and attraction each integrate to 1 over Q
     # before they are added (see planner.importance).
     normalise_terms: bool = False
@@ -106,9 +132,9 @@ class Control(_Model):
     """Control law and run horizon (paper sections 3.3, 4.6, 7.2)."""
 
     gain: Annotated[float, Field(gt=0, le=MAX_GAIN)] = 1.0
-    deadband_m: Annotated[float, Field(ge=0)] = 0.02
+    deadband_m: Annotated[float, Field(ge=0, le=MAX_DISTANCE_M)] = 0.02
     t_final_s: Annotated[float, Field(gt=0, le=MAX_T_FINAL_S)] = 600.0
-    drop_tolerance_m: PositiveFloat = 0.1
+    drop_tolerance_m: Distance = 0.1
 
 
 class Payload(_Model):
@@ -149,11 +175,11 @@ class Agent(_Model):
 class Flight(_Model):
     """Kinematics shared by the simulated drones and the uploaded missions."""
 
-    climb_mps: PositiveFloat = 2.5
-    descent_mps: PositiveFloat = 1.5
-    accel_mps2: PositiveFloat = 5.0
-    acceptance_radius_m: PositiveFloat = 0.5
-    hold_s: Annotated[float, Field(ge=0)] = 1.0
+    climb_mps: Annotated[float, Field(gt=0, le=MAX_RATE_MPS)] = 2.5
+    descent_mps: Annotated[float, Field(gt=0, le=MAX_RATE_MPS)] = 1.5
+    accel_mps2: Annotated[float, Field(gt=0, le=MAX_ACCEL_MPS2)] = 5.0
+    acceptance_radius_m: Distance = 0.5
+    hold_s: Annotated[float, Field(ge=0, le=MAX_HOLD_S)] = 1.0
 
 
 class Ground(_Model):
@@ -164,15 +190,15 @@ class Ground(_Model):
 
 
 class Scenario(_Model):
-    name: str
+    name: Annotated[str, Field(max_length=MAX_TEXT)]
     incident: Annotated[str, Field(pattern=r"^[a-z0-9_-]{1,64}$")]
-    description: str = ""
+    description: Annotated[str, Field(max_length=MAX_TEXT)] = ""
     origin: Origin
     region: Region
     importance: Importance
     control: Control = Control()
     staging: Point
-    agents: Annotated[list[Agent], Field(min_length=1)]
+    agents: Annotated[list[Agent], Field(min_length=1, max_length=MAX_AGENTS)]
     flight: Flight = Flight()
     ground: Ground = Ground()
 
@@ -277,6 +303,9 @@ def from_dict(data: Any, source: str = "<scenario>") -> Scenario:
     if not isinstance(data, dict):
         got = type(data).__name__
         raise ScenarioError(f"{source}: expected a mapping at the top level, got {got}")
+    agents = data.get("agents")
+    if isinstance(agents, list) and len(agents) > MAX_AGENTS:  # before validating each one
+        raise ScenarioError(f"{source}: agents: {len(agents)} agents, at most {MAX_AGENTS}")
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
@@ -286,22 +315,110 @@ def from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{source}: {_describe(first)}{tail}") from None
 
 
-def read_mapping(path: str | Path) -> Any:
-    """Parse a YAML or JSON file into Python objects; ScenarioError on I/O or syntax errors."""
-    p = Path(path)
+class HugeInteger:
+    """An integer literal too long for any field: kept as text, refused by validation
+    (pydantic and the paper format name the field) instead of converted."""
+
+    def __init__(self, digits: int) -> None:
+        self.digits = digits
+
+    def __str__(self) -> str:
+        return f"<an integer of {self.digits} digits>"
+
+
+class _LimitedLoader(yaml.SafeLoader):
+    """SafeLoader without aliases, with a nesting limit and no giant integers."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, "YAML aliases (*name) are not allowed in a scenario",
+                event.start_mark)
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                event = self.peek_event()
+                raise yaml.composer.ComposerError(
+                    None, None, f"nested more than {MAX_DEPTH} levels deep", event.start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_yaml_int(self, node: yaml.ScalarNode) -> Any:
+        digits = sum(c.isalnum() for c in str(node.value))
+        if digits > MAX_INT_DIGITS:
+            return HugeInteger(digits)
+        return super().construct_yaml_int(node)
+
+    def construct_yaml_float(self, node: yaml.ScalarNode) -> Any:
+        if len(str(node.value)) > 64:  # a float literal longer than this is not a typo
+            return HugeInteger(len(str(node.value)))
+        return super().construct_yaml_float(node)
+
+
+_LimitedLoader.add_constructor("tag:yaml.org,2002:int", _LimitedLoader.construct_yaml_int)
+_LimitedLoader.add_constructor("tag:yaml.org,2002:float", _LimitedLoader.construct_yaml_float)
+
+
+def _read_text(p: Path) -> str:
+    """The file's text: a regular file of at most MAX_FILE_BYTES, never a FIFO or device
+    (opened non-blocking and checked before reading, so a FIFO cannot hang the loader)."""
     try:
-        text = p.read_text(encoding="utf-8")
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
         raise ScenarioError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{p}: cannot read: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read: {exc.strerror or exc}") from None
     try:
-        return yaml.safe_load(text)  # YAML is a superset of JSON
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+            raise ScenarioError(f"{p}: {kind} (a scenario is a YAML or JSON file)")
+        if info.st_size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{p}: {info.st_size} bytes; a scenario is at most "
+                                f"{MAX_FILE_BYTES} bytes (1 MiB)")
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:
+            chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        data = b"".join(chunks)
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_FILE_BYTES:  # grew while we read it
+        raise ScenarioError(f"{p}: more than {MAX_FILE_BYTES} bytes; a scenario is at most "
+                            "1 MiB")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{p}: cannot read: not UTF-8 text ({exc.reason} at byte "
+                            f"{exc.start})") from None
+
+
+def read_mapping(path: str | Path) -> Any:
+    """Parse a YAML or JSON file into Python objects; ScenarioError on I/O or syntax errors
+    and on input past the loader's limits (see the module note)."""
+    p = Path(path)
+    text = _read_text(p)
+    try:
+        return yaml.load(text, Loader=_LimitedLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ScenarioError(f"{p}: not valid YAML{where}: {problem}") from None
+    except (RecursionError, MemoryError, ValueError, OverflowError) as exc:
+        # Left for a form of input the limits above did not foresee: still one line.
+        raise ScenarioError(f"{p}: cannot parse: {type(exc).__name__}") from None
 
 
 def load(path: str | Path) -> Scenario:

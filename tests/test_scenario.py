@@ -122,7 +122,8 @@ def test_non_finite_and_absurd_numbers_are_rejected(raw: dict) -> None:
         (("control", "t_final_s"), 1e9, "less than or equal to 86400"),
         (("agents", 1, "speed_mps"), 1000, "less than or equal to 100"),
         (("region", "xmax"), float("inf"), "finite number"),
-        (("region", "xmax"), 1e7, "is not a local frame"),
+        (("region", "xmax"), 2e5, "is not a local frame"),
+        (("region", "xmax"), 1e7, "less than or equal to 1000000"),
     ]:
         bad = copy.deepcopy(raw)
         node = bad
