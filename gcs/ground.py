@@ -6,7 +6,15 @@ given, calls of `on_change(robot_id, alive)` from a Zenoh thread (keep it short)
 
 Robots are discovered by their liveliness tokens (`hazmat/{incident}/ground/{robot}`),
 including those alive before the bridge joined. Goal `seq` starts from the wall clock in
-milliseconds, so a restarted GCS keeps numbering above what running robots have taken.
+milliseconds, so a restarted GCS keeps numbering above what running robots have taken; the
+bridge also holds a GCS liveliness token, whose appearance tells robots a new GCS numbers
+goals afresh (protocol.ground.MAX_SEQ_STEP bounds the seq step otherwise).
+
+Poses are bounded in time: a robot's `t` (its own clock) may not go back, and may advance
+past its previous accepted sample by at most (wall seconds since that sample +
+POSE_T_SLACK_S) x max(rate, 1), rate being vehicle seconds per wall second. The first pose
+after the robot's liveliness (re)appears is taken whatever its t, as the new reference.
+Every refused sample is counted by key and reason (`rejected()`).
 """
 
 from __future__ import annotations
@@ -28,6 +36,13 @@ from protocol import ground as proto
 from protocol.zenoh_session import ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
+
+# Wall seconds of slack on a pose's t advance: a pose held up in a queue and the next one
+# arriving at once advance t by a pose period with no receiver time between them.
+POSE_T_SLACK_S = 2.0
+# A robot whose clock really jumps (an NTP step) would be refused for good: after this many
+# consecutive out-of-window poses and none taken between, the next is the new reference.
+POSE_REANCHOR_AFTER = 20
 
 
 @dataclass(frozen=True)
@@ -58,12 +73,14 @@ class GroundBridge:
         on_change: Callable[[str, bool], None] | None = None,
         on_pose: Callable[[RobotPose], None] | None = None,
         clock: Callable[[], float] | None = None,
+        rate: float = 1.0,
     ) -> None:
         """Join Zenoh and start watching `incident`'s robots.
 
         `on_change(robot_id, alive)` and `on_pose(pose)` are called from Zenoh threads for
         every change and every accepted pose. `clock` gives the `t` of goals (seconds of the
-        GCS's run clock); by default seconds since the bridge opened.
+        GCS's run clock); by default seconds since the bridge opened. `rate`: vehicle seconds
+        per wall second of the robots' clocks (the run's speedup), for the pose t window.
         """
         self.incident = proto.validate_id(incident, "incident")
         self.origin = origin
@@ -76,6 +93,10 @@ class GroundBridge:
         self._alive: set[str] = set()
         self._poses: dict[str, RobotPose] = {}
         self._restarted: set[str] = set()
+        self._t_window_rate = max(float(rate), 1.0)
+        self._pose_wall: dict[str, float] = {}  # time.monotonic() of the last accepted pose
+        self._out_of_window: dict[str, int] = {}  # consecutive t_out_of_window, by robot
+        self._rejected: dict[str, dict[str, int]] = {}
         self._send_lock = threading.Lock()
         self._seq_base = time.time_ns() // 1_000_000
         self._seq: dict[str, int] = {}
@@ -92,6 +113,9 @@ class GroundBridge:
             self._token_sub = self._session.liveliness().declare_subscriber(
                 proto.all_tokens_key(self.incident), self._on_token, history=True
             )
+            self._gcs_token = self._session.liveliness().declare_token(
+                proto.gcs_token_key(self.incident, str(self._session.info.zid()))
+            )
         except Exception:
             self._session.close()
             raise
@@ -103,6 +127,7 @@ class GroundBridge:
             robot = proto.robot_of_key(key, self.incident)
         except proto.ProtocolError as exc:
             log.warning("ignored liveliness token %s: %s", key, exc)
+            self._count(key, "bad_key")
             return
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
@@ -121,25 +146,71 @@ class GroundBridge:
 
     def _on_pose(self, sample: zenoh.Sample) -> None:
         received = time.time()
+        mono = time.monotonic()
         key = str(sample.key_expr)
         try:
             robot = proto.robot_of_key(key, self.incident, "/pose")
+        except proto.ProtocolError as exc:
+            log.warning("dropped pose on %s: %s", key, exc)
+            self._count(key, "bad_key")
+            return
+        try:
             pose = proto.decode_pose(sample.payload.to_bytes(), self.origin)
         except proto.ProtocolError as exc:
             log.warning("dropped pose on %s: %s", key, exc)
+            self._count(key, "malformed")
             return
         with self._lock:
-            last = None if robot in self._restarted else self._poses.get(robot)
-            self._restarted.discard(robot)
-            if last is not None and pose.t < last.t:
-                log.warning("dropped pose on %s: t %g is older than %g", key, pose.t, last.t)
-                return
-            latest = RobotPose(
-                robot, pose.enu, pose.lat, pose.lon, pose.speed_mps, pose.t, received
-            )
-            self._poses[robot] = latest
+            reason = self._t_verdict(robot, pose.t, mono)
+            if reason is None:
+                latest = RobotPose(
+                    robot, pose.enu, pose.lat, pose.lon, pose.speed_mps, pose.t, received
+                )
+                self._poses[robot] = latest
+                self._pose_wall[robot] = mono
+            else:
+                last_t = self._poses[robot].t
+                counts = self._rejected.setdefault(key, {})
+                counts[reason] = counts.get(reason, 0) + 1
+        if reason == "t_older":
+            log.warning("dropped pose on %s: t %g is older than %g", key, pose.t, last_t)
+            return
+        if reason is not None:
+            log.warning("dropped pose on %s: t %g is too far ahead of the last taken %g",
+                        key, pose.t, last_t)
+            return
         if self._on_pose_cb is not None:
             self._call_user("on_pose", self._on_pose_cb, latest)
+
+    def _t_verdict(self, robot: str, t: float, mono: float) -> str | None:
+        """Why a pose at `t` is refused (under self._lock), or None to take it."""
+        last = None if robot in self._restarted else self._poses.get(robot)
+        self._restarted.discard(robot)
+        if last is None:
+            self._out_of_window.pop(robot, None)
+            return None  # the reference sample
+        if t < last.t:
+            return "t_older"
+        allowed = (mono - self._pose_wall[robot] + POSE_T_SLACK_S) * self._t_window_rate
+        if t - last.t > allowed:
+            n = self._out_of_window.get(robot, 0) + 1
+            if n <= POSE_REANCHOR_AFTER:
+                self._out_of_window[robot] = n
+                return "t_out_of_window"
+            log.warning("pose of %s: t out of window %d times running, taken as the new "
+                        "reference", robot, POSE_REANCHOR_AFTER)
+        self._out_of_window.pop(robot, None)
+        return None
+
+    def _count(self, key: str, reason: str) -> None:
+        with self._lock:
+            counts = self._rejected.setdefault(key, {})
+            counts[reason] = counts.get(reason, 0) + 1
+
+    def rejected(self) -> dict[str, dict[str, int]]:
+        """Samples refused so far: {key: {reason: count}}."""
+        with self._lock:
+            return {key: dict(counts) for key, counts in self._rejected.items()}
 
     @staticmethod
     def _call_user(name: str, callback: Callable[..., None], *args: object) -> None:

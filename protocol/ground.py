@@ -7,13 +7,15 @@ on what is well formed. Keys:
 - `hazmat/{incident}/ground/{robot}/pose`  robot -> GCS
 - `hazmat/{incident}/ground/{robot}`       liveliness token, held while the robot runs
 - `hazmat/{incident}/events`               GCS -> anyone, the `--events` objects
+- `hazmat/{incident}/gcs/{zid}`            liveliness token, held while a GCS runs
 
 Payloads are UTF-8 JSON objects. A position is `enu` ([east, north] metres in the scenario
 frame) and/or `lat`/`lon` (WGS84 degrees); either alone is enough, the receiver fills in the
 other around the scenario origin. `t` is the sender's clock in simulated seconds (the vehicle
 time of the run: a simulated robot's SimClock, the GCS's run clock); it orders samples from
 one sender and is never compared across senders. `seq` of goals grows by one per goal and
-robot; a robot drops a goal whose seq is not above the last one it took.
+robot; a robot drops a goal whose seq is not above the last one it took, or more than
+MAX_SEQ_STEP above it (see `seq_verdict`).
 
 Decoding never raises on bad input except ProtocolError, whose message is one line.
 """
@@ -37,6 +39,11 @@ MAX_PAYLOAD_BYTES = 4096
 MAX_SPEED_MPS = 100.0
 # ENU coordinates beyond this are not on an incident site (and would break geodesy).
 MAX_ENU_M = 1.0e6
+# The most a goal's seq may advance past the last one a robot took. The GCS sends a robot at
+# most ~50 goals a second, so 10^6 is over 5 hours of goals, all lost; a GCS that restarts
+# numbers from its wall clock in ms (a jump of the ms elapsed), which its new liveliness
+# token covers: a robot that sees a new GCS takes any seq again (`hazmat/{incident}/gcs/*`).
+MAX_SEQ_STEP = 10**6
 
 
 class ProtocolError(ValueError):
@@ -76,6 +83,26 @@ def all_tokens_key(incident: str) -> str:
 
 def all_poses_key(incident: str) -> str:
     return all_tokens_key(incident) + "/pose"
+
+
+def gcs_token_key(incident: str, zid: str) -> str:
+    return f"{ROOT}/{validate_id(incident, 'incident')}/gcs/{validate_id(zid, 'GCS id')}"
+
+
+def all_gcs_tokens_key(incident: str) -> str:
+    return f"{ROOT}/{validate_id(incident, 'incident')}/gcs/*"
+
+
+def seq_verdict(seq: int, last: int | None) -> str | None:
+    """Why a goal's seq is refused after the robot took `last` (None: none yet, or a new GCS
+    since): None if it is taken, else the reason, `old_seq` or `seq_jump`."""
+    if last is None:
+        return None
+    if seq <= last:
+        return "old_seq"
+    if seq - last > MAX_SEQ_STEP:
+        return "seq_jump"
+    return None
 
 
 def robot_of_key(key: str, incident: str, suffix: str = "") -> str:

@@ -42,7 +42,7 @@ from protocol.zenoh_session import (
     open_session,
 )
 from vehicles_sim.clock import SimClock
-from vehicles_sim.ground_robot import GoalListener, RobotSpec, SimGroundRobot
+from vehicles_sim.ground_robot import GoalListener, RobotSpec, SimGroundRobot, watch_gcs
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +78,7 @@ class GroundFleet:
         self._by_goal_key: dict[str, SimGroundRobot] = {}
         self._session: zenoh.Session | None = None
         self._goal_sub: zenoh.Subscriber | None = None
+        self._gcs_sub: zenoh.Subscriber | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._specs = [
@@ -95,6 +96,7 @@ class GroundFleet:
             self._goal_sub = self._session.declare_subscriber(
                 proto.all_tokens_key(self.incident) + "/goal", self._on_goal_sample
             )
+            self._gcs_sub = watch_gcs(self._session, self.incident, self._on_new_gcs)
             for spec in self._specs:
                 self._add(spec)
         except Exception:
@@ -116,10 +118,11 @@ class GroundFleet:
             self._by_goal_key.clear()
         for robot in robots:
             robot.detach()
-        if self._goal_sub is not None:
-            with contextlib.suppress(zenoh.ZError):
-                self._goal_sub.undeclare()
-            self._goal_sub = None
+        for sub in (self._goal_sub, self._gcs_sub):
+            if sub is not None:
+                with contextlib.suppress(zenoh.ZError):
+                    sub.undeclare()
+        self._goal_sub = self._gcs_sub = None
         if self._session is not None:
             self._session.close()
             self._session = None
@@ -152,6 +155,20 @@ class GroundFleet:
         # Goals for robots elsewhere (another fleet, a killed robot) are not ours to judge.
         if robot is not None:
             robot.on_goal_payload(sample.payload.to_bytes(), received)
+
+    def _on_new_gcs(self, zid: str) -> None:
+        """A GCS started (or restarted): every robot takes its next goal whatever its seq."""
+        log.info("new GCS %s: goal seq windows reset", zid)
+        with self._lock:
+            robots = list(self._robots.values())
+        for robot in robots:
+            robot.reset_seq()
+
+    def rejected(self) -> dict[str, dict[str, int]]:
+        """Goals refused so far, by robot and reason."""
+        with self._lock:
+            robots = list(self._robots.values())
+        return {r.robot_id: dict(r.rejected) for r in robots if r.rejected}
 
     def kill(self, robot_id: str) -> None:
         """Remove a robot at once: its token is dropped, it stops publishing and listening."""

@@ -10,6 +10,10 @@ K d > S, then exponential decay of d at rate K) and any step length is accurate.
 
 Each robot is its own participant on the keys (its goal subscriber, its pose publisher, its
 liveliness token), but robots share the session and stepping thread of their GroundFleet.
+
+A goal's seq must be above the last one taken and at most protocol.ground.MAX_SEQ_STEP
+above it; a new GCS's liveliness token (`watch_gcs`) lets the next goal take any seq, as the
+very first goal does.
 """
 
 from __future__ import annotations
@@ -30,6 +34,29 @@ from protocol import ground as proto
 log = logging.getLogger(__name__)
 
 GoalListener = Callable[[str, proto.Goal, float], None]
+
+
+def watch_gcs(session: zenoh.Session, incident: str,
+              on_new_gcs: Callable[[str], None]) -> zenoh.Subscriber:
+    """Call `on_new_gcs(zid)` for each GCS token never seen before (a GCS that starts or
+    restarts: a new session has a new id), including those alive already."""
+    seen: set[str] = set()
+    lock = threading.Lock()
+    prefix = proto.all_gcs_tokens_key(incident)[:-1]
+
+    def on_token(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.PUT or not key.startswith(prefix):
+            return
+        zid = key[len(prefix):]
+        with lock:
+            if zid in seen:
+                return
+            seen.add(zid)
+        on_new_gcs(zid)
+
+    return session.liveliness().declare_subscriber(
+        proto.all_gcs_tokens_key(incident), on_token, history=True)
 
 
 @dataclass(frozen=True)
@@ -81,12 +108,16 @@ class SimGroundRobot:
         self.goal_key = proto.goal_key(incident, spec.robot_id)
         self.pose_key = proto.pose_key(incident, spec.robot_id)
         self.token_key = proto.robot_token_key(incident, spec.robot_id)
+        self._incident = incident
         self._goal_listener = goal_listener
         self._lock = threading.Lock()
         self._position = spec.start
         self._speed = 0.0
         self._goal: proto.Goal | None = None
+        self._last_seq: int | None = None  # None: the next goal may take any seq
+        self.rejected: dict[str, int] = {}  # goals refused, by reason
         self._subscriber: zenoh.Subscriber | None = None
+        self._gcs_sub: zenoh.Subscriber | None = None
         self._publisher: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
 
@@ -102,16 +133,17 @@ class SimGroundRobot:
         self._publisher = session.declare_publisher(self.pose_key, encoding="application/json")
         if own_goal_subscriber:
             self._subscriber = session.declare_subscriber(self.goal_key, self._on_sample)
+            self._gcs_sub = watch_gcs(session, self._incident, lambda _zid: self.reset_seq())
         self._token = session.liveliness().declare_token(self.token_key)
 
     def detach(self) -> None:
         """Drop the token first (others see the robot leave), then the rest."""
-        for entity in (self._token, self._subscriber, self._publisher):
+        for entity in (self._token, self._subscriber, self._gcs_sub, self._publisher):
             if entity is not None:
                 # A closed session has undeclared everything already.
                 with contextlib.suppress(zenoh.ZError):
                     entity.undeclare()
-        self._token = self._subscriber = self._publisher = None
+        self._token = self._subscriber = self._gcs_sub = self._publisher = None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self.on_goal_payload(sample.payload.to_bytes(), time.time())
@@ -123,20 +155,38 @@ class SimGroundRobot:
             goal = proto.decode_goal(payload, self.origin)
         except proto.ProtocolError as exc:
             log.warning("dropped goal on %s: %s", self.goal_key, exc)
+            self._count("malformed")
             return
         self.accept_goal(goal, received)
 
-    def accept_goal(self, goal: proto.Goal, received_wall: float) -> bool:
-        """Take a validated goal unless its seq is old; False (and one warning) if dropped."""
+    def _count(self, reason: str) -> None:
         with self._lock:
-            last = self._goal
-            if last is not None and goal.seq <= last.seq:
-                log.warning(
-                    "dropped goal on %s: old seq %d (last taken %d)",
-                    self.goal_key, goal.seq, last.seq,
-                )
-                return False
-            self._goal = goal
+            self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def reset_seq(self) -> None:
+        """A new GCS numbers goals afresh: take its next goal whatever its seq."""
+        with self._lock:
+            self._last_seq = None
+
+    def accept_goal(self, goal: proto.Goal, received_wall: float) -> bool:
+        """Take a validated goal unless its seq is old or jumps too far; False (and one
+        warning) if dropped."""
+        with self._lock:
+            last = self._last_seq
+            reason = proto.seq_verdict(goal.seq, last)
+            if reason is not None:
+                self.rejected[reason] = self.rejected.get(reason, 0) + 1
+            else:
+                self._goal = goal
+                self._last_seq = goal.seq
+        if reason == "old_seq":
+            log.warning("dropped goal on %s: old seq %d (last taken %d)",
+                        self.goal_key, goal.seq, last)
+            return False
+        if reason is not None:
+            log.warning("dropped goal on %s: seq %d is more than %d above the last taken %d",
+                        self.goal_key, goal.seq, proto.MAX_SEQ_STEP, last)
+            return False
         if self._goal_listener is not None:
             self._goal_listener(self.robot_id, goal, received_wall)
         return True
