@@ -108,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="end the run after S s of vehicle time (default: the scenario's control.t_final_s)",
     )
+    plan.add_argument(
+        "--accept-unknown-robots",
+        action="store_true",
+        help="give goals to ground robots that are not in the scenario too (default: report "
+        "them as unknown_robot and leave them out of the layer)",
+    )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
     return parser
@@ -173,6 +179,7 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
         yes=bool(args.yes),
         t_final=float(args.t_final or scenario.control.t_final_s),
         zenoh_config=zenoh_config,
+        accept_unknown_robots=bool(args.accept_unknown_robots),
     )
     _check_writable(options)
     return options

@@ -147,6 +147,10 @@ class DroneMachine:
         self._reached.add(seq)
         return True
 
+    def has_reached(self, seq: int) -> bool:
+        """Mission item `seq`, or one after it, was reported reached."""
+        return any(s >= seq for s in self._reached)
+
     def dropped(self) -> bool:
         """The release was seen; True only the first time."""
         if self.has_dropped:

@@ -63,8 +63,10 @@ class DropWatch(RunModule):
                      None)
         if track is None or robot_id in self.ctx.initial_robots:
             return  # a sensor already talking in its drone's gripper is not a drop
+        from gcs.ground_admission import release_refusal
+
         with track.lock:
-            if track.machine.has_dropped or not track.machine.airborne:
+            if track.machine.has_dropped or release_refusal(track, enu) is not None:
                 return
         lat, lon = enu2_to_latlon(enu, self.ctx.scenario.origin)
         self.record(track, lat, lon, None, "sensor_appeared",

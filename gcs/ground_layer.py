@@ -4,7 +4,8 @@ Joins the robots' Zenoh network (GroundBridge), waits for the initial layer's po
 needs all of it), then every tick partitions the layer at the reported poses with the
 planner's controller (gcs.live_coverage over planner functions), publishes the centroids as
 goals and updates the loss. A robot whose liveliness goes leaves the layer and the rest
-re-partition; a robot that appears joins it (a dropped sensor: the paper's phase 3).
+re-partition; a robot that appears joins it (a dropped sensor: the paper's phase 3) if
+gcs.ground_admission lets it: unknown robots and undropped sensors are reported and kept out.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any
 from gcs.errors import RunFailed
 from gcs.events import GoalThrottle
 from gcs.ground import GroundBridge
+from gcs.ground_admission import release_refusal
 from gcs.live_coverage import LiveCoverage
 from gcs.report import THRESHOLDS, threshold_key
 from gcs.run_module import RunModule
@@ -36,6 +38,12 @@ class GroundLayer(RunModule):
         self._lock = threading.Lock()
         self._speeds = {a.id: a.speed_mps for a in ctx.scenario.ground_agents}
         self._speeds.update({d.sensor_id: d.sensor_speed_mps for d in ctx.plan.drops})
+        self._known = {a.id for a in ctx.scenario.ground_agents}
+        self._sensors = {d.sensor_id for d in ctx.plan.drops}
+        self._accept_unknown = getattr(ctx.options, "accept_unknown_robots", False)
+        self._refused: dict[str, str] = {}  # robot -> why it is kept out now (reported once)
+        self._unknown_seen: set[str] = set()
+        self.rejected: dict[str, dict[str, int]] = {}  # robot -> {reason: times refused}
 
     def warm_up(self) -> None:
         self.coverage.warm_up()  # load the compiled kernels before any clock runs
@@ -44,7 +52,7 @@ class GroundLayer(RunModule):
         """Join the robots; `all_required`: every scenario robot must report (simulated)."""
         try:
             self.bridge = GroundBridge(self.ctx.scenario.incident, self.ctx.scenario.origin,
-                                       settings, clock=self.ctx.now,
+                                       settings, clock=self.ctx.now, rate=self.ctx.rate,
                                        on_change=self._on_robot_change)
         except ZenohConfigError as exc:
             raise RunFailed(str(exc)) from None
@@ -91,11 +99,53 @@ class GroundLayer(RunModule):
         else:
             with self._lock:
                 self.robots_lost.append(robot_id)
+                # One that comes back is judged (and reported) afresh.
+                self._refused.pop(robot_id, None)
+                self._unknown_seen.discard(robot_id)
             self.ctx.emit("robot_lost", robot_id)
+
+    def admitted(self, positions: dict[str, tuple[float, float]],
+                 t: float) -> dict[str, tuple[float, float]]:
+        """The reported robots that may be planned; the others are reported once each."""
+        out: dict[str, tuple[float, float]] = {}
+        for rid, enu in positions.items():
+            if rid in self._known or rid in self.layer:
+                out[rid] = enu
+                continue
+            if rid in self._sensors:
+                track = next((d for d in self.ctx.drones
+                              if d.drop is not None and d.drop.sensor_id == rid), None)
+                reason = "drone_not_connected" if track is None else release_refusal(track, enu)
+                if reason is None:
+                    out[rid] = enu
+                else:
+                    self._refuse(rid, "rejected_release", reason, t, enu)
+                continue
+            if rid not in self._unknown_seen:
+                self._unknown_seen.add(rid)
+                self.ctx.emit("unknown_robot", rid, at=t, enu=enu,
+                              accepted=self._accept_unknown)
+            if self._accept_unknown:
+                out[rid] = enu
+            else:
+                self._refuse(rid, None, "unknown_robot", t, enu)
+        return out
+
+    def _refuse(self, rid: str, event: str | None, reason: str, t: float,
+                enu: tuple[float, float]) -> None:
+        """Keep `rid` out of the layer; count and report each new reason once."""
+        with self._lock:
+            if self._refused.get(rid) == reason:
+                return
+            self._refused[rid] = reason
+            counts = self.rejected.setdefault(rid, {})
+            counts[reason] = counts.get(reason, 0) + 1
+        if event is not None:
+            self.ctx.emit(event, rid, at=t, enu=enu, reason=reason)
 
     def on_tick(self, t: float) -> None:
         """Partition the layer at the reported poses, publish the centroids as goals."""
-        positions = self.positions()
+        positions = self.admitted(self.positions(), t)
         with self._lock:
             step = self.coverage.step(t, positions)
         if step is None:
@@ -133,6 +183,12 @@ class GroundLayer(RunModule):
         report.extra["ground_converged"] = self.converged_t is not None
         report.extra["robots_lost"] = list(self.robots_lost)
         report.extra["ground_layer"] = sorted(self.layer)
+        with self._lock:
+            layer_rejected = {rid: dict(c) for rid, c in self.rejected.items()}
+        report.extra["rejected"] = {
+            "zenoh": self.bridge.rejected() if self.bridge is not None else {},
+            "ground_layer": layer_rejected,
+        }
         self._write_loss_outputs()
 
     def _write_loss_outputs(self) -> None:

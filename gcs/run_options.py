@@ -28,6 +28,7 @@ class RunOptions:
     t_final: float
     confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
     zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (protocol.zenoh_session)
+    accept_unknown_robots: bool = False  # plan robots that are not in the scenario too
 
     @property
     def joins_zenoh(self) -> bool:
