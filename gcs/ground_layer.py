@@ -194,10 +194,9 @@ class GroundLayer(RunModule):
         report.extra["ground_layer"] = sorted(self.layer)
         with self._lock:
             layer_rejected = {rid: dict(c) for rid, c in self.rejected.items()}
-        report.extra["rejected"] = {
-            "zenoh": self.bridge.rejected() if self.bridge is not None else {},
-            "ground_layer": layer_rejected,
-        }
+        report.extra.setdefault("rejected", {}).update(
+            zenoh=self.bridge.rejected() if self.bridge is not None else {},
+            ground_layer=layer_rejected)
         self._write_loss_outputs()
 
     def _write_loss_outputs(self) -> None:

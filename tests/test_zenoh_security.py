@@ -303,7 +303,7 @@ def test_gcs_router_serves_until_sigterm_and_rejects_a_bad_file(tmp_path):
 # slow: the Sarasota mission at 60x through `gcs router`, robots each with their own identity
 @pytest.mark.timeout(300)
 def test_sarasota_run_completes_through_the_secured_router(tmp_path):
-    from test_gcs_plan_e2e import BIN, warm_kernels  # noqa: F401  (the fixture, used below)
+    from test_gcs_plan_e2e import BIN
 
     from gcs.live_coverage import LiveCoverage
     from planner.scenario import load
