@@ -3,6 +3,8 @@
 #   ./dev.sh demo    the main job: `gcs plan` on configs/sarasota.yaml with the embedded simulators
 #   ./dev.sh test    the whole test suite (what CI runs)
 #   ./dev.sh bench   the benchmarks in bench/
+#   ./dev.sh fuzz    the fuzz properties (tests/test_fuzz_*.py) with many more examples
+#                    (FUZZ_EXAMPLES, default 2000 here; CI runs them with 30)
 #   ./dev.sh lint    ruff
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -39,6 +41,8 @@ case "$cmd" in
   demo)  exec "$VENV/bin/gcs" plan --scenario configs/sarasota.yaml --speedup 20 --yes "$@" ;;
   test)  exec "$VENV/bin/python" -m pytest -q -n 2 "$@" ;;
   bench) for b in bench/bench_*.py; do echo "== $b"; "$VENV/bin/python" "$b" "$@"; done ;;
+  fuzz)  FUZZ_EXAMPLES=${FUZZ_EXAMPLES:-2000} exec "$VENV/bin/python" -m pytest -q -n 2 \
+           --timeout 3600 tests/test_fuzz_*.py "$@" ;;
   lint)  exec "$VENV/bin/ruff" check . ;;
-  *)     echo "usage: ./dev.sh demo|test|bench|lint [args]" >&2; exit 2 ;;
+  *)     echo "usage: ./dev.sh demo|test|bench|fuzz|lint [args]" >&2; exit 2 ;;
 esac
