@@ -69,6 +69,9 @@ class RunContext:
         self.initial_robots: set[str] = set()  # the ground layer at t = 0
         self.launch_t: float | None = None
         self.tick_error: str | None = None  # the loop thread's failure, if any
+        # Operator commands (hold, resume, rtl, land, abort), once a module provides them:
+        # execute(command, vehicle_id or None for all) -> one result dict per drone.
+        self.operator: Any = None
         self.finished = False
         self.lock = threading.RLock()
 
