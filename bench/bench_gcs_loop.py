@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import io
 import os
-import socket
 import statistics
 import sys
 import tempfile
@@ -28,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
+from teams import big_team, free_port  # noqa: E402
 
 from gcs.autopilot import Autopilot  # noqa: E402
 from gcs.console import RunConsole  # noqa: E402
@@ -42,37 +42,14 @@ from gcs.vehicle import Vehicle  # noqa: E402
 from gcs.vehicle_state import Position, VehicleState  # noqa: E402
 from planner.importance import from_scenario  # noqa: E402
 from planner.integrals import partition  # noqa: E402
-from planner.scenario import Scenario, from_dict, read_mapping  # noqa: E402
+from planner.scenario import Scenario  # noqa: E402
 from protocol.zenoh_session import loopback_config  # noqa: E402
 from vehicles_sim.clock import SimClock  # noqa: E402
 from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402
 
-SARASOTA = ROOT / "configs" / "sarasota.yaml"
 STEPS = int(os.environ.get("BENCH_STEPS", "120"))
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def big_team(n_drones: int, n_ground: int, seed: int = 1) -> Scenario:
-    """Sarasota with n drones (sysid 1..n) and n ground robots spread over the region."""
-    data = read_mapping(SARASOTA)
-    rng = np.random.default_rng(seed)
-    r = data["region"]
-    agents = [{"id": f"drone-{i + 1}", "type": "drone", "speed_mps": 15, "sysid": i + 1,
-               "altitude_m": 30, "payload": {"id": f"sensor-{i + 1}", "speed_mps": 1.25}}
-              for i in range(n_drones)]
-    for i in range(n_ground):
-        start = [float(rng.uniform(r["xmin"], r["xmax"])),
-                 float(rng.uniform(r["ymin"], r["ymax"]))]
-        agents.append({"id": f"ugv-{i + 1}", "type": "ground_robot", "speed_mps": 1.25,
-                       "start": start})
-    data["agents"] = agents
-    data["incident"] = "bench-gcs-loop"
-    return from_dict(data)
 
 
 class StateLink:

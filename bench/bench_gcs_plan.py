@@ -15,7 +15,6 @@ import io
 import json
 import os
 import resource
-import socket
 import statistics
 import subprocess
 import sys
@@ -28,11 +27,12 @@ os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
+from teams import SARASOTA, big_team, free_port  # noqa: E402
 
 from gcs.autopilot import Autopilot  # noqa: E402
 from gcs.console import RunConsole  # noqa: E402
+from gcs.drone_machine import FlightSnapshot  # noqa: E402
 from gcs.events import EventLog  # noqa: E402
 from gcs.link import MavLink  # noqa: E402
 from gcs.plan_drops import AirPlan, PlannedDrop, home_of  # noqa: E402
@@ -42,35 +42,13 @@ from gcs.run_clock import RunClock  # noqa: E402
 from gcs.run_module import DroneTrack  # noqa: E402
 from gcs.run_options import RunOptions  # noqa: E402
 from gcs.vehicle import Vehicle  # noqa: E402
-from planner.scenario import Scenario, from_dict, load, read_mapping  # noqa: E402
+from planner.scenario import Scenario, load  # noqa: E402
 from vehicles_sim import drone as sim_drone  # noqa: E402
 from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
 
-SARASOTA = ROOT / "configs" / "sarasota.yaml"
 STEPS = 150
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def big_team(n_drones: int, n_ground: int, seed: int = 1) -> Scenario:
-    """Sarasota with n drones (sysid 1..n) and n ground robots spread over the region."""
-    data = read_mapping(SARASOTA)
-    rng = np.random.default_rng(seed)
-    r = data["region"]
-    agents = [{"id": f"drone-{i + 1}", "type": "drone", "speed_mps": 15, "sysid": i + 1,
-               "altitude_m": 30, "payload": {"id": f"sensor-{i + 1}", "speed_mps": 1.25}}
-              for i in range(n_drones)]
-    for i in range(n_ground):
-        start = [float(rng.uniform(r["xmin"], r["xmax"])), float(rng.uniform(r["ymin"], r["ymax"]))]
-        agents.append({"id": f"ugv-{i + 1}", "type": "ground_robot", "speed_mps": 1.25,
-                       "start": start})
-    data["agents"] = agents
-    data["incident"] = "bench-gcs-plan"
-    return from_dict(data)
 
 
 def live_run(scenario: Scenario, tmp: Path, console: RunConsole) -> LiveRun:
@@ -173,6 +151,9 @@ def bench_drop_latency(n_drones: int = 8) -> None:
                 drone = next(d for d in scenario.drones if d.id == agent)
                 track = DroneTrack(drone, ctx.plan.drop_of(agent),
                                    Vehicle(link, sysid, 1, Autopilot.ARDUPILOT))
+                # Released on the ground by a direct command: tell the drop checks it flies.
+                track.machine.start_accepted(time.monotonic())
+                track.machine.observe(FlightSnapshot(True, 2, 10.0), 0.0)
                 ctx.drones.append(track)
                 link.subscribe(run._dispatcher(link))
                 track.vehicle.commands.request_streams()
