@@ -26,7 +26,7 @@ from gcs.autopilot import Autopilot, mode_name
 from gcs.link_inbox import ClockEstimate, Inbox
 from gcs.link_transport import Endpoint, LinkError, open_connection, parse_url
 from gcs.plausibility import TelemetryGate
-from gcs.vehicle_state import Position, VehicleState
+from gcs.vehicle_state import VehicleState, apply_telemetry, statustext
 from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
@@ -493,36 +493,7 @@ class MavLink:
             rate = self._clocks[v.key].update(time.monotonic(), int(boot_ms))
             if rate is not None:
                 v.clock_rate = rate
-        if mtype == "GLOBAL_POSITION_INT":
-            v.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0,
-                                  msg.relative_alt / 1000.0, int(msg.time_boot_ms))
-            v.ground_speed_mps = (msg.vx**2 + msg.vy**2) ** 0.5 / 100.0
-            if msg.hdg != 65535:
-                v.heading_deg = msg.hdg / 100.0
-        elif mtype == "SYS_STATUS":
-            if msg.battery_remaining >= 0:
-                v.battery_pct = int(msg.battery_remaining)
-            if msg.voltage_battery != 65535:
-                v.battery_voltage_v = msg.voltage_battery / 1000.0
-        elif mtype == "BATTERY_STATUS":
-            if msg.battery_remaining >= 0:
-                v.battery_pct = int(msg.battery_remaining)
-        elif mtype == "GPS_RAW_INT":
-            v.gps_fix_type = int(msg.fix_type)
-            v.satellites = int(msg.satellites_visible)
-        elif mtype == "VFR_HUD":
-            v.ground_speed_mps = float(msg.groundspeed)
-        elif mtype == "HOME_POSITION":
-            v.home = Position(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0,
-                              0.0, v.time_boot_ms or 0)
-        elif mtype == "EXTENDED_SYS_STATE":
-            v.landed_state = int(msg.landed_state)
-        elif mtype == "MISSION_CURRENT":
-            v.mission_current = int(msg.seq)
-        elif mtype == "MISSION_ITEM_REACHED":
-            v.mission_reached = max(int(msg.seq), v.mission_reached or -1)
-        elif mtype == "STATUSTEXT":
-            v.last_statustext = statustext(msg)
+        apply_telemetry(v, msg, mtype)
 
     def _emit(self, event: LinkEvent) -> None:
         with self._lock:
@@ -536,11 +507,3 @@ class MavLink:
             cb(*args)
         except Exception:  # a subscriber's bug must not stop the reader
             log.exception("MAVLink subscriber %r failed", cb)
-
-
-def statustext(msg: Message) -> str:
-    """STATUSTEXT text without NUL padding and PX4's trailing tab."""
-    text = msg.text
-    if isinstance(text, bytes | bytearray):
-        text = text.decode("utf-8", "replace")
-    return text.split("\x00", 1)[0].rstrip("\t\r\n ")
