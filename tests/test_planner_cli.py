@@ -17,6 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SARASOTA = ROOT / "configs" / "sarasota.yaml"
 CONTRACT_KEYS = {"strategy", "drop_time_s", "time_to_loss_s", "final_loss", "max_speed_mps",
                  "trapping_events", "wall_time_s"}
+GEO_KEYS = {"drop_points", "final_positions"}  # added by the geo-export issue
 
 SMALL = {
     "name": "small", "incident": "small",
@@ -46,7 +47,10 @@ def write_yaml(path: Path, data: object) -> Path:
 
 
 def check_contract(obj: dict, strategy: str, agents: set[str]) -> None:
-    assert set(obj) == CONTRACT_KEYS
+    assert set(obj) == CONTRACT_KEYS | GEO_KEYS
+    assert set(obj["final_positions"]) <= agents
+    for where in [*obj["final_positions"].values(), *obj["drop_points"].values()]:
+        assert {"enu", "lat", "lon"} <= where.keys()
     assert obj["strategy"] == strategy
     assert obj["drop_time_s"] is None or isinstance(obj["drop_time_s"], float)
     assert set(obj["time_to_loss_s"]) == {"0.5", "0.185"}

@@ -1,8 +1,8 @@
 """Command line of the planner: `planner simulate` and `planner compare`.
 
     planner simulate --scenario FILE --strategy ground-only|standard|two-layer [--json]
-                     [--out DIR]
-    planner compare  --scenario FILE [--json] [--out DIR]
+                     [--out DIR] [--geo-axes] [--geojson FILE] [--kml FILE]
+    planner compare  --scenario FILE [--json] [--out DIR] [--geo-axes]
     planner sweep    ... (planner.lab.sweep_cli)
 
 FILE is a scenario (YAML/JSON, planner.scenario) or the paper's JSON experiment format
@@ -52,8 +52,13 @@ def _parser() -> argparse.ArgumentParser:
                              "is H of drones and ground agents together)")
     common.add_argument("--no-figures", action="store_true",
                         help="with --out: write the CSV and JSON only, no figures")
+    common.add_argument("--geo-axes", action="store_true",
+                        help="with --out: map figures in latitude/longitude, not ENU metres")
     sim = sub.add_parser("simulate", parents=[common], help="simulate one strategy")
     sim.add_argument("--strategy", required=True, choices=STRATEGIES)
+    sim.add_argument("--geojson", metavar="FILE", type=Path,
+                     help="write the run as a GeoJSON FeatureCollection (planner.lab.geo_export)")
+    sim.add_argument("--kml", metavar="FILE", type=Path, help="write the run as KML")
     sub.add_parser("compare", parents=[common], help="simulate all three strategies")
     add_sweep_parser(sub)
     return p
@@ -73,7 +78,8 @@ def _check_out_dir(out: Path | None) -> None:
         raise UsageError(f"planner: --out {out}: exists and is not a directory")
 
 
-def _write_figures(records: list[Any], scenario: Scenario, out_dir: Path) -> None:
+def _write_figures(records: list[Any], scenario: Scenario, out_dir: Path,
+                   geo_axes: bool = False) -> None:
     """Figures hook: when `planner.lab.figures` is installed, its writers put PNGs into --out
     (`write_run_figures(record, scenario, dir)` for one strategy,
     `write_comparison_figures(records, scenario, dir)` for a comparison)."""
@@ -81,13 +87,13 @@ def _write_figures(records: list[Any], scenario: Scenario, out_dir: Path) -> Non
         return
     figures = importlib.import_module("planner.lab.figures")
     if len(records) == 1:
-        figures.write_run_figures(records[0], scenario, out_dir)
+        figures.write_run_figures(records[0], scenario, out_dir, geo_axes=geo_axes)
     else:
-        figures.write_comparison_figures(records, scenario, out_dir)
+        figures.write_comparison_figures(records, scenario, out_dir, geo_axes=geo_axes)
 
 
 def _write_out(out_dir: Path, records: list[Any], payload: dict[str, Any],
-               scenario: Scenario, figures: bool) -> None:
+               scenario: Scenario, figures: bool, geo_axes: bool = False) -> None:
     from planner.lab.summary import write_curves_csv
 
     try:
@@ -99,7 +105,37 @@ def _write_out(out_dir: Path, records: list[Any], payload: dict[str, Any],
     except OSError as exc:
         raise UsageError(f"planner: --out {out_dir}: cannot write: {exc.strerror}") from None
     if figures:
-        _write_figures(records, scenario, out_dir)
+        _write_figures(records, scenario, out_dir, geo_axes)
+
+
+def _geo_path(path: Path, name: str, several: bool) -> Path:
+    """FILE itself for one experiment; FILE's stem plus the experiment's name for several."""
+    return path.with_name(f"{path.stem}-{name}{path.suffix}") if several else path
+
+
+def _check_geo_outputs(args: argparse.Namespace) -> None:
+    for flag in ("geojson", "kml"):
+        path = getattr(args, flag, None)
+        if path is not None and path.is_dir():
+            raise UsageError(f"planner: --{flag} {path}: is a directory")
+
+
+def _write_geo(args: argparse.Namespace, record: Any, scenario: Scenario, name: str,
+               several: bool) -> None:
+    from planner.lab import geo_export
+
+    targets = [(f, getattr(args, f, None)) for f in ("geojson", "kml")]
+    if all(path is None for _, path in targets):
+        return
+    fc = geo_export.record_collection(record, scenario)
+    for flag, path in targets:
+        if path is None:
+            continue
+        writer = geo_export.write_geojson if flag == "geojson" else geo_export.write_kml
+        try:
+            writer(_geo_path(path, name, several), fc)
+        except OSError as exc:
+            raise UsageError(f"planner: --{flag} {path}: cannot write: {exc.strerror}") from None
 
 
 def _fmt(x: float | None, unit: str = "", scale: float = 1.0, digits: int = 1) -> str:
@@ -134,11 +170,13 @@ def _print_table(title: str, summaries: list[dict[str, Any]]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from planner.lab.geo_export import geo_summary
     from planner.lab.summary import details, summarise
     from planner.strategies import StrategyError, simulate
 
     experiments = load_experiments(args.scenario)
     _check_out_dir(args.out)
+    _check_geo_outputs(args)
     strategies = [args.strategy] if args.command == "simulate" else list(STRATEGIES)
     results: dict[str, Any] = {}
     for name, scenario in experiments:
@@ -147,7 +185,8 @@ def _run(args: argparse.Namespace) -> int:
                        for s in strategies]
         except StrategyError as exc:  # a scenario the chosen strategy cannot run
             raise UsageError(f"{args.scenario} ({name}): {exc}") from None
-        summaries = [summarise(r) for r in records]
+        # The contract keys first, then where the drops and the agents ended up.
+        summaries = [{**summarise(r), **geo_summary(r, scenario)} for r in records]
         payload: Any = summaries[0] if args.command == "simulate" else {"strategies": summaries}
         results[name] = payload
         if args.out is not None:
@@ -155,7 +194,9 @@ def _run(args: argparse.Namespace) -> int:
             full = [{**s, **details(r)} for s, r in zip(summaries, records, strict=True)]
             _write_out(out_dir, records,
                        full[0] if args.command == "simulate" else {"strategies": full},
-                       scenario, figures=not args.no_figures)
+                       scenario, figures=not args.no_figures, geo_axes=args.geo_axes)
+        if args.command == "simulate":
+            _write_geo(args, records[0], scenario, name, several=len(experiments) > 1)
         if not args.json:
             _print_table(f"{scenario.name} ({name})", summaries)
     if args.json:

@@ -385,17 +385,28 @@ def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out
 
 
 def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
-                      animation: bool = True, prefix: str | None = None) -> list[Path]:
-    """Every single-run figure (and the animation) of one record into out_dir."""
+                      animation: bool = True, prefix: str | None = None,
+                      geo_axes: bool = False) -> list[Path]:
+    """Every single-run figure (and the animation) of one record into out_dir; `geo_axes`:
+    the map figures with latitude/longitude ticks (planner.lab.geo_axes)."""
+    from planner.lab.geo_axes import apply_geo_axes
+
     out = Path(out_dir)
     stem = prefix if prefix is not None else record.strategy
     cache = CellCache(record, scenario)
     grid = importance_grid(scenario, record.bounds)
+
+    def mapped(fig: Figure) -> Figure:
+        return apply_geo_axes(fig, scenario) if geo_axes else fig
+
     written = [
-        save(plot_importance(record, scenario, cache, grid), out / f"{stem}_importance.png"),
+        save(mapped(plot_importance(record, scenario, cache, grid)),
+             out / f"{stem}_importance.png"),
         save(plot_three_panel(record, scenario), out / f"{stem}_three_panel.png"),
-        save(plot_trajectories(record, scenario, grid), out / f"{stem}_trajectories.png"),
-        save(plot_voronoi_evolution(record, scenario, cache), out / f"{stem}_voronoi.png"),
+        save(mapped(plot_trajectories(record, scenario, grid)),
+             out / f"{stem}_trajectories.png"),
+        save(mapped(plot_voronoi_evolution(record, scenario, cache)),
+             out / f"{stem}_voronoi.png"),
     ]
     if "air" in record.agent_layers:
         written.append(save(plot_two_layer_3d(record, scenario, cache), out / f"{stem}_3d.png"))
@@ -407,12 +418,13 @@ def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
 
 
 def write_comparison_figures(records: Sequence[RunRecord], scenario: Scenario, out_dir, *,
-                             animation: bool = True) -> list[Path]:
+                             animation: bool = True, geo_axes: bool = False) -> list[Path]:
     """The comparison figure, then every record's own figures; with `animation`, the GIF
     (and MP4) of the two-layer run only, the one whose drop is worth watching."""
     out = Path(out_dir)
     written = [save(plot_comparison(records, scenario), out / "comparison.png")]
     animated = next((r for r in records if r.strategy == "two-layer"), None)
     for rec in records:
-        written += write_run_figures(rec, scenario, out, animation=animation and rec is animated)
+        written += write_run_figures(rec, scenario, out, animation=animation and rec is animated,
+                                     geo_axes=geo_axes)
     return written
