@@ -104,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument(
         "--plan-out", metavar="FILE.plan", help="write each drone's mission as a QGC .plan"
     )
+    plan.add_argument(
+        "--geojson", metavar="FILE", help="write the run on a map as GeoJSON (WGS84 lon/lat)"
+    )
+    plan.add_argument("--kml", metavar="FILE", help="write the run on a map as KML")
     plan.add_argument("--run-dir", metavar="DIR", help="run folder (default runs/<timestamp>/)")
     plan.add_argument(
         "--t-final",
@@ -185,6 +189,8 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
         t_final=float(args.t_final or scenario.control.t_final_s),
         zenoh_config=zenoh_config,
         accept_unknown_robots=bool(args.accept_unknown_robots),
+        geojson_path=Path(args.geojson) if args.geojson else None,
+        kml_path=Path(args.kml) if args.kml else None,
     )
     _check_writable(options)
     return options
@@ -193,7 +199,11 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
 def _check_writable(options: Any) -> None:
     """Every output can be written: a bad path is the user's error, found before flying."""
     outputs = [("--events", options.events_path), ("--report", options.report_path),
-               ("--plan-out", options.plan_out)]
+               ("--plan-out", options.plan_out), ("--geojson", options.geojson_path),
+               ("--kml", options.kml_path)]
+    for flag, p in outputs[3:]:
+        if p is not None and p.is_dir():
+            raise UserError(f"{flag} {p}: is a directory")
     dirs = [("--run-dir", options.run_dir)] if not options.dry_run else []
     dirs += [(flag, p.parent) for flag, p in outputs if p is not None]
     for flag, folder in dirs:

@@ -41,6 +41,7 @@ from gcs.drop_watch import DropWatch
 from gcs.embedded import EmbeddedVehicles
 from gcs.errors import Interrupted, RunFailed
 from gcs.flight_watch import FlightWatch, describe_drones
+from gcs.geo_outputs import GeoOutputs, write_plan_export
 from gcs.ground_layer import GroundLayer
 from gcs.link import LinkError, LinkEvent, MavLink
 from gcs.plan_drops import AirPlan, plan_air_layer
@@ -99,6 +100,7 @@ def execute(options: RunOptions) -> RunReport:
         paths = write_mission_plans(options.plan_out, options.scenario, plan, {})
         report.extra["plan_files"] = {k: str(v) for k, v in paths.items()}
     if options.dry_run:
+        write_plan_export(options, plan, report)
         report.completed = True
         report.write(options.report_path)
         print(f"gcs plan: dry run: plan written; report {options.report_path}")
@@ -118,7 +120,7 @@ class LiveRun:
         # Hook order: flight phases before drops (a take-off gates the sensor fallback);
         # on_finish in this order puts the cause (a lost vehicle) before its effect.
         ctx.modules = [self.embedded, FlightWatch(ctx), self.drops, self.ground,
-                       ConsoleFeed(ctx, self.ground)]
+                       ConsoleFeed(ctx, self.ground), GeoOutputs(ctx, self.ground)]
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None

@@ -29,6 +29,8 @@ class RunOptions:
     confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
     zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (protocol.zenoh_session)
     accept_unknown_robots: bool = False  # plan robots that are not in the scenario too
+    geojson_path: Path | None = None  # the run on a map (gcs.geo_outputs)
+    kml_path: Path | None = None
 
     @property
     def joins_zenoh(self) -> bool:

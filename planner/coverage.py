@@ -18,7 +18,7 @@ positions it partitions Q with `planner.integrals.partition` and returns
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -91,6 +91,9 @@ class LayerStep:
     loss_raw: float
     loss: float  # H(t) / H0
     max_goal_distance_m: float
+    # The partition itself (cells, masses, centroids in robot_ids order), for whoever shows
+    # or exports the layer; None where a step is built by hand.
+    partition: Partition | None = field(default=None, compare=False, repr=False)
 
 
 class CoverageController:
@@ -147,6 +150,7 @@ class CoverageController:
             loss_raw=loss_raw,
             loss=float(normalised(loss_raw, self.h0)),
             max_goal_distance_m=distance,
+            partition=part,
         )
         self._near_since = self.rule.near_since(self._near_since, step.t, distance)
         self.last = step

@@ -35,7 +35,7 @@ def local_projection(origin: dict[str, float]) -> Any:
     return lambda g: shapely.transform(g, project)
 
 
-def check_geojson(path: Path) -> dict[str, Any]:
+def check_geojson(path: Path, *, cells: bool = True) -> dict[str, Any]:
     """Every geometry valid, lon/lat order, rings closed and CCW, the cells of each layer
     tiling the region; GDAL's GeoJSON driver reads the same number of features."""
     fc = json.loads(path.read_text(encoding="utf-8"))
@@ -64,7 +64,7 @@ def check_geojson(path: Path) -> dict[str, Any]:
     layers: dict[str, list[Polygon]] = defaultdict(list)
     for cell in by_kind["cell"]:
         layers[cell["properties"]["layer"]].append(to_m(shape(cell["geometry"])))
-    assert layers, "no cells in the export"
+    assert bool(layers) == cells, "cells in the export" if layers else "no cells in the export"
     for layer, cells in layers.items():
         union = unary_union(cells)
         assert abs(union.area - region_m.area) <= TILING_TOLERANCE * region_m.area, layer

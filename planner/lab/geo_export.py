@@ -15,6 +15,7 @@ Every feature has `properties.kind`:
   path           an agent's path (agent, type)
   position       an agent's last position (agent, type)
   staging, spill the scenario's staging point and the spill
+  start          where an agent starts (the GCS's plan-only export)
   iso            an iso-line of phi (level: mass_fraction or peak_fraction, phi)
 
 `collection(...)` puts features into a FeatureCollection, `write_geojson` and `write_kml`
@@ -55,6 +56,7 @@ STYLE: dict[str, dict[str, str]] = {
     "path": {"stroke": "#2ca02c"},
     "position": {"marker-color": "#2ca02c"},
     "staging": {"marker-color": "#7f7f7f"},
+    "start": {"marker-color": "#7f7f7f"},
     "spill": {"marker-color": "#9467bd"},
     "iso": {"stroke": "#9467bd"},
 }
