@@ -293,14 +293,13 @@ def collection(features: Iterable[Feature | None], scenario: Scenario, **meta: A
 # An offline run ------------------------------------------------------------------------------
 
 def last_positions(record: RunRecord) -> dict[str, tuple[float, float]]:
-    """Each agent's last finite position (a drone after its drop: where it dropped)."""
-    out: dict[str, tuple[float, float]] = {}
-    for i, agent in enumerate(record.agent_ids):
-        rows = np.flatnonzero(np.all(np.isfinite(record.positions[:, i]), axis=1))
-        if rows.size:
-            p = record.positions[rows[-1], i]
-            out[agent] = (float(p[0]), float(p[1]))
-    return out
+    """Each agent's last active position (a drone after its drop: where it dropped);
+    agents never active are left out (planner.metrics.final_positions)."""
+    from planner.metrics import final_positions
+
+    return {agent: (float(p[0]), float(p[1]))
+            for agent, p in zip(record.agent_ids, final_positions(record), strict=True)
+            if np.all(np.isfinite(p))}
 
 
 def planned_drops(record: RunRecord) -> dict[str, tuple[float, float]]:
