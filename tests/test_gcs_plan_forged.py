@@ -94,7 +94,8 @@ def test_forged_and_absurd_input_changes_nothing(tmp_path, monkeypatch):
     assert drop["evidence"] == "statustext" and drop["error_m"] < 2.0
     takeoff_t = by_type["takeoff"][0]["t"]
     assert drop["t"] > takeoff_t > 0
-    reasons = [ev["reason"] for ev in by_type["rejected_release"]]
+    # The drone's own releases (the ground layer also refuses a sensor that talks early).
+    reasons = [ev["reason"] for ev in by_type["rejected_release"] if ev["vehicle"] == "drone-1"]
     assert any("not taken off" in r for r in reasons), reasons
     assert any("before the drop waypoint" in r for r in reasons), reasons
     foreign = {ev["compid"] for ev in by_type["foreign_component"]}
