@@ -117,6 +117,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="give goals to ground robots that are not in the scenario too (default: report "
         "them as unknown_robot and leave them out of the layer)",
     )
+    plan.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key (from `gcs keys new FILE`): sign everything sent, refuse "
+        "what arrives unsigned or badly signed (but RADIO_STATUS / RADIO); the embedded "
+        "simulators sign with it from boot",
+    )
+    plan.add_argument(
+        "--setup-signing",
+        action="store_true",
+        help="first send each vehicle the key (SETUP_SIGNING to its sysid, refused while "
+        "armed) over the links given, which must be trusted; needs --signing-key",
+    )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
     add_keys_parser(sub)
@@ -168,6 +181,7 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
             "--connect: arming real vehicles needs the operator's confirmation and there "
             "is no terminal to ask on; pass --yes to arm without asking"
         )
+    signing_key = _signing_key(args)
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir
     options = RunOptions(
         scenario=scenario,
@@ -185,9 +199,25 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
         t_final=float(args.t_final or scenario.control.t_final_s),
         zenoh_config=zenoh_config,
         accept_unknown_robots=bool(args.accept_unknown_robots),
+        signing_key=signing_key,
+        setup_signing=bool(args.setup_signing),
     )
     _check_writable(options)
     return options
+
+
+def _signing_key(args: argparse.Namespace) -> Any:
+    """The --signing-key, loaded (one line naming the file if it cannot be), or None."""
+    from protocol.signing import SigningKeyError, load_key
+
+    if args.signing_key is None:
+        if args.setup_signing:
+            raise UserError("--setup-signing: needs --signing-key FILE (the key to send)")
+        return None
+    try:
+        return load_key(args.signing_key)
+    except SigningKeyError as exc:
+        raise UserError(f"--signing-key {exc}") from None
 
 
 def _check_writable(options: Any) -> None:

@@ -69,8 +69,11 @@ class EmbeddedVehicles(RunModule):
         from vehicles_sim.drone_fleet import FleetStartError
         from vehicles_sim.team import SimTeam
 
-        team = SimTeam(self.ctx.scenario, speedup=self.ctx.options.speedup, base_port=0,
-                       zenoh=zenoh)
+        options = self.ctx.options
+        # With --setup-signing the simulators boot unsigned and are sent the key.
+        key = None if options.setup_signing else options.signing_key
+        team = SimTeam(self.ctx.scenario, speedup=options.speedup, base_port=0,
+                       zenoh=zenoh, signing_key=key)
         try:
             team.start()
         except FleetStartError as exc:

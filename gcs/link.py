@@ -27,6 +27,7 @@ from gcs.link_inbox import ClockEstimate, Inbox
 from gcs.link_transport import Endpoint, LinkError, open_connection, parse_url
 from gcs.plausibility import TelemetryGate
 from gcs.vehicle_state import Position, VehicleState
+from protocol import signing as _signing
 from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
@@ -62,7 +63,7 @@ class VehicleNotFound(LinkError):
 @dataclass(frozen=True)
 class LinkEvent:
     # vehicle_found | vehicle_lost | vehicle_rebooted | telemetry_rejected | link_closed |
-    # link_restored
+    # link_restored | signature_rejected
     kind: str
     link_url: str
     sysid: int | None = None
@@ -81,11 +82,26 @@ def _is_vehicle_heartbeat(msg: Message) -> bool:
     )
 
 
+@dataclass(frozen=True)
+class LinkSigning:
+    """How a link signs: the key, the process's timestamps, this link's id.
+
+    `strict`: sign everything sent and reject what arrives unsigned or badly signed (but
+    RADIO_STATUS / RADIO) from the start; False until `MavLink.require_signatures()`, for
+    a link whose vehicles are first given the key with SETUP_SIGNING.
+    """
+
+    key: _signing.SigningKey
+    timestamps: _signing.TimestampSource
+    link_id: int
+    strict: bool = True
+
+
 class MavLink:
     """One MAVLink connection and the vehicles behind it. Thread-safe."""
 
     def __init__(self, conn: Any, endpoint: Endpoint, *, tlog_path: str | Path | None,
-                 lost_after_s: float = LOST_AFTER_S) -> None:
+                 lost_after_s: float = LOST_AFTER_S, signing: LinkSigning | None = None) -> None:
         self.url = endpoint.url
         self.endpoint = endpoint
         self.lost_after_s = lost_after_s
@@ -107,6 +123,16 @@ class MavLink:
         self._link_down = False
         self.bytes_received = 0
         self.messages_received = 0
+        self.signing = signing
+        self._strict = False  # reject unsigned / badly signed packets (protocol.signing)
+        self._signature_rejects: dict[Sender, int] = {}
+        self._signed_packets: dict[Sender, int] = {}
+        if signing is not None:
+            # Verify from the start; sign and refuse the unsigned once strict.
+            _signing.enable(conn.mav, signing.key, signing.timestamps, link_id=signing.link_id,
+                            sign_outgoing=signing.strict,
+                            allow_unsigned=_signing.accept_everything)
+            self._strict = signing.strict
         self._reader = threading.Thread(target=self._read_loop, name=f"mavlink-rx {self.url}",
                                         daemon=True)
         self._housekeeper = threading.Thread(target=self._housekeeping_loop,
@@ -117,7 +143,7 @@ class MavLink:
     def open(cls, url: str, *, source_system: int = 255, source_component: int = 190,
              tlog_path: str | Path | None = None, connect_timeout_s: float = 3.0,
              wait_heartbeat_s: float | None = None,
-             lost_after_s: float = LOST_AFTER_S) -> MavLink:
+             lost_after_s: float = LOST_AFTER_S, signing: LinkSigning | None = None) -> MavLink:
         """Open `url`; with `wait_heartbeat_s`, also wait for a vehicle to show up.
 
         Raises LinkError (one line naming the URL) if the string does not parse, the port
@@ -141,7 +167,8 @@ class MavLink:
             conn.close()
             raise LinkError(f"{url}: pymavlink is speaking MAVLink 1 (set MAVLINK20=1 first)")
         try:
-            link = cls(conn, ep, tlog_path=tlog_path, lost_after_s=lost_after_s)
+            link = cls(conn, ep, tlog_path=tlog_path, lost_after_s=lost_after_s,
+                       signing=signing)
         except OSError as exc:
             conn.close()
             raise LinkError(f"{url}: cannot write the tlog {tlog_path}: {exc.strerror}") from None
@@ -320,15 +347,87 @@ class MavLink:
         """Pack and send one message (with this link's source ids and sequence numbers)."""
         if self._stop.is_set():
             raise LinkError(f"{self.url}: link is closed")
-        with self._send_lock:
-            try:
-                self._conn.mav.send(msg)
-            except OSError as exc:
-                log.debug("%s: send failed: %s", self.url, exc)
+        self._pack_and_send(msg)
         with self._lock:
             callbacks = list(self._sent_subscribers)
         for cb in callbacks:
             self._call(cb, msg)
+
+    def _pack_and_send(self, msg: Message) -> None:
+        """Packed here, at send time: a retry is signed afresh, never the old bytes."""
+        with self._send_lock:
+            if self.signing is not None and self._conn.mav.signing.sign_outgoing:
+                self.signing.timestamps.advance(self._conn.mav.signing)
+            try:
+                self._conn.mav.send(msg)
+            except OSError as exc:
+                log.debug("%s: send failed: %s", self.url, exc)
+
+    # Signing ---------------------------------------------------------------------------
+    def send_setup_signing(self, sysid: int, compid: int) -> None:
+        """SETUP_SIGNING with this link's key to one vehicle: unsigned, then signed.
+
+        The unsigned copy reaches a vehicle that does not sign yet; the signed one a vehicle
+        that already holds this key (it refuses unsigned packets). It goes to no subscriber
+        and no tlog: it carries the key.
+        """
+        if self.signing is None:
+            raise LinkError(f"{self.url}: no signing key on this link")
+        if self._stop.is_set():
+            raise LinkError(f"{self.url}: link is closed")
+        state = self._conn.mav.signing
+        for signed in (False, True):
+            with self._send_lock:
+                was = state.sign_outgoing
+                state.sign_outgoing = signed
+                try:
+                    self.signing.timestamps.advance(state)
+                    msg = _signing.setup_signing_message(self.signing.key, sysid, compid,
+                                                         state.timestamp)
+                    self._conn.mav.send(msg)
+                except OSError as exc:
+                    log.debug("%s: send failed: %s", self.url, exc)
+                finally:
+                    state.sign_outgoing = was
+
+    def require_signatures(self) -> None:
+        """From now on sign everything and refuse the unsigned (but RADIO_STATUS / RADIO)."""
+        if self.signing is None:
+            raise LinkError(f"{self.url}: no signing key on this link")
+        with self._send_lock:
+            self._conn.mav.signing.sign_outgoing = True
+        self._strict = True
+
+    @property
+    def signed(self) -> bool:
+        """This link signs what it sends and refuses what arrives unsigned."""
+        return self._strict
+
+    def signing_counts(self, sysid: int, compid: int) -> tuple[int, int]:
+        """(packets verified, packets rejected as unsigned or badly signed) from a sender."""
+        with self._lock:
+            sender = (sysid, compid)
+            return self._signed_packets.get(sender, 0), self._signature_rejects.get(sender, 0)
+
+    def _signature_refused(self, msg: Message, sender: Sender) -> bool:
+        """Count a verified packet, or refuse one that should have been (reader thread)."""
+        if self.signing is None:
+            return False
+        if _signing.verified(msg):
+            with self._lock:
+                self._signed_packets[sender] = self._signed_packets.get(sender, 0) + 1
+            return False
+        if not self._strict or _signing.exempt(msg):
+            return False
+        with self._lock:
+            count = self._signature_rejects.get(sender, 0) + 1
+            self._signature_rejects[sender] = count
+        if count == 1:  # one event per sender; the report has the count
+            why = "badly signed" if _signing.carries_signature(msg) else "unsigned"
+            self._emit(LinkEvent("signature_rejected", self.url, sender[0], sender[1],
+                                 wall_time=time.monotonic(),
+                                 detail=f"{why} {msg.get_type()} refused"))
+        return True
 
     def send_heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(
@@ -404,12 +503,14 @@ class MavLink:
             return
         buf = msg.get_msgbuf()
         self.bytes_received += len(buf)
+        sender: Sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self._signature_refused(msg, sender):
+            return  # not this link's traffic: no state, no subscriber, no tlog
         self.messages_received += 1
         with self._tlog_lock:
-            if self._tlog is not None:
+            if self._tlog is not None and _signing.tlog_safe(msg):
                 usec = int(time.time() * 1.0e6) & ~3
                 self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
-        sender: Sender = (msg.get_srcSystem(), msg.get_srcComponent())
         event: LinkEvent | None = None
         rejected: LinkEvent | None = None
         with self._lock:

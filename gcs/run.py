@@ -49,6 +49,7 @@ from gcs.report import THRESHOLDS, RunReport, threshold_key
 from gcs.run_clock import RunClock
 from gcs.run_module import RunContext, RunModule
 from gcs.run_options import RunOptions
+from gcs.signed_links import SignedLinks
 from protocol.zenoh_session import ZenohConfigError, config_from_args
 
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
@@ -115,9 +116,10 @@ class LiveRun:
         self.embedded = EmbeddedVehicles(ctx)
         self.ground = GroundLayer(ctx)
         self.drops = DropWatch(ctx)
+        self.signing = SignedLinks(ctx)
         # Hook order: flight phases before drops (a take-off gates the sensor fallback);
         # on_finish in this order puts the cause (a lost vehicle) before its effect.
-        ctx.modules = [self.embedded, FlightWatch(ctx), self.drops, self.ground,
+        ctx.modules = [self.embedded, self.signing, FlightWatch(ctx), self.drops, self.ground,
                        ConsoleFeed(ctx, self.ground)]
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
@@ -199,7 +201,8 @@ class LiveRun:
         for i, url in enumerate(urls):
             tlog = ctx.options.run_dir / f"link{i + 1}-{_safe(url)}.tlog"
             try:
-                link = MavLink.open(url, tlog_path=tlog)
+                link = MavLink.open(url, tlog_path=tlog,
+                                    signing=self.signing.signing_for(i + 1))
             except LinkError as exc:
                 raise RunFailed(str(exc)) from None
             self.links.append(link)

@@ -3,6 +3,7 @@
     vehicles-sim --scenario FILE [--speedup N] [--base-port P] [--out URL ...]
                  [--zenoh ENDPOINT | --zenoh-listen ENDPOINT] [--zenoh-config FILE]
                  [--zenoh-identities DIR] [--no-ground] [--gps-delay S] [--gcs-sysid N]
+                 [--signing-key FILE]
 
 Drone i listens on tcp:127.0.0.1:(P + 10*i) (P = 5760 by default); every drone also talks
 to each `--out udpout:HOST:PORT`. The scenario's ground robots run on Zenoh with the same
@@ -12,7 +13,10 @@ client); a drop spawns the drone's sensor robot where it landed (all of it is
 obeys commands and mission writes only from the GCS sysid that armed it and from
 `--gcs-sysid N` (others get DENIED). SIGINT / SIGTERM end the
 run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2. With
-`--zenoh-identities DIR` each robot joins as itself, with DIR/<robot>.json5.
+`--zenoh-identities DIR` each robot joins as itself, with DIR/<robot>.json5. With
+`--signing-key FILE` every drone signs MAVLink 2 from boot and refuses unsigned packets
+(but RADIO_STATUS / RADIO), as ArduPilot does on a telemetry radio; without it a GCS may
+still give a drone a key with SETUP_SIGNING.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import sys
 import threading
 
 from planner.scenario import ScenarioError, load
+from protocol.signing import SigningKeyError, load_key
 from protocol.zenoh_session import LOCAL_ENDPOINT, ZenohConfigError, config_from_args
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
 from vehicles_sim.drone_fleet import FleetStartError
@@ -63,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-sysid", type=int, default=None, metavar="N",
                    help="while armed, a drone obeys the sysid that armed it and this one "
                         "(default: only the one that armed it)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (from `gcs keys new FILE`): every drone "
+                        "signs from boot and refuses unsigned packets")
     return p
 
 
@@ -92,6 +100,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vehicles-sim: --gcs-sysid {args.gcs_sysid}: a MAVLink sysid is 1-255",
               file=sys.stderr)
         return 2
+    signing_key = None
+    if args.signing_key is not None:
+        try:
+            signing_key = load_key(args.signing_key)
+        except SigningKeyError as exc:
+            print(f"vehicles-sim: --signing-key {exc}", file=sys.stderr)
+            return 2
     try:
         scenario = load(args.scenario)
         for url in args.out:
@@ -125,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                        outputs=args.out, gps_fix_delay_s=args.gps_delay,
                        zenoh=None if args.no_ground else zenoh_settings,
                        zenoh_identities=None if args.no_ground else args.zenoh_identities,
-                       gcs_sysid=args.gcs_sysid, on_drop=on_drop)
+                       gcs_sysid=args.gcs_sysid, on_drop=on_drop, signing_key=signing_key)
     except ValueError as exc:
         print(f"vehicles-sim: {args.scenario}: {exc}", file=sys.stderr)
         return 2
@@ -149,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  drone {agent_id} sysid {sysid}: {url}", flush=True)
         for url in args.out:
             print(f"  every drone also sends to {url}", flush=True)
+        if signing_key is not None:
+            print("  MAVLink 2 signing on from boot: unsigned packets refused", flush=True)
         if team.ground is not None:
             print(f"  ground robots {', '.join(team.ground.robot_ids()) or '(none yet)'} on zenoh "
                   f"({team.ground.describe_zenoh()}), incident {scenario.incident}", flush=True)

@@ -13,7 +13,9 @@ the EKF starts using GPS `gps_fix_delay_s` after boot ("EKF3 IMU0 is using GPS")
 home; before that arming is refused with "PreArm: Need Position Estimate"; armed on the
 ground without taking off it disarms after DISARM_DELAY (10 s); RTL and LAND disarm on
 touchdown ("Disarming motors"). While armed it obeys only the GCS flying it (`gcs_sysid`,
-else the sysid that armed it; see _drone_authority). All timestamps are vehicle time from
+else the sysid that armed it; see _drone_authority). MAVLink 2 signing as ArduPilot does it
+(`signing_key`, SETUP_SIGNING; see _drone_signing); each link's parser applies it
+(`signing.configure(parser)`). All timestamps are vehicle time from
 the shared SimClock.
 
 `DropReport` is handed to `on_drop` once per released load, at the "Gripper load released"
@@ -31,6 +33,7 @@ from dataclasses import dataclass
 from planner import geo
 from planner.scenario import Agent, Scenario
 from protocol.mavlink import mavlink
+from protocol.signing import SigningKey
 from vehicles_sim import _drone_authority as authority
 from vehicles_sim import _drone_commands as commands
 from vehicles_sim import _drone_telemetry as telemetry
@@ -38,6 +41,7 @@ from vehicles_sim._drone_auto import AutoEngine, LandHere, ReturnHome
 from vehicles_sim._drone_flight import Kinematics
 from vehicles_sim._drone_geo import LocalGeodetic
 from vehicles_sim._drone_gripper import Gripper, GripperEvent
+from vehicles_sim._drone_signing import DroneSigning
 from vehicles_sim.clock import SimClock
 from vehicles_sim.mission_store import MissionItem, MissionStore
 from vehicles_sim.params import ParamTable, default_params
@@ -133,6 +137,7 @@ class SimDrone:
         gps_fix_delay_s: float = DEFAULT_GPS_FIX_DELAY_S,
         on_drop: Callable[[DropReport], None] | None = None,
         gcs_sysid: int | None = None,
+        signing_key: SigningKey | None = None,
     ) -> None:
         if gcs_sysid is not None and not 1 <= gcs_sysid <= 255:
             raise ValueError(f"gcs sysid {gcs_sysid}: MAVLink has 1-255")
@@ -147,6 +152,7 @@ class SimDrone:
         self.on_drop = on_drop
         self._sink = _Sink()
         self.mav = M.MAVLink(self._sink, srcSystem=self.sysid, srcComponent=1)
+        self.signing = DroneSigning(self.mav, signing_key)
         wp_speed = min(DEFAULT_WP_SPEED_MPS, agent.speed_mps)
         self.params = ParamTable(default_params(self.sysid, gripper=True,
                                                 wp_speed_cms=wp_speed * 100.0))
@@ -204,6 +210,7 @@ class SimDrone:
     def emit(self, msg) -> None:
         """Queue a message for the links; it leaves at the end of handle() / update()."""
         if msg is not None and self._sink.writers:
+            self.signing.before_send()
             self.mav.send(msg)
 
     def flush(self) -> None:
@@ -425,6 +432,10 @@ class SimDrone:
             return
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.sysid):
+            return
+        if kind == "SETUP_SIGNING":  # signed, or signing was off: the parser let it through
+            self.signing.handle_setup(msg)
+            self.flush()
             return
         if authority.refuse(self, msg):
             self.flush()

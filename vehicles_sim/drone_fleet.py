@@ -5,8 +5,9 @@
             ...  # connect a GCS with pymavlink to url ("tcp:127.0.0.1:PORT")
 
 `DroneFleet(scenario, *, speedup=1.0, base_port=5760, outputs=(), on_drop=None, clock=None,
-gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S, gcs_sysid=None)` serves drone i (scenario order) on
-tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free ports (tests).
+gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S, gcs_sysid=None, signing_key=None)` serves drone i
+(scenario order) on tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free
+ports (tests).
 `outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. A `clock`
 given by the embedder is used as is (its own speedup wins over `speedup`). More drones than
 MAVLink's 254 system ids, or ports past 65535, raise ValueError. `.endpoints`
@@ -16,7 +17,8 @@ TCP client did not read in time. `start()` opens the sockets and starts the one
 thread that runs every drone; `stop()` closes every socket and ends the thread.
 `on_drop(DropReport)` is called on that thread once per released load. A socket that does
 not open makes `start()` raise FleetStartError (an OSError) naming the drone's port or the
-`--out` URL, with nothing left open.
+`--out` URL, with nothing left open. With `signing_key` every drone signs from boot and
+refuses unsigned packets (vehicles_sim._drone_signing).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import socket
 from collections.abc import Callable, Iterable
 
 from planner.scenario import Scenario
+from protocol.signing import SigningKey
 from vehicles_sim.clock import SimClock
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport, SimDrone
 from vehicles_sim.mavlink_server import ServerLoop, TcpServerLink, UdpOutputLink, parse_output
@@ -54,6 +57,7 @@ class DroneFleet:
         clock: SimClock | None = None,
         gps_fix_delay_s: float = DEFAULT_GPS_FIX_DELAY_S,
         gcs_sysid: int | None = None,
+        signing_key: SigningKey | None = None,
     ) -> None:
         self.scenario = scenario
         self.clock = clock if clock is not None else SimClock(speedup)
@@ -72,7 +76,7 @@ class DroneFleet:
                              f"{base_port}-{last_port}, outside 1-65535")
         self.drones = [
             SimDrone(scenario, agent, clock=self.clock, gps_fix_delay_s=gps_fix_delay_s,
-                     on_drop=on_drop, gcs_sysid=gcs_sysid)
+                     on_drop=on_drop, gcs_sysid=gcs_sysid, signing_key=signing_key)
             for agent in scenario.drones
         ]
         self._tcp: list[TcpServerLink] = []

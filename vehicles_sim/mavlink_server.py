@@ -42,7 +42,8 @@ def _parser() -> mavlink.MAVLink:
     return parser
 
 
-def _parse(parser: mavlink.MAVLink, data: bytes) -> list:
+def _parse(parser: mavlink.MAVLink, data: bytes, drone: SimDrone) -> list:
+    drone.signing.configure(parser)  # a signed drone's links refuse the unsigned
     try:
         return parser.parse_buffer(data) or []
     except Exception:  # noqa: BLE001 - hostile bytes must never stop the vehicle
@@ -71,7 +72,7 @@ class _TcpClient:
             if not data:
                 self.link.drop(self)  # this GCS went away; the others are still served
                 return
-            for msg in _parse(self.parser, data):
+            for msg in _parse(self.parser, data, self.link.drone):
                 self.link.drone.handle(msg)
 
     def write(self, data: bytes) -> None:
@@ -230,7 +231,7 @@ class UdpOutputLink:
             data = self.sock.recv(65536)
         except OSError:
             return
-        for msg in _parse(self._parser, data):
+        for msg in _parse(self._parser, data, self.drone):
             self.drone.handle(msg)
 
     def close(self) -> None:

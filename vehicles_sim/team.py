@@ -27,6 +27,7 @@ from pathlib import Path
 from types import TracebackType
 
 from planner.scenario import Scenario
+from protocol.signing import SigningKey
 from protocol.zenoh_session import ZenohSettings
 from vehicles_sim.clock import SimClock
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
@@ -51,6 +52,7 @@ class SimTeam:
         zenoh_identities: str | Path | None = None,
         gcs_sysid: int | None = None,
         on_drop: Callable[[DropReport], None] | None = None,
+        signing_key: SigningKey | None = None,
     ) -> None:
         self.scenario = scenario
         self.clock = SimClock(speedup)
@@ -66,7 +68,8 @@ class SimTeam:
         # Raises ValueError for too many drones, bad ports or --out URLs: before any socket.
         self.fleet = DroneFleet(scenario, base_port=base_port, outputs=outputs,
                                 on_drop=self._drop, clock=self.clock,
-                                gps_fix_delay_s=gps_fix_delay_s, gcs_sysid=gcs_sysid)
+                                gps_fix_delay_s=gps_fix_delay_s, gcs_sysid=gcs_sysid,
+                                signing_key=signing_key)
 
     @property
     def simulates_ground(self) -> bool:
