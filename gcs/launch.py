@@ -73,6 +73,11 @@ def _why_missing(drones: list[Any], links: list[Any], found: list[Any],
     seen = ", ".join(str(s) for s in sorted(by_sysid)) or "none"
     v1_only = sorted({v.sysid for link in links for v in link.vehicles()
                       if not v.mavlink2} - by_sysid)
+    refused = sorted({s for link in links for s, _ in link.signature_rejects()} - by_sysid)
+    if refused:
+        ids = ", ".join(str(s) for s in refused)
+        return (f"sysid {ids} on {where} sends unsigned or badly signed packets, refused on "
+                "this signed link (give it the key with --setup-signing over a trusted link)")
     if v1_only:
         ids = ", ".join(str(s) for s in v1_only)
         return f"sysid {ids} on {where} speaks MAVLink 1 only; set the autopilot to MAVLink 2"

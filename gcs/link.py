@@ -409,6 +409,11 @@ class MavLink:
             sender = (sysid, compid)
             return self._signed_packets.get(sender, 0), self._signature_rejects.get(sender, 0)
 
+    def signature_rejects(self) -> dict[Sender, int]:
+        """Packets refused as unsigned or badly signed, per (sysid, compid) that sent them."""
+        with self._lock:
+            return dict(self._signature_rejects)
+
     def _signature_refused(self, msg: Message, sender: Sender) -> bool:
         """Count a verified packet, or refuse one that should have been (reader thread)."""
         if self.signing is None:
