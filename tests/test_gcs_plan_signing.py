@@ -1,0 +1,216 @@
+"""`gcs plan` with MAVLink 2 signing, end to end: the small sortie flies signed.
+
+Real processes, real MAVLink over TCP: the embedded default with --signing-key (the
+embedded simulators sign from boot), with --setup-signing (they are given the key), and
+--connect to a `vehicles-sim --signing-key`. The tlog holds signed packets, no key and no
+SETUP_SIGNING; the key is in no output.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_gcs_link_signing import tlog_packets  # noqa: E402
+from test_gcs_plan_e2e import (  # noqa: E402
+    SPEEDUP,
+    check_complete_run,
+    free_port,
+    run_gcs,
+    scenario_file,  # noqa: F401 - a fixture
+)
+
+from gcs.events import read_events  # noqa: E402
+from gcs.keys_cmd import write_signing_key  # noqa: E402
+from protocol.mavlink import mavlink as M  # noqa: E402
+from protocol.signing import TIMESTAMP_FILE, load_key  # noqa: E402
+from vehicles_sim._drone_testkit import Gcs  # noqa: E402
+from vehicles_sim.drone_fleet import DroneFleet  # noqa: E402
+
+
+@contextlib.contextmanager
+def vehicles_sim(scenario: Path, port: int, zenoh_port: int, *extra: str, **popen):  # type: ignore[no-untyped-def]
+    """`vehicles-sim` (this worktree's code) with extra flags, stopped by its PID."""
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "vehicles_sim.cli", "--scenario", str(scenario),
+         "--speedup", str(SPEEDUP), "--base-port", str(port), "--gps-delay", "5",
+         "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", *extra],
+        text=True, env=dict(os.environ, MAVLINK20="1"), **popen)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            assert sim.poll() is None, "vehicles-sim exited early"
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "vehicles-sim did not open its port"
+                time.sleep(0.1)
+        yield sim
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGINT)
+            try:
+                sim.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+                sim.wait()
+
+
+@pytest.fixture()
+def key_file(tmp_path: Path) -> Path:
+    path = tmp_path / "fleet.key"
+    write_signing_key(path)
+    return path
+
+
+def check_signed_run(tmp_path: Path, proc: subprocess.CompletedProcess[str], key_file: Path,
+                     *, setup: bool) -> dict:
+    report = check_complete_run(tmp_path, proc)
+    key = load_key(key_file)
+    drone = next(v for v in report["vehicles"] if v["id"] == "drone-1")
+    assert drone["signing"]["signed"] is True
+    assert drone["signing"]["verified_packets"] > 50
+    if not setup:
+        assert drone["signing"]["rejected_packets"] == 0
+    assert report["signing"] == {"enabled": True, "setup_signing": setup,
+                                 "timestamp_file": str(tmp_path / "run" / TIMESTAMP_FILE)}
+    assert int((tmp_path / "run" / TIMESTAMP_FILE).read_text()) > 0
+    # The tlog: every packet signed, no SETUP_SIGNING, no key.
+    (tlog,) = (tmp_path / "run").glob("*.tlog")
+    packets = tlog_packets(tlog)
+    assert len(packets) > 50
+    signed = [bool(p[2] & M.MAVLINK_IFLAG_SIGNED) for p in packets]
+    if setup:  # what arrived before SETUP_SIGNING was not signed yet; nothing after it
+        signed = signed[signed.index(True):]
+        assert len(signed) > 50
+    assert all(signed)
+    msg_ids = {p[7] | p[8] << 8 | p[9] << 16 for p in packets}
+    assert M.MAVLINK_MSG_ID_SETUP_SIGNING not in msg_ids
+    # The key, in bytes or in hex, is nowhere the run wrote or printed.
+    hex_key = key.secret.hex()
+    for path in (tmp_path / "run").rglob("*"):
+        if path.is_file():
+            data = path.read_bytes()
+            assert key.secret not in data and hex_key.encode() not in data, path
+    for text in (proc.stdout, proc.stderr, (tmp_path / "report.json").read_text(),
+                 (tmp_path / "events.jsonl").read_text()):
+        assert hex_key not in text
+    events = read_events(tmp_path / "events.jsonl")
+    assert any(ev["type"] == "link_signed" and ev["vehicle"] == "drone-1" for ev in events)
+    assert "signing: drone-1 link signed" in proc.stdout
+    return report
+
+
+# slow: a whole mission at 40x in subprocesses, ~6 s each
+@pytest.mark.timeout(300)
+def test_embedded_sortie_flies_signed(tmp_path, scenario_file, key_file):  # noqa: F811
+    proc = run_gcs(tmp_path, scenario_file, "--signing-key", str(key_file))
+    check_signed_run(tmp_path, proc, key_file, setup=False)
+
+
+@pytest.mark.timeout(300)
+def test_embedded_sortie_with_setup_signing(tmp_path, scenario_file, key_file):  # noqa: F811
+    proc = run_gcs(tmp_path, scenario_file, "--signing-key", str(key_file), "--setup-signing")
+    check_signed_run(tmp_path, proc, key_file, setup=True)
+    events = read_events(tmp_path / "events.jsonl")
+    (setup,) = [ev for ev in events if ev["type"] == "signing_setup"]
+    assert setup["vehicle"] == "drone-1" and setup["sysid"] == 3
+
+
+@pytest.mark.timeout(300)
+def test_connect_to_a_signed_vehicles_sim(tmp_path, scenario_file, key_file):  # noqa: F811
+    port, zenoh_port = free_port(), free_port()
+    with vehicles_sim(scenario_file, port, zenoh_port, "--signing-key", str(key_file),
+                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL):
+        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}",
+                       "--zenoh", f"tcp/127.0.0.1:{zenoh_port}", "--yes",
+                       "--signing-key", str(key_file))
+    check_signed_run(tmp_path, proc, key_file, setup=False)
+
+
+@pytest.mark.timeout(300)
+def test_connect_with_setup_signing_to_an_unsigned_vehicles_sim(tmp_path, scenario_file,  # noqa: F811
+                                                                key_file):
+    port, zenoh_port = free_port(), free_port()
+    with vehicles_sim(scenario_file, port, zenoh_port,
+                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL):
+        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}",
+                       "--zenoh", f"tcp/127.0.0.1:{zenoh_port}", "--yes",
+                       "--signing-key", str(key_file), "--setup-signing")
+    check_signed_run(tmp_path, proc, key_file, setup=True)
+
+
+@pytest.mark.timeout(120)
+def test_a_vehicle_without_the_key_is_named_and_nothing_flies(tmp_path, scenario_file,  # noqa: F811
+                                                              key_file):
+    port, zenoh_port = free_port(), free_port()
+    with vehicles_sim(scenario_file, port, zenoh_port,
+                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL):
+        proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}",
+                       "--zenoh", f"tcp/127.0.0.1:{zenoh_port}", "--yes",
+                       "--signing-key", str(key_file))
+    assert proc.returncode == 1
+    assert "sysid 3" in proc.stderr and "unsigned or badly signed" in proc.stderr
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["stages"].get("armed") is not True
+
+
+@pytest.mark.timeout(120)
+def test_setup_signing_is_refused_while_armed(tmp_path, scenario_file, key_file):  # noqa: F811
+    from planner.scenario import load
+
+    scenario = load(scenario_file)
+    with DroneFleet(scenario, speedup=SPEEDUP, base_port=0, gps_fix_delay_s=1.0) as fleet:
+        drone = fleet.drones[0]
+        pilot = Gcs(fleet.endpoints[0][2], target_system=drone.sysid, source_system=200)
+        try:  # someone else has it in the air
+            deadline = time.monotonic() + 10
+            while not drone.ekf_ok:
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            assert pilot.set_mode(4).result == M.MAV_RESULT_ACCEPTED
+            pilot.arm_when_ready()
+            pilot.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10)
+            proc = run_gcs(tmp_path, scenario_file, "--connect", fleet.endpoints[0][2],
+                           "--yes", "--signing-key", str(key_file), "--setup-signing")
+        finally:
+            pilot.close()
+        assert not drone.signing.on
+    assert proc.returncode == 1
+    assert "SETUP_SIGNING is refused while armed" in proc.stderr
+
+
+def test_flag_errors_are_one_line(tmp_path, scenario_file):  # noqa: F811
+    env = dict(os.environ, MAVLINK20="1")
+    bad = tmp_path / "bad.key"
+    bad.write_text("12345\n")
+    cases = [
+        (["--setup-signing"], "--setup-signing: needs --signing-key FILE"),
+        (["--signing-key", str(bad)], f"--signing-key {bad}: expected 64 hex characters"),
+        (["--signing-key", str(tmp_path / "none.key")], "no such file"),
+    ]
+    for extra, why in cases:
+        proc = subprocess.run(
+            [sys.executable, "-m", "gcs.cli", "plan", "--scenario", str(scenario_file),
+             "--run-dir", str(tmp_path / "run"), *extra],
+            capture_output=True, text=True, timeout=60, env=env, stdin=subprocess.DEVNULL)
+        assert proc.returncode == 2, proc.stderr
+        assert why in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+        assert "12345" not in proc.stderr
+    proc = subprocess.run(
+        [sys.executable, "-m", "vehicles_sim.cli", "--scenario", str(scenario_file),
+         "--signing-key", str(bad)], capture_output=True, text=True, timeout=60, env=env)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (f"vehicles-sim: --signing-key {bad}: expected 64 hex "
+                                   "characters, found 5 (make one with `gcs keys new`)")
