@@ -22,23 +22,30 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gcs.autopilot import Autopilot, mode_name
+from gcs.autopilot import Autopilot
 from gcs.link_inbox import ClockEstimate, Inbox
+from gcs.link_signing import LinkSigning, SignatureGuard
 from gcs.link_transport import Endpoint, LinkError, open_connection, parse_url
 from gcs.plausibility import TelemetryGate
-from gcs.vehicle_state import VehicleState, apply_telemetry, statustext
+from gcs.vehicle_state import (
+    VehicleState,
+    apply_heartbeat,
+    apply_telemetry,
+    note_packet,
+    statustext,
+)
+from protocol import signing as _signing
 from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
 log = logging.getLogger(__name__)
 
-__all__ = ["Inbox", "LinkError", "LinkEvent", "MavLink", "Message", "VehicleNotFound",
-           "mavlink", "parse_url", "statustext"]
+__all__ = ["Inbox", "LinkError", "LinkEvent", "LinkSigning", "MavLink", "Message",
+           "VehicleNotFound", "mavlink", "parse_url", "statustext"]
 
 HEARTBEAT_PERIOD_S = 1.0
 # A vehicle silent this long is lost; checked every 0.05 s, so it is reported within 3 s.
 LOST_AFTER_S = 2.5
-LOSS_WINDOW = 200.0  # packets over which the loss estimate averages
 RECONNECT_PERIOD_S = 1.0
 _MAVLINK2_MAGIC = 0xFD
 _IGNORED_TYPES = frozenset(
@@ -62,7 +69,7 @@ class VehicleNotFound(LinkError):
 @dataclass(frozen=True)
 class LinkEvent:
     # vehicle_found | vehicle_lost | vehicle_rebooted | telemetry_rejected | link_closed |
-    # link_restored
+    # link_restored | signature_rejected
     kind: str
     link_url: str
     sysid: int | None = None
@@ -85,7 +92,7 @@ class MavLink:
     """One MAVLink connection and the vehicles behind it. Thread-safe."""
 
     def __init__(self, conn: Any, endpoint: Endpoint, *, tlog_path: str | Path | None,
-                 lost_after_s: float = LOST_AFTER_S) -> None:
+                 lost_after_s: float = LOST_AFTER_S, signing: LinkSigning | None = None) -> None:
         self.url = endpoint.url
         self.endpoint = endpoint
         self.lost_after_s = lost_after_s
@@ -107,6 +114,8 @@ class MavLink:
         self._link_down = False
         self.bytes_received = 0
         self.messages_received = 0
+        self.signing = signing
+        self._signatures = SignatureGuard(signing, conn.mav) if signing is not None else None
         self._reader = threading.Thread(target=self._read_loop, name=f"mavlink-rx {self.url}",
                                         daemon=True)
         self._housekeeper = threading.Thread(target=self._housekeeping_loop,
@@ -117,7 +126,7 @@ class MavLink:
     def open(cls, url: str, *, source_system: int = 255, source_component: int = 190,
              tlog_path: str | Path | None = None, connect_timeout_s: float = 3.0,
              wait_heartbeat_s: float | None = None,
-             lost_after_s: float = LOST_AFTER_S) -> MavLink:
+             lost_after_s: float = LOST_AFTER_S, signing: LinkSigning | None = None) -> MavLink:
         """Open `url`; with `wait_heartbeat_s`, also wait for a vehicle to show up.
 
         Raises LinkError (one line naming the URL) if the string does not parse, the port
@@ -141,7 +150,8 @@ class MavLink:
             conn.close()
             raise LinkError(f"{url}: pymavlink is speaking MAVLink 1 (set MAVLINK20=1 first)")
         try:
-            link = cls(conn, ep, tlog_path=tlog_path, lost_after_s=lost_after_s)
+            link = cls(conn, ep, tlog_path=tlog_path, lost_after_s=lost_after_s,
+                       signing=signing)
         except OSError as exc:
             conn.close()
             raise LinkError(f"{url}: cannot write the tlog {tlog_path}: {exc.strerror}") from None
@@ -320,15 +330,50 @@ class MavLink:
         """Pack and send one message (with this link's source ids and sequence numbers)."""
         if self._stop.is_set():
             raise LinkError(f"{self.url}: link is closed")
-        with self._send_lock:
-            try:
-                self._conn.mav.send(msg)
-            except OSError as exc:
-                log.debug("%s: send failed: %s", self.url, exc)
+        self._pack_and_send(msg)
         with self._lock:
             callbacks = list(self._sent_subscribers)
         for cb in callbacks:
             self._call(cb, msg)
+
+    def _pack_and_send(self, msg: Message) -> None:
+        """Packed here, at send time: a retry is signed afresh, never the old bytes."""
+        with self._send_lock:
+            if self._signatures is not None:
+                self._signatures.advance(self._conn.mav)
+            try:
+                self._conn.mav.send(msg)
+            except OSError as exc:
+                log.debug("%s: send failed: %s", self.url, exc)
+
+    # Signing (gcs.link_signing) ---------------------------------------------------------
+    def send_setup_signing(self, sysid: int, compid: int) -> None:
+        """SETUP_SIGNING with this link's key to one vehicle (no subscriber, no tlog)."""
+        if self._stop.is_set():
+            raise LinkError(f"{self.url}: link is closed")
+        self._guard().send_setup(self._conn.mav, self._send_lock, sysid, compid)
+
+    def require_signatures(self) -> None:
+        """From now on sign everything and refuse the unsigned (but RADIO_STATUS / RADIO)."""
+        self._guard().require(self._conn.mav, self._send_lock)
+
+    @property
+    def signed(self) -> bool:
+        """This link signs what it sends and refuses what arrives unsigned."""
+        return self._signatures is not None and self._signatures.strict
+
+    def signing_counts(self, sysid: int, compid: int) -> tuple[int, int]:
+        """(packets verified, packets rejected as unsigned or badly signed) from a sender."""
+        return self._signatures.counts((sysid, compid)) if self._signatures else (0, 0)
+
+    def signature_rejects(self) -> dict[Sender, int]:
+        """Packets refused as unsigned or badly signed, per (sysid, compid) that sent them."""
+        return self._signatures.rejects() if self._signatures else {}
+
+    def _guard(self) -> SignatureGuard:
+        if self._signatures is None:
+            raise LinkError(f"{self.url}: no signing key on this link")
+        return self._signatures
 
     def send_heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(
@@ -404,12 +449,18 @@ class MavLink:
             return
         buf = msg.get_msgbuf()
         self.bytes_received += len(buf)
+        sender: Sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self._signatures is not None:
+            refused, first = self._signatures.check(msg, sender, self.url)
+            if first is not None:
+                self._emit(first)
+            if refused:
+                return  # not this link's traffic: no state, no subscriber, no tlog
         self.messages_received += 1
         with self._tlog_lock:
-            if self._tlog is not None:
+            if self._tlog is not None and _signing.tlog_safe(msg):
                 usec = int(time.time() * 1.0e6) & ~3
                 self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
-        sender: Sender = (msg.get_srcSystem(), msg.get_srcComponent())
         event: LinkEvent | None = None
         rejected: LinkEvent | None = None
         with self._lock:
@@ -464,35 +515,11 @@ class MavLink:
             state.lost = False
             event = LinkEvent("vehicle_found", self.url, sender[0], sender[1],
                               state.vehicle_time_s, now, again=True)
-        state.autopilot = autopilot
-        state.mav_type = msg.type
-        state.base_mode = msg.base_mode
-        state.custom_mode = msg.custom_mode
-        state.system_status = msg.system_status
-        state.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        state.mode = mode_name(autopilot, msg.custom_mode, msg.base_mode)
-        state.mavlink2 = v2
-        state.last_heartbeat_wall = now
+        apply_heartbeat(state, msg, autopilot, v2, now)
         return event
 
     def _update_state(self, v: VehicleState, msg: Message, mtype: str) -> None:
-        v.messages_received += 1
-        seq = msg.get_seq()
-        if v.last_seq is not None:
-            missed = (seq - v.last_seq - 1) % 256
-            if missed > 128:
-                missed = 0  # reordered or restarted, not lost
-            # Exponential average over about the last 200 packets.
-            v.loss_fraction += (missed - v.loss_fraction * (missed + 1)) / LOSS_WINDOW
-            v.loss_fraction = min(1.0, max(0.0, v.loss_fraction))
-        v.last_seq = seq
-        v.counts[mtype] = v.counts.get(mtype, 0) + 1
-        boot_ms = getattr(msg, "time_boot_ms", None)
-        if boot_ms is not None:
-            v.time_boot_ms = int(boot_ms)
-            rate = self._clocks[v.key].update(time.monotonic(), int(boot_ms))
-            if rate is not None:
-                v.clock_rate = rate
+        note_packet(v, msg, mtype, self._clocks[v.key])
         apply_telemetry(v, msg, mtype)
 
     def _emit(self, event: LinkEvent) -> None:

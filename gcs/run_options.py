@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from planner.scenario import Scenario
 
@@ -31,6 +32,8 @@ class RunOptions:
     accept_unknown_robots: bool = False  # plan robots that are not in the scenario too
     geojson_path: Path | None = None  # the run on a map (gcs.geo_outputs)
     kml_path: Path | None = None
+    signing_key: Any = None  # protocol.signing.SigningKey (its repr hides the key)
+    setup_signing: bool = False  # send each vehicle SETUP_SIGNING before signing
 
     @property
     def joins_zenoh(self) -> bool:

@@ -6,10 +6,11 @@ never see a half-updated record.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from gcs.autopilot import Autopilot
+from gcs.autopilot import Autopilot, mode_name
 
 # MAV_LANDED_STATE (common.xml)
 LANDED_STATE_ON_GROUND = 1
@@ -95,6 +96,46 @@ class VehicleState:
             counts=dict(self.counts),
             rejected=dict(self.rejected),
         )
+
+
+LOSS_WINDOW = 200.0  # packets over which the loss estimate averages
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+def apply_heartbeat(v: VehicleState, msg: Any, autopilot: Autopilot, v2: bool,
+                    now: float) -> None:
+    """Update `v` from one of its HEARTBEATs, received at `now` (monotonic)."""
+    v.autopilot = autopilot
+    v.mav_type = msg.type
+    v.base_mode = msg.base_mode
+    v.custom_mode = msg.custom_mode
+    v.system_status = msg.system_status
+    v.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+    v.mode = mode_name(autopilot, msg.custom_mode, msg.base_mode)
+    v.mavlink2 = v2
+    v.last_heartbeat_wall = now
+
+
+def note_packet(v: VehicleState, msg: Any, mtype: str, clock: Any) -> None:
+    """Count a packet, follow the sequence-gap loss estimate and the vehicle clock's rate
+    (`clock`: the vehicle's gcs.link_inbox.ClockEstimate)."""
+    v.messages_received += 1
+    seq = msg.get_seq()
+    if v.last_seq is not None:
+        missed = (seq - v.last_seq - 1) % 256
+        if missed > 128:
+            missed = 0  # reordered or restarted, not lost
+        # Exponential average over about the last 200 packets.
+        v.loss_fraction += (missed - v.loss_fraction * (missed + 1)) / LOSS_WINDOW
+        v.loss_fraction = min(1.0, max(0.0, v.loss_fraction))
+    v.last_seq = seq
+    v.counts[mtype] = v.counts.get(mtype, 0) + 1
+    boot_ms = getattr(msg, "time_boot_ms", None)
+    if boot_ms is not None:
+        v.time_boot_ms = int(boot_ms)
+        rate = clock.update(time.monotonic(), int(boot_ms))
+        if rate is not None:
+            v.clock_rate = rate
 
 
 def apply_telemetry(v: VehicleState, msg: Any, mtype: str) -> None:
