@@ -117,6 +117,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="give goals to ground robots that are not in the scenario too (default: report "
         "them as unknown_robot and leave them out of the layer)",
     )
+    plan.add_argument(
+        "--force",
+        action="append",
+        default=[],
+        metavar="CHECK",
+        help="arm although pre-flight check CHECK failed (repeatable; gps, home, battery, "
+        "payload_release, failsafe, altitude, drop_region, payload_loaded, fence)",
+    )
+    plan.add_argument(
+        "--require-all",
+        action="store_true",
+        help="refuse to fly unless every scenario drone answers (default: fly the drones "
+        "that answered, re-planned for them)",
+    )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
     add_keys_parser(sub)
@@ -168,6 +182,12 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
             "--connect: arming real vehicles needs the operator's confirmation and there "
             "is no terminal to ask on; pass --yes to arm without asking"
         )
+    from gcs.preflight import FORCEABLE
+
+    for check in args.force:
+        if check not in FORCEABLE:
+            raise UserError(f"--force {check}: not a pre-flight check "
+                            f"({', '.join(FORCEABLE)})")
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir
     options = RunOptions(
         scenario=scenario,
@@ -185,6 +205,8 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
         t_final=float(args.t_final or scenario.control.t_final_s),
         zenoh_config=zenoh_config,
         accept_unknown_robots=bool(args.accept_unknown_robots),
+        force=tuple(args.force),
+        require_all=bool(args.require_all),
     )
     _check_writable(options)
     return options

@@ -16,7 +16,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-from gcs import commands, mission
+from gcs import commands, degraded, mission
 from gcs.autopilot import Autopilot, rules
 from gcs.errors import RunFailed
 from gcs.link import LinkError
@@ -30,9 +30,14 @@ LAND_WAIT_S = 240.0  # vehicle seconds for drones sent home to land
 
 
 def match_vehicles(ctx: RunContext, links: list[Any]) -> list[DroneTrack]:
-    """Bind every scenario drone to a vehicle: by scenario sysid, else discovery order."""
+    """Bind every scenario drone to a vehicle: by scenario sysid, else discovery order.
+
+    Drones that sent no HEARTBEAT within HEARTBEAT_WAIT_S are left out and the air layer is
+    re-planned for the others (gcs.degraded), unless `--require-all` or none answered.
+    """
     drones = ctx.scenario.drones
     wanted = {d.id: d.sysid for d in drones}
+    require_all = getattr(ctx.options, "require_all", False)
     deadline = time.monotonic() + HEARTBEAT_WAIT_S
     while True:
         found = [(link, v) for link in links for v in link.vehicles() if v.mavlink2]
@@ -41,11 +46,14 @@ def match_vehicles(ctx: RunContext, links: list[Any]) -> list[DroneTrack]:
         if explicit_ok and len(found) >= len(drones):
             break
         if time.monotonic() > deadline:
-            raise RunFailed(_why_missing(drones, links, found, by_sysid))
+            if require_all or not found:
+                raise RunFailed(_why_missing(drones, links, found, by_sysid))
+            break
         time.sleep(0.05)
-    tracks: list[DroneTrack] = []
     taken: set[tuple[int, int]] = set()
     named = {s for s in wanted.values() if s}
+    chosen: list[tuple[Any, Any, Any]] = []
+    missing: list[Any] = []
     for drone in drones:
         choice = None
         for link, v in found:
@@ -57,9 +65,18 @@ def match_vehicles(ctx: RunContext, links: list[Any]) -> list[DroneTrack]:
                 choice = (link, v)
                 break
         if choice is None:
-            raise RunFailed(f"no vehicle left for drone {drone.id}")
-        link, v = choice
-        taken.add((v.sysid, v.compid))
+            if require_all:
+                raise RunFailed(f"no vehicle left for drone {drone.id}")
+            missing.append(drone)
+            continue
+        taken.add((choice[1].sysid, choice[1].compid))
+        chosen.append((drone, *choice))
+    if not chosen:
+        raise RunFailed(_why_missing(drones, links, found, by_sysid))
+    if missing:
+        degraded.fly_without(ctx, missing, links, HEARTBEAT_WAIT_S)
+    tracks: list[DroneTrack] = []
+    for drone, link, v in chosen:
         drop = next((d for d in ctx.plan.drops if d.drone_id == drone.id), None)
         tracks.append(DroneTrack(drone, drop, Vehicle(link, v.sysid, v.compid, v.autopilot)))
     return tracks
@@ -119,6 +136,8 @@ def _prepare_one(ctx: RunContext, track: DroneTrack) -> str | None:
             v.commands.gripper(release=False)
     except (mission.MissionError, commands.CommandError, LinkError) as exc:
         return f"{name}: {exc}"
+    except RunFailed as exc:  # a module refused the drone (pre-flight, fence): its own line
+        return str(exc)
     return None
 
 
@@ -140,19 +159,26 @@ def confirm_arming(ctx: RunContext) -> None:
 
 def start(ctx: RunContext) -> None:
     """Every drone started, in parallel; on any failure the others are stood down."""
+    stagger_s = ctx.scenario.flight.start_stagger_s
     with ThreadPoolExecutor(max_workers=max(1, len(ctx.drones))) as pool:
-        problems = [r for r in pool.map(lambda d: _start_one(ctx, d), ctx.drones) if r]
+        problems = [r for r in pool.map(lambda i: _start_one(ctx, ctx.drones[i], i * stagger_s),
+                                        range(len(ctx.drones))) if r]
     if problems:
         abort_launch(ctx)
         raise RunFailed("; ".join(problems))
 
 
-def _start_one(ctx: RunContext, track: DroneTrack) -> str | None:
+def _start_one(ctx: RunContext, track: DroneTrack, delay_s: float = 0.0) -> str | None:
     """ArduPilot: GUIDED, arm (retried), MISSION_START; PX4: MISSION_START arms.
 
     A vehicle without a position estimate yet refuses GUIDED and arming (FAILED or
     TEMPORARILY_REJECTED): that is a reason to wait and retry, until ARM_RETRY_WALL_S.
+    Drone i starts `delay_s` = i * flight.start_stagger_s of vehicle time after the first,
+    so that no two climb out of one point at one moment (their altitudes differ too).
     """
+    if delay_s > 0:
+        ctx.emit("start_staggered", track.name, delay_s=round(delay_s, 3))
+        time.sleep(ctx.wall_s(delay_s))
     deadline = time.monotonic() + ARM_RETRY_WALL_S
     waited = False
     v = track.vehicle

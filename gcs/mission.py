@@ -226,7 +226,8 @@ def upload(link: MavLink, sysid: int, compid: int, items: Sequence[MissionItem],
             raise MissionError(f"mission item {i} has seq {item.seq}: items must be 0..n-1")
         if item.mission_type != mission_type:
             raise MissionError(f"mission item {i} has mission_type {item.mission_type}")
-    if rules(autopilot).home_item and items and items[0].command != MAV_CMD_NAV_WAYPOINT:
+    if (mission_type == MISSION_TYPE_MISSION and rules(autopilot).home_item and items
+            and items[0].command != MAV_CMD_NAV_WAYPOINT):
         raise MissionError("ArduPilot mission: item 0 must be the home waypoint")
     n = len(items)
     stats = TransferStats(items=n)

@@ -111,7 +111,7 @@ def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
                 enu=enu,
                 lat=lat,
                 lon=lon,
-                altitude_m=drone.altitude_m,
+                altitude_m=scenario.flight_altitude_of(drone),
                 cruise_speed_mps=drone.speed_mps,
             )
         )

@@ -79,13 +79,19 @@ def plan_document(
     vehicle_type: int = MAV_TYPE_QUADROTOR,
     cruise_speed: float = 15.0,
     hover_speed: float = 5.0,
+    geofence: Sequence[tuple[float, float]] = (),
 ) -> dict[str, Any]:
-    """The whole `.plan` object for one vehicle's mission."""
+    """The whole `.plan` object for one vehicle's mission; `geofence` is the inclusion
+    polygon's (lat, lon) vertices (gcs.fence), as QGC's geoFence holds one."""
+    polygons = []
+    if geofence:
+        polygons.append({"inclusion": True, "version": 1,
+                         "polygon": [[float(a), float(b)] for a, b in geofence]})
     return {
         "fileType": "Plan",
         "version": 1,
         "groundStation": "QGroundControl",
-        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "geoFence": {"circles": [], "polygons": polygons, "version": 2},
         "rallyPoints": {"points": [], "version": 2},
         "mission": {
             "version": 2,
@@ -138,6 +144,7 @@ def write_mission_plans(
     flies with (ArduPilot when not known yet, as in a dry run), built on the vehicle's own
     home altitude where the mission was (`home_alts`, PX4's AMSL take-off)."""
     from gcs.autopilot import Autopilot, rules
+    from gcs.fence import fence_polygon
     from gcs.plan_drops import mission_items
 
     firmware = {Autopilot.ARDUPILOT: MAV_AUTOPILOT_ARDUPILOTMEGA, Autopilot.PX4: MAV_AUTOPILOT_PX4}
@@ -153,6 +160,7 @@ def write_mission_plans(
             firmware_type=firmware.get(autopilot, MAV_AUTOPILOT_ARDUPILOTMEGA),
             cruise_speed=drop.cruise_speed_mps,
             hover_speed=drop.cruise_speed_mps,  # a multicopter's mission speed in QGC
+            geofence=fence_polygon(scenario),
         )
         write_plan(paths[drop.drone_id], doc)
     return paths

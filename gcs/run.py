@@ -40,10 +40,13 @@ from gcs.console_feed import ConsoleFeed
 from gcs.drop_watch import DropWatch
 from gcs.embedded import EmbeddedVehicles
 from gcs.errors import Interrupted, RunFailed
+from gcs.fence import GeoFence
 from gcs.flight_watch import FlightWatch, describe_drones
 from gcs.ground_layer import GroundLayer
 from gcs.link import LinkError, LinkEvent, MavLink
 from gcs.plan_drops import AirPlan, plan_air_layer
+from gcs.plan_summary import drop_lines
+from gcs.preflight import Preflight
 from gcs.qgc_plan import write_mission_plans
 from gcs.report import THRESHOLDS, RunReport, threshold_key
 from gcs.run_clock import RunClock
@@ -101,6 +104,8 @@ def execute(options: RunOptions) -> RunReport:
     if options.dry_run:
         report.completed = True
         report.write(options.report_path)
+        for line in drop_lines(options.scenario, plan):
+            print(line)
         print(f"gcs plan: dry run: plan written; report {options.report_path}")
         return report
     LiveRun(options, plan, report).run()
@@ -117,8 +122,9 @@ class LiveRun:
         self.drops = DropWatch(ctx)
         # Hook order: flight phases before drops (a take-off gates the sensor fallback);
         # on_finish in this order puts the cause (a lost vehicle) before its effect.
+        # GeoFence, then Preflight: on_prepared fences a drone, then checks it before arming.
         ctx.modules = [self.embedded, FlightWatch(ctx), self.drops, self.ground,
-                       ConsoleFeed(ctx, self.ground)]
+                       ConsoleFeed(ctx, self.ground), GeoFence(ctx), Preflight(ctx)]
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None

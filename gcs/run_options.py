@@ -29,6 +29,8 @@ class RunOptions:
     confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
     zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (protocol.zenoh_session)
     accept_unknown_robots: bool = False  # plan robots that are not in the scenario too
+    force: tuple[str, ...] = ()  # pre-flight checks whose fail does not stop the launch
+    require_all: bool = False  # every scenario drone must answer, or nothing flies
 
     @property
     def joins_zenoh(self) -> bool:

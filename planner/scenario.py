@@ -46,6 +46,8 @@ MAX_RATE_MPS = 50.0  # climb / descent
 MAX_ACCEL_MPS2 = 100.0
 MAX_DISTANCE_M = 10_000.0  # deadband, tolerance, acceptance radius
 MAX_HOLD_S = 3600.0
+MAX_FLIGHT_ALT_M = 500.0  # above home: no HazMat sortie flies higher
+MAX_STAGGER_S = 600.0
 MAX_AGENTS = 1000
 MAX_FILE_BYTES = 1 << 20
 MAX_DEPTH = 32
@@ -153,7 +155,7 @@ class Agent(_Model):
     start: Point | None = None
     # Drones only.
     sysid: Annotated[int, Field(ge=1, le=254)] | None = None
-    altitude_m: Annotated[float, Field(gt=0, le=500)] = 30.0
+    altitude_m: Annotated[float, Field(gt=0, le=MAX_FLIGHT_ALT_M)] = 30.0
     payload: Payload | None = None
 
     @model_validator(mode="after")
@@ -182,6 +184,13 @@ class Flight(_Model):
     hold_s: Annotated[float, Field(ge=0, le=MAX_HOLD_S)] = 1.0
     # A release farther than this from its planned point is not believed (gcs drop checks).
     release_radius_m: Distance = 25.0
+    # Field operations: pre-flight, geofence and separated take-offs (gcs.preflight,
+    # gcs.fence, gcs.launch).
+    min_battery_pct: Annotated[float, Field(ge=0, le=100)] = 30.0
+    max_altitude_m: Annotated[float, Field(gt=0, le=MAX_FLIGHT_ALT_M)] = 120.0  # above home
+    fence_margin_m: Annotated[float, Field(ge=0, le=MAX_DISTANCE_M)] = 20.0
+    altitude_step_m: Annotated[float, Field(ge=0, le=100)] = 5.0  # drone i: + i * step
+    start_stagger_s: Annotated[float, Field(ge=0, le=MAX_STAGGER_S)] = 3.0  # vehicle time
 
 
 class Ground(_Model):
@@ -236,6 +245,11 @@ class Scenario(_Model):
         sysids = [s for s in (d.sysid for d in self.drones) if s is not None]
         if len(sysids) != len(set(sysids)):
             raise ValueError(f"drone sysids {sysids} are not unique")
+        ceiling = self.flight.max_altitude_m
+        for d in self.drones:
+            if d.altitude_m > ceiling:
+                raise ValueError(f"agent {d.id!r} altitude_m {d.altitude_m:g} is above "
+                                 f"flight.max_altitude_m ({ceiling:g} m above home)")
         return self
 
     # Derived views -------------------------------------------------------------------
@@ -258,6 +272,13 @@ class Scenario(_Model):
         if drone.sysid is not None:
             return drone.sysid
         return self.drones.index(drone) + 1
+
+    def flight_altitude_of(self, drone: Agent) -> float:
+        """Drone i's own altitude band: altitude_m + i * flight.altitude_step_m, so no two
+        drones fly one altitude; its own altitude_m where the band would break
+        flight.max_altitude_m (the staggered start still separates them)."""
+        banded = drone.altitude_m + self.drones.index(drone) * self.flight.altitude_step_m
+        return banded if banded <= self.flight.max_altitude_m else drone.altitude_m
 
     def payload_of(self, drone: Agent) -> Payload:
         return drone.payload if drone.payload is not None else Payload()
