@@ -17,7 +17,6 @@ drone whose fence cannot be installed does not fly unless `--force fence`.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -149,16 +148,3 @@ class GeoFence(RunModule):
         if not forced:
             raise RunFailed(f"{track.name}: geofence not installed: {outcome.error} "
                             "(--force fence flies without it)")
-
-
-def inside(polygon: list[tuple[float, float]], lat: float, lon: float) -> bool:
-    """Point in polygon (ray casting on lat/lon, fine at incident scale)."""
-    hit = False
-    n = len(polygon)
-    for i in range(n):
-        (a_lat, a_lon), (b_lat, b_lon) = polygon[i], polygon[(i + 1) % n]
-        if (a_lat > lat) != (b_lat > lat):
-            cross = a_lon + (lat - a_lat) * (b_lon - a_lon) / (b_lat - a_lat)
-            if lon < cross:
-                hit = not hit
-    return hit and math.isfinite(lat)

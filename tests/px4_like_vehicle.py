@@ -20,6 +20,7 @@ thread, answers only messages addressed to its own sysid and records what it acc
 from __future__ import annotations
 
 import math
+import struct
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,6 +37,14 @@ CMD_WAYPOINT, CMD_RTL, CMD_LAND, CMD_TAKEOFF = 16, 20, 21, 22
 CMD_CHANGE_SPEED, CMD_GRIPPER = 178, 211
 M_PER_DEG = 111_320.0
 MIN_TAKEOFF_M = 1.0  # a take-off lower than this above home is refused (as MIS_TAKEOFF_ALT)
+INT32, REAL32 = 6, 9  # MAV_PARAM_TYPE
+FENCE = 1  # MAV_MISSION_TYPE_FENCE
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).rstrip("\x00")
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -96,6 +105,12 @@ class Px4LikeVehicle:
     refused_starts: int = 0  # MISSION_START / arming refused for an infeasible mission
     refused_disarms: int = 0  # disarm commands refused in the air
     rtl_commands: int = 0  # DO_SET_MODE to AUTO.RTL while armed (the mission stops)
+    fence: list[StoredItem] = field(default_factory=list)  # mission_type 1, apart
+    # PX4 parameters (name -> (value, MAV_PARAM_TYPE)); integers travel byte-encoded.
+    params: dict[str, tuple[float, int]] = field(default_factory=lambda: {
+        "PD_GRIPPER_EN": (1, INT32), "NAV_DLL_ACT": (2, INT32), "COM_LOW_BAT_ACT": (3, INT32),
+        "GF_ACTION": (1, INT32), "GF_MAX_VER_DIST": (0.0, REAL32), "MIS_TAKEOFF_ALT": (2.5,
+                                                                                     REAL32)})
 
     def __post_init__(self) -> None:
         self.clock = SimClock(self.speedup)
@@ -105,9 +120,11 @@ class Px4LikeVehicle:
         self.e = self.n = self.up = 0.0
         self.speed = self.cruise_mps
         self._rates: dict[int, float] = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-                                         self.default_position_hz}
+                                         self.default_position_hz,
+                                         mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0}
         self._next_send: dict[int, float] = {}
         self._upload: _Upload | None = None
+        self._upload_type = 0
         self._current = 0
         self._running = False
         self._hold_until: float | None = None
@@ -205,6 +222,10 @@ class Px4LikeVehicle:
         elif msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             self._send(mavlink.MAVLink_sys_status_message(0, 0, 0, 500, 16000, -1, 87,
                                                           0, 0, 0, 0, 0, 0))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+            self._send(mavlink.MAVLink_gps_raw_int_message(
+                self._boot_ms() * 1000, 3, round(lat * 1e7), round(lon * 1e7),
+                round(alt * 1000), 100, 100, 0, 65535, 12))
         elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             landed = (mavlink.MAV_LANDED_STATE_IN_AIR if self.up > 0.1
                       else mavlink.MAV_LANDED_STATE_ON_GROUND)
@@ -230,6 +251,7 @@ class Px4LikeVehicle:
 
     # Mission upload (vehicle side) ----------------------------------------------------
     def _on_mission_count(self, msg: Any, gcs: tuple[int, int]) -> None:
+        self._upload_type = getattr(msg, "mission_type", 0)
         if msg.count == 0:
             self.mission = []
             self._ack(gcs, mavlink.MAV_MISSION_ACCEPTED)
@@ -243,9 +265,11 @@ class Px4LikeVehicle:
         assert up is not None
         up.last_request_t = now
         if up.use_int:
-            self._send(mavlink.MAVLink_mission_request_int_message(*up.gcs, up.expected, 0))
+            self._send(mavlink.MAVLink_mission_request_int_message(*up.gcs, up.expected,
+                                                                   self._upload_type))
         else:
-            self._send(mavlink.MAVLink_mission_request_message(*up.gcs, up.expected, 0))
+            self._send(mavlink.MAVLink_mission_request_message(*up.gcs, up.expected,
+                                                               self._upload_type))
 
     def _on_mission_item_int(self, msg: Any, gcs: tuple[int, int]) -> None:
         up = self._upload
@@ -271,28 +295,62 @@ class Px4LikeVehicle:
         up.expected += 1
         up.started_t = self.clock.now()  # progress: the 8 s cancel timer restarts
         if up.expected == up.count:
-            self.mission = [i for i in up.items if i is not None]
             self._upload = None
+            if self._upload_type == FENCE:
+                self.fence = [i for i in up.items if i is not None]
+                self._ack(gcs, mavlink.MAV_MISSION_ACCEPTED, FENCE)
+                return
+            self.mission = [i for i in up.items if i is not None]
             self._current = 0
             self._ack(gcs, mavlink.MAV_MISSION_ACCEPTED)
             return
         self._request(self.clock.now())
 
-    def _ack(self, gcs: tuple[int, int], result: int) -> None:
-        self._send(mavlink.MAVLink_mission_ack_message(*gcs, result, 0))
+    def _ack(self, gcs: tuple[int, int], result: int, mission_type: int = 0) -> None:
+        self._send(mavlink.MAVLink_mission_ack_message(*gcs, result, mission_type))
 
     # Mission download / clear ---------------------------------------------------------
+    def _list(self, msg: Any) -> list[StoredItem]:
+        return self.fence if getattr(msg, "mission_type", 0) == FENCE else self.mission
+
     def _on_mission_request_list(self, msg: Any, gcs: tuple[int, int]) -> None:
-        self._send(mavlink.MAVLink_mission_count_message(*gcs, len(self.mission), 0))
+        self._send(mavlink.MAVLink_mission_count_message(*gcs, len(self._list(msg)),
+                                                         getattr(msg, "mission_type", 0)))
 
     def _on_mission_request_int(self, msg: Any, gcs: tuple[int, int]) -> None:
-        if not 0 <= msg.seq < len(self.mission):
-            self._ack(gcs, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+        items, mtype = self._list(msg), getattr(msg, "mission_type", 0)
+        if not 0 <= msg.seq < len(items):
+            self._ack(gcs, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
-        it = self.mission[msg.seq]
+        it = items[msg.seq]
+        current = int(it.seq == self._current and mtype == 0)
         self._send(mavlink.MAVLink_mission_item_int_message(
-            *gcs, it.seq, it.frame, it.command, int(it.seq == self._current), it.autocontinue,
-            *it.params, it.x, it.y, it.z, 0))
+            *gcs, it.seq, it.frame, it.command, current, it.autocontinue,
+            *it.params, it.x, it.y, it.z, mtype))
+
+    # Parameters (PX4 encodes integers byte-wise in the float) ---------------------------
+    def _param_value(self, name: str) -> None:
+        value, ptype = self.params[name]
+        wire = (struct.unpack("<f", struct.pack("<i", int(value)))[0] if ptype == INT32
+                else float(value))
+        index = list(self.params).index(name)
+        self._send(mavlink.MAVLink_param_value_message(name.encode(), wire, ptype,
+                                                       len(self.params), index))
+
+    def _on_param_request_read(self, msg: Any, gcs: tuple[int, int]) -> None:
+        name = _param_name(msg.param_id)
+        if name in self.params:
+            self._param_value(name)
+
+    def _on_param_set(self, msg: Any, gcs: tuple[int, int]) -> None:
+        name = _param_name(msg.param_id)
+        if name not in self.params:
+            return
+        ptype = self.params[name][1]
+        value = (struct.unpack("<i", struct.pack("<f", msg.param_value))[0] if ptype == INT32
+                 else msg.param_value)
+        self.params[name] = (value, ptype)
+        self._param_value(name)
 
     _on_mission_request = _on_mission_request_int
 

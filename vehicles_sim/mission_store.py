@@ -252,6 +252,11 @@ class MissionStore:
         return self._lists[MISSION]
 
     @property
+    def fence(self) -> list[MissionItem]:
+        """The fence list (MAV_MISSION_TYPE_FENCE items), kept apart from the mission."""
+        return self._lists[FENCE]
+
+    @property
     def uploading(self) -> bool:
         return self._upload is not None
 

@@ -52,8 +52,29 @@ def default_params(sysid: int, *, gripper: bool, wp_speed_cms: float) -> list[Pa
         Param("GRIP_RELEASE", 1100, INT16),
         Param("GRIP_NEUTRAL", 1500, INT16),
         Param("GRIP_REGRAB", 0, INT16),
-        Param("SERVO9_FUNCTION", GRIPPER_SERVO_FUNCTION if gripper else 0, INT16),
+        *_servo_functions(gripper),
+        # Failsafes: a team airframe has them set (ArduCopter's own defaults are 0, off):
+        # GCS link loss -> RTL, low battery -> RTL. Not modelled beyond the parameters.
+        Param("FS_GCS_ENABLE", 1, INT8),
+        Param("BATT_FS_LOW_ACT", 2, INT8),
+        # AC_Fence, with ArduCopter's defaults (gcs.fence switches it on per sortie).
+        Param("FENCE_ENABLE", 0, INT8),
+        Param("FENCE_TYPE", 7, INT8),
+        Param("FENCE_ACTION", 1, INT8),
+        Param("FENCE_ALT_MAX", 100, REAL32),
+        Param("FENCE_ALT_MIN", -10, REAL32),
+        Param("FENCE_RADIUS", 300, REAL32),
+        Param("FENCE_MARGIN", 2, REAL32),
+        Param("FENCE_TOTAL", 0, INT8),
     ]
+
+
+def _servo_functions(gripper: bool) -> list[Param]:
+    """SERVO1-16_FUNCTION as a quad's: motors 1-4 (33-36), the gripper on output 9."""
+    functions = {1: 33, 2: 34, 3: 35, 4: 36}
+    if gripper:
+        functions[9] = GRIPPER_SERVO_FUNCTION
+    return [Param(f"SERVO{n}_FUNCTION", functions.get(n, 0), INT16) for n in range(1, 17)]
 
 
 class ParamTable:

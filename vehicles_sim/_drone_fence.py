@@ -1,0 +1,105 @@
+"""The geofence of a simulated ArduCopter, as AC_Fence keeps it.
+
+Parameters (ArduCopter names and defaults): FENCE_ENABLE 0, FENCE_TYPE 7 (bit 0 max
+altitude, bit 1 circle round home, bit 2 polygons, bit 3 min altitude), FENCE_ACTION 1 (RTL
+or land), FENCE_ALT_MAX 100 m. The polygon is the inclusion polygon uploaded as
+MAV_MISSION_TYPE_FENCE (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION items). Modelled: the
+max-altitude and polygon fences (the circle and the floor are not checked).
+
+While armed and in the air with FENCE_ENABLE = 1, a new breach prints AC_Fence's
+STATUSTEXT at NOTICE ("Polygon fence breached", "Max Alt fence breached", "Max Alt and
+Polygon fences breached") and, unless FENCE_ACTION is 0 (report only), switches to RTL (LAND
+if RTL is refused). SYS_STATUS's MAV_SYS_STATUS_GEOFENCE bit follows AC_Fence's
+sys_status_present / _enabled / _failed: present when a configured fence type exists (the
+polygon only once one is loaded), enabled when present, not report-only and FENCE_ENABLE is
+set, and healthy unless present and breached, so a GCS such as MAVProxy sees "fence OK"
+when all is well.
+"""
+
+from __future__ import annotations
+
+from protocol.mavlink import mavlink
+
+M = mavlink
+TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON, TYPE_ALT_MIN = 1, 2, 4, 8
+VERTEX_INCLUSION = 5001
+_NAMES = ((TYPE_ALT_MAX, "Max Alt"), (TYPE_CIRCLE, "Circle"), (TYPE_POLYGON, "Polygon"),
+          (TYPE_ALT_MIN, "Min Alt"))
+
+
+def fence_names(fences: int) -> str:
+    """AC_Fence::get_fence_names: "Polygon fence", "Max Alt and Polygon fences"."""
+    names = [name for bit, name in _NAMES if fences & bit]
+    if not names:
+        return ""
+    text = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+    return text + (" fences" if len(names) > 1 else " fence")
+
+
+def inside(polygon: list[tuple[float, float]], lat: float, lon: float) -> bool:
+    hit = False
+    n = len(polygon)
+    for i in range(n):
+        (a_lat, a_lon), (b_lat, b_lon) = polygon[i], polygon[(i + 1) % n]
+        crosses = (a_lat > lat) != (b_lat > lat)
+        if crosses and lon < a_lon + (lat - a_lat) * (b_lon - a_lon) / (b_lat - a_lat):
+            hit = not hit
+    return hit
+
+
+class Fence:
+    def __init__(self, drone) -> None:
+        self._d = drone
+        self.breaches = 0
+
+    def _param(self, name: str) -> float:
+        return self._d.params.get(name)
+
+    def polygon(self) -> list[tuple[float, float]]:
+        return [(it.x / 1e7, it.y / 1e7) for it in self._d.missions.fence
+                if it.command == VERTEX_INCLUSION]
+
+    def present(self) -> int:
+        mask = TYPE_CIRCLE | TYPE_ALT_MIN | TYPE_ALT_MAX
+        if len(self.polygon()) >= 3:
+            mask |= TYPE_POLYGON
+        return int(self._param("FENCE_TYPE")) & mask
+
+    def enabled(self) -> bool:
+        return int(self._param("FENCE_ENABLE")) == 1
+
+    def sys_status_bits(self) -> tuple[int, int, int]:
+        """(present, enabled, health) of MAV_SYS_STATUS_GEOFENCE for SYS_STATUS."""
+        bit = M.MAV_SYS_STATUS_GEOFENCE
+        present = bool(self.present())
+        enabled = present and int(self._param("FENCE_ACTION")) != 0 and self.enabled()
+        failed = present and self.breaches != 0
+        return (bit if present else 0, bit if enabled else 0, 0 if failed else bit)
+
+    def _breaches_now(self) -> int:
+        d = self._d
+        fences = self.present() if self.enabled() else 0
+        found = 0
+        if fences & TYPE_ALT_MAX and d.kin.up > self._param("FENCE_ALT_MAX"):
+            found |= TYPE_ALT_MAX
+        if fences & TYPE_POLYGON:
+            lat, lon, _ = d.position_geodetic()
+            if not inside(self.polygon(), lat, lon):
+                found |= TYPE_POLYGON
+        return found
+
+    def check(self) -> None:
+        """Every step: a new breach is reported and acted on once; a cleared one said."""
+        d = self._d
+        now = self._breaches_now()
+        new, cleared = now & ~self.breaches, self.breaches & ~now
+        self.breaches = now
+        if cleared:
+            d.statustext(f"{fence_names(cleared)} breach cleared", M.MAV_SEVERITY_NOTICE)
+        if not new or not d.armed or d.landed:
+            return
+        d.statustext(f"{fence_names(new)} breached", M.MAV_SEVERITY_NOTICE)
+        if int(self._param("FENCE_ACTION")) == 0:
+            return
+        if d.mode not in (d.RTL_MODE, d.LAND_MODE) and not d.set_mode(d.RTL_MODE):
+            d.set_mode(d.LAND_MODE)
