@@ -40,11 +40,14 @@ from gcs.console_feed import ConsoleFeed
 from gcs.drop_watch import DropWatch
 from gcs.embedded import EmbeddedVehicles
 from gcs.errors import Interrupted, RunFailed
+from gcs.fence import GeoFence
 from gcs.flight_watch import FlightWatch, describe_drones
 from gcs.geo_outputs import GeoOutputs, write_plan_export
 from gcs.ground_layer import GroundLayer
 from gcs.link import LinkError, LinkEvent, MavLink
 from gcs.plan_drops import AirPlan, plan_air_layer
+from gcs.plan_summary import drop_lines
+from gcs.preflight import Preflight
 from gcs.qgc_plan import write_mission_plans
 from gcs.report import THRESHOLDS, RunReport, threshold_key
 from gcs.run_clock import RunClock
@@ -104,6 +107,8 @@ def execute(options: RunOptions) -> RunReport:
         write_plan_export(options, plan, report)
         report.completed = True
         report.write(options.report_path)
+        for line in drop_lines(options.scenario, plan):
+            print(line)
         print(f"gcs plan: dry run: plan written; report {options.report_path}")
         return report
     LiveRun(options, plan, report).run()
@@ -121,8 +126,10 @@ class LiveRun:
         self.signing = SignedLinks(ctx)
         # Hook order: flight phases before drops (a take-off gates the sensor fallback);
         # on_finish in this order puts the cause (a lost vehicle) before its effect.
+        # GeoFence, then Preflight: on_prepared fences a drone, then checks it before arming.
         ctx.modules = [self.embedded, self.signing, FlightWatch(ctx), self.drops, self.ground,
-                       ConsoleFeed(ctx, self.ground), GeoOutputs(ctx, self.ground)]
+                       ConsoleFeed(ctx, self.ground), GeoOutputs(ctx, self.ground),
+                       GeoFence(ctx), Preflight(ctx)]
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None

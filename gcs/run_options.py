@@ -34,6 +34,8 @@ class RunOptions:
     kml_path: Path | None = None
     signing_key: Any = None  # protocol.signing.SigningKey (its repr hides the key)
     setup_signing: bool = False  # send each vehicle SETUP_SIGNING before signing
+    force: tuple[str, ...] = ()  # pre-flight checks whose fail does not stop the launch
+    require_all: bool = False  # every scenario drone must answer, or nothing flies
 
     @property
     def joins_zenoh(self) -> bool:
