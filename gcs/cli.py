@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
             "MAVLink endpoints with --connect), steer the ground layer over Zenoh, and report."
         ),
     )
-    plan.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML/JSON")
+    plan.add_argument("--scenario", metavar="FILE", help="scenario YAML/JSON (required)")
     plan.add_argument(
         "--connect",
         action="append",
@@ -119,6 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
+    plan.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="take over the run a crashed GCS left in RUN_DIR: no upload, no arming; its own "
+        "settings, --connect / --zenoh only to name new addresses",
+    )
     add_keys_parser(sub)
     add_router_parser(sub)
     return parser
@@ -224,6 +230,14 @@ def _plan_command(args: argparse.Namespace) -> int:
     from gcs.run import execute
     from planner.scenario import ScenarioError, load
 
+    if args.resume is not None:
+        from gcs.resume_cmd import run_resume
+
+        return run_resume(args)
+    if args.scenario is None:
+        print("gcs plan: error: the following arguments are required: --scenario",
+              file=sys.stderr)
+        return EXIT_USER_ERROR
     try:
         scenario = load(args.scenario)
     except ScenarioError as exc:

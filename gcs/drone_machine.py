@@ -175,6 +175,17 @@ class DroneMachine:
         self._advance(Phase.DROPPED)
         return True
 
+    def resume_at(self, phase: Phase, *, armed: bool | None = None, dropped: bool = False,
+                  reached: set[int] | None = None) -> None:
+        """A restarted GCS takes the drone over where it is: no transition is logged (the
+        crashed run logged them), the drop already seen is not seen again."""
+        self._advance(phase)
+        if armed is not None:
+            self.armed = armed
+        self._reached.update(reached or ())
+        if dropped:
+            self.dropped()
+
     def link_lost(self) -> None:
         self.lost = True
 

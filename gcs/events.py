@@ -68,7 +68,8 @@ class EventLog:
     publisher (Zenoh gone) never stops the file from being written.
     """
 
-    def __init__(self, path: Path | None, publish: Listener | None = None) -> None:
+    def __init__(self, path: Path | None, publish: Listener | None = None, *,
+                 append: bool = False) -> None:
         self.path = path
         self._publish = publish
         self._listeners: list[Listener] = []
@@ -78,7 +79,10 @@ class EventLog:
         self._publish_warned = False
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = path.open("w", encoding="utf-8")
+            cut_short = append and not _ends_a_line(path)
+            self._file = path.open("a" if append else "w", encoding="utf-8")
+            if cut_short:
+                self._file.write("\n")  # a line a crash cut short stays on its own
 
     def set_publisher(self, publish: Listener | None) -> None:
         self._publish = publish
@@ -135,6 +139,19 @@ class GoalThrottle:
 
     def forget(self, robot: str) -> None:
         self._last.pop(robot, None)
+
+
+def _ends_a_line(path: Path) -> bool:
+    """The file is empty, missing, or ends with a newline."""
+    try:
+        with path.open("rb") as f:
+            f.seek(0, 2)
+            if f.tell() == 0:
+                return True
+            f.seek(-1, 2)
+            return f.read(1) == b"\n"
+    except OSError:
+        return True
 
 
 def read_events(path: Path) -> list[Event]:

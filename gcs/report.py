@@ -127,6 +127,22 @@ class RunReport:
             raise KeyError(f"unknown stage {name!r}")
         self.stages[name] = reached
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunReport:
+        """A report as written by `write` (a run taken over after a crash goes on with it)."""
+        known = {"scenario", "mode", "completed", "failures", "stages", "drops",
+                 "time_to_loss_s", "final_loss", "vehicles"}
+        report = cls(scenario=str(data["scenario"]), mode=str(data["mode"]))
+        report.drops = list(data.get("drops") or [])
+        report.vehicles = list(data.get("vehicles") or [])
+        report.time_to_loss_s.update(data.get("time_to_loss_s") or {})
+        report.final_loss = data.get("final_loss")
+        report.failures = list(data.get("failures") or [])
+        report.stages.update({k: bool(v) for k, v in (data.get("stages") or {}).items()
+                              if k in report.stages})
+        report.extra = {k: v for k, v in data.items() if k not in known}
+        return report
+
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "scenario": self.scenario,

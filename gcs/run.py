@@ -35,7 +35,7 @@ import time
 import traceback
 from typing import Any
 
-from gcs import launch
+from gcs import launch, resume
 from gcs.console_feed import ConsoleFeed
 from gcs.drop_watch import DropWatch
 from gcs.embedded import EmbeddedVehicles
@@ -49,6 +49,7 @@ from gcs.report import THRESHOLDS, RunReport, threshold_key
 from gcs.run_clock import RunClock
 from gcs.run_module import RunContext, RunModule
 from gcs.run_options import RunOptions
+from gcs.run_record import RunRecord
 from protocol.zenoh_session import ZenohConfigError, config_from_args
 
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
@@ -110,15 +111,21 @@ def execute(options: RunOptions) -> RunReport:
 # The live run ------------------------------------------------------------------------------
 
 class LiveRun:
-    def __init__(self, options: RunOptions, plan: AirPlan, report: RunReport) -> None:
+    def __init__(self, options: RunOptions, plan: AirPlan, report: RunReport,
+                 saved: resume.SavedRun | None = None) -> None:
+        """`saved`: what a crashed run left (gcs.resume): its drones are taken over, not
+        launched."""
         ctx = self.ctx = RunContext(options, plan, report)
+        self.saved = saved
+        self._tlog_prefix = resume.tlog_prefix(saved) if saved is not None else ""
         self.embedded = EmbeddedVehicles(ctx)
         self.ground = GroundLayer(ctx)
         self.drops = DropWatch(ctx)
         # Hook order: flight phases before drops (a take-off gates the sensor fallback);
         # on_finish in this order puts the cause (a lost vehicle) before its effect.
         ctx.modules = [self.embedded, FlightWatch(ctx), self.drops, self.ground,
-                       ConsoleFeed(ctx, self.ground)]
+                       ConsoleFeed(ctx, self.ground),
+                       RunRecord(ctx, self.ground, saved.record if saved else None)]
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None
@@ -140,19 +147,17 @@ class LiveRun:
                               f"{options.speedup:g}x)")
             urls = self.embedded.start()
             self._start_ground()
-            self._start_ticking()  # the ground layer moves from t = 0, as in the paper
-            self._connect(urls or options.connect)
-            if ctx.drones:
-                launch.prepare(ctx)
-            for stage in ("mission_uploaded", "mission_verified"):
-                ctx.report.stage(stage)
-            self._write_flown_plans()
-            launch.confirm_arming(ctx)
-            launch.start(ctx)
-            for stage in ("armed", "started"):
-                ctx.report.stage(stage)
-            ctx.launch_t = ctx.now()
-            ctx.report.extra["launch_t"] = round(ctx.launch_t, 3)
+            if self.saved is not None:
+                resume.begin(ctx, self.saved, self.ground)  # its clock goes on; `resumed` first
+                # The drones first: the ground layer then knows a sensor that is already
+                # down as dropped, not as a release to refuse.
+                self._connect(options.connect)
+                resume.resume_tracks(ctx, self.saved, self.drops)
+                self._start_ticking()
+            else:
+                self._start_ticking()  # the ground layer moves from t = 0, as in the paper
+                self._connect(urls or options.connect)
+                self._launch()
             self._wait_end()
         except RunFailed as exc:
             failed = str(exc)
@@ -176,6 +181,21 @@ class LiveRun:
             raise RunFailed(failed or ctx.report.failures[0])
 
     # Bring-up ----------------------------------------------------------------------------
+    def _launch(self) -> None:
+        """Upload, verify, confirm, arm and start every drone (gcs.launch)."""
+        ctx = self.ctx
+        if ctx.drones:
+            launch.prepare(ctx)
+        for stage in ("mission_uploaded", "mission_verified"):
+            ctx.report.stage(stage)
+        self._write_flown_plans()
+        launch.confirm_arming(ctx)
+        launch.start(ctx)
+        for stage in ("armed", "started"):
+            ctx.report.stage(stage)
+        ctx.launch_t = ctx.now()
+        ctx.report.extra["launch_t"] = round(ctx.launch_t, 3)
+
     def _start_ground(self) -> None:
         options = self.ctx.options
         if options.joins_zenoh:
@@ -197,7 +217,7 @@ class LiveRun:
             ctx.report.stage("connected")
             return
         for i, url in enumerate(urls):
-            tlog = ctx.options.run_dir / f"link{i + 1}-{_safe(url)}.tlog"
+            tlog = ctx.options.run_dir / f"{self._tlog_prefix}link{i + 1}-{_safe(url)}.tlog"
             try:
                 link = MavLink.open(url, tlog_path=tlog)
             except LinkError as exc:
@@ -208,6 +228,8 @@ class LiveRun:
                                   link.subscribe_sent(self._sent_dispatcher(link))]
         ctx.report.extra["tlogs"] = [str(link.tlog_path) for link in self.links]
         for track in launch.match_vehicles(ctx, self.links):
+            if self.saved is not None:  # taken over: its phase before its messages count
+                resume.adopt(ctx, self.saved, track)
             v = track.vehicle
             with ctx.lock:
                 ctx.drones.append(track)
@@ -284,7 +306,7 @@ class LiveRun:
         clock_now = self.embedded.clock_now
         if clock_now is not None:
             ctx.clock = RunClock(clock_now)
-        else:
+        elif ctx.clock is None:  # (a resumed run's clock is already running)
             ctx.clock = RunClock.of_rate(ctx.options.speedup)
         ctx.initial_robots = set(self.ground.alive())
         for robot in sorted(ctx.initial_robots):

@@ -21,8 +21,11 @@ class RunClock:
         self._t0 = now()
 
     @classmethod
-    def of_rate(cls, rate: float) -> RunClock:
-        return cls(lambda: time.monotonic() * rate)
+    def of_rate(cls, rate: float, start_t: float = 0.0) -> RunClock:
+        """Wall time x rate, reading `start_t` now (a resumed run goes on from its t)."""
+        clock = cls(lambda: time.monotonic() * rate)
+        clock._t0 -= start_t
+        return clock
 
     def now(self) -> float:
         return self._now() - self._t0

@@ -43,6 +43,9 @@ class DroneTrack:
     boot_map: BootTimeMap = field(default_factory=BootTimeMap)
     found_wall: float = field(default_factory=time.monotonic)
     lock: threading.RLock = field(default_factory=threading.RLock)
+    # Taken over after a GCS restart (gcs.resume): on_prepared is called for it too, but
+    # its mission and everything else is on board already: modules send it nothing.
+    resumed: bool = False
 
     @property
     def name(self) -> str:
@@ -58,7 +61,7 @@ class RunContext:
         self.plan = plan
         self.report = report
         self.console = RunConsole()
-        self.events = EventLog(options.events_path)
+        self.events = EventLog(options.events_path, append=options.resumed)
         self.events.add_listener(self.console.on_event)
         self.clock: RunClock | None = None
         self.rate = options.speedup  # vehicle seconds per wall second

@@ -29,6 +29,7 @@ class RunOptions:
     confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
     zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (protocol.zenoh_session)
     accept_unknown_robots: bool = False  # plan robots that are not in the scenario too
+    resumed: bool = False  # `--resume`: carries on a run a crashed GCS left (gcs.resume)
 
     @property
     def joins_zenoh(self) -> bool:

@@ -1,0 +1,78 @@
+"""`gcs plan --resume RUN_DIR`: the command line side of gcs.resume.
+
+Exit 0 when the resumed run completes; 2 for a RUN_DIR that cannot be resumed or vehicles
+that fly another mission (nothing written); 1 for vehicles that cannot be reached (nothing
+written) or a resumed run that fails (report completed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from gcs.errors import RunFailed, UserError
+
+EXIT_OK = 0
+EXIT_RUN_FAILED = 1
+EXIT_USER_ERROR = 2
+
+# Flags that would change the run being taken over: it has its own, in RUN_DIR/run.json.
+_OWN_SETTINGS = {"scenario": "--scenario", "zenoh_config": "--zenoh-config",
+                 "zenoh_listen": "--zenoh-listen", "events": "--events", "report": "--report",
+                 "plan_out": "--plan-out", "run_dir": "--run-dir", "t_final": "--t-final",
+                 "dry_run": "--dry-run", "accept_unknown_robots": "--accept-unknown-robots"}
+
+
+def run_resume(args: argparse.Namespace) -> int:
+    try:
+        return _resume(args)
+    except UserError as exc:
+        print(f"gcs plan: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except RunFailed as exc:
+        print(f"gcs plan: run failed: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    except KeyboardInterrupt:
+        print("gcs plan: interrupted before the run was taken over", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    except Exception as exc:  # never a traceback for the operator; GCS_DEBUG=1 shows it
+        if os.environ.get("GCS_DEBUG"):
+            raise
+        print(f"gcs plan: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+
+
+def _resume(args: argparse.Namespace) -> int:
+    from gcs.link import LinkError, parse_url
+    from gcs.resume import execute_resume, load_saved, resume_options
+    from planner.scenario import ScenarioError, load
+    from protocol.zenoh_session import ZenohConfigError, parse_endpoint
+
+    for dest, flag in _OWN_SETTINGS.items():
+        if getattr(args, dest) not in (None, False):
+            raise UserError(f"--resume takes the run's own settings from RUN_DIR/run.json: "
+                            f"drop {flag}")
+    if args.speedup != 1.0:
+        raise UserError("--resume takes the run's own settings from RUN_DIR/run.json: "
+                        "drop --speedup")
+    for url in args.connect:
+        try:
+            parse_url(url)
+        except LinkError as exc:
+            raise UserError(f"--connect {exc}") from None
+    if args.zenoh is not None:
+        try:
+            parse_endpoint(args.zenoh, what="--zenoh")
+        except ZenohConfigError as exc:
+            raise UserError(str(exc)) from None
+    run_dir = Path(args.resume)
+    saved = load_saved(run_dir)
+    try:
+        scenario = load(saved.scenario_file)
+    except ScenarioError as exc:
+        raise UserError(f"--resume {run_dir}: {exc}") from None
+    options = resume_options(saved, scenario, args.connect, args.zenoh)
+    execute_resume(options, saved)
+    return EXIT_OK
