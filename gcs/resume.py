@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +70,7 @@ class SavedRun:
     events: list[Event]
     report: dict[str, Any] | None  # the last report it wrote (refreshed every 2 s), if any
     prefix: str | None = None  # this resume's tlog names (tlog_prefix)
+    check_tlogs: list[str] = field(default_factory=list)  # check_vehicles' own
 
     def events_of(self, name: str) -> list[Event]:
         return [e for e in self.events if e.get("vehicle") == name]
@@ -208,6 +209,7 @@ def check_vehicles(options: RunOptions, saved: SavedRun) -> None:
         for i, url in enumerate(options.connect):
             safe = "".join(c if c.isalnum() else "_" for c in url).strip("_")
             tlog = saved.run_dir / f"{prefix}check-link{i + 1}-{safe}.tlog"
+            saved.check_tlogs.append(str(tlog))
             try:
                 links[url] = MavLink.open(url, tlog_path=tlog)
             except LinkError as exc:
@@ -365,7 +367,7 @@ def resume_tracks(ctx: RunContext, saved: SavedRun, drops: Any) -> None:
     ctx.launch_t = float(launch_t) if launch_t is not None else ctx.now()
     report = ctx.report
     report.extra["launch_t"] = round(ctx.launch_t, 3)
-    new_tlogs = list(report.extra.get("tlogs", []))
+    new_tlogs = [*saved.check_tlogs, *report.extra.get("tlogs", [])]
     old_tlogs = [*((saved.report or {}).get("tlogs", [])),
                  *(t for r in report.extra.get("resumes", []) for t in r.get("tlogs", []))]
     report.extra["tlogs"] = list(dict.fromkeys([*old_tlogs, *new_tlogs]))
