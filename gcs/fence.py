@@ -133,6 +133,8 @@ class GeoFence(RunModule):
         self.outcomes: dict[str, FenceOutcome] = {}
 
     def on_prepared(self, track: DroneTrack) -> None:
+        if track.resumed:
+            return  # flying already (gcs plan --resume): nothing is sent to it
         ctx = self.ctx
         outcome = install(track.vehicle, ctx.scenario)
         self.outcomes[track.name] = outcome

@@ -203,6 +203,8 @@ class Preflight(RunModule):
         self.results: dict[str, list[CheckResult]] = {}
 
     def on_prepared(self, track: DroneTrack) -> None:
+        if track.resumed:
+            return  # flying already (gcs plan --resume): nothing is sent to it
         ctx = self.ctx
         forced = set(getattr(ctx.options, "force", ()))
         results = run_checks(track, ctx.scenario, wait_wall_s=self.wait_wall_s)

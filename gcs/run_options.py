@@ -36,6 +36,7 @@ class RunOptions:
     setup_signing: bool = False  # send each vehicle SETUP_SIGNING before signing
     force: tuple[str, ...] = ()  # pre-flight checks whose fail does not stop the launch
     require_all: bool = False  # every scenario drone must answer, or nothing flies
+    resumed: bool = False  # `--resume`: carries on a run a crashed GCS left (gcs.resume)
 
     @property
     def joins_zenoh(self) -> bool:
