@@ -117,6 +117,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="give goals to ground robots that are not in the scenario too (default: report "
         "them as unknown_robot and leave them out of the layer)",
     )
+    plan.add_argument(
+        "--web",
+        metavar="[HOST:]PORT",
+        help="serve the live map at http://HOST:PORT/ (HOST default 127.0.0.1; any other "
+        "interface needs the token printed on the console)",
+    )
+    plan.add_argument(
+        "--tiles", metavar="DIR", help="a local folder of z/x/y map tiles for --web"
+    )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
     add_keys_parser(sub)
@@ -168,6 +177,7 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
             "--connect: arming real vehicles needs the operator's confirmation and there "
             "is no terminal to ask on; pass --yes to arm without asking"
         )
+    web, tiles = _web_options(args)
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir
     options = RunOptions(
         scenario=scenario,
@@ -185,9 +195,30 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
         t_final=float(args.t_final or scenario.control.t_final_s),
         zenoh_config=zenoh_config,
         accept_unknown_robots=bool(args.accept_unknown_robots),
+        web=web,
+        tiles=tiles,
     )
     _check_writable(options)
     return options
+
+
+def _web_options(args: argparse.Namespace) -> tuple[Any, Path | None]:
+    """--web [HOST:]PORT and --tiles DIR, checked."""
+    web = tiles = None
+    if args.web is not None:
+        from gcs.web.address import parse_web_address
+
+        try:
+            web = parse_web_address(args.web)
+        except ValueError as exc:
+            raise UserError(f"--web {exc}") from None
+    if args.tiles is not None:
+        if args.web is None:
+            raise UserError("--tiles is a folder of map tiles for --web; pass --web too")
+        tiles = Path(args.tiles)
+        if not tiles.is_dir():
+            raise UserError(f"--tiles {tiles}: not a folder (expected DIR/z/x/y.png)")
+    return web, tiles
 
 
 def _check_writable(options: Any) -> None:

@@ -119,6 +119,8 @@ class LiveRun:
         # on_finish in this order puts the cause (a lost vehicle) before its effect.
         ctx.modules = [self.embedded, FlightWatch(ctx), self.drops, self.ground,
                        ConsoleFeed(ctx, self.ground)]
+        if options.web is not None:
+            ctx.modules.append(_web_map(ctx, self.ground))
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None
@@ -400,6 +402,19 @@ class LiveRun:
         for module in reversed(self.modules):  # the bridge closes before the simulators
             with contextlib.suppress(Exception):
                 module.close()
+
+
+def _web_map(ctx: RunContext, ground: GroundLayer) -> RunModule:
+    """The live map (aiohttp imported only when asked for); a port in use is the user's."""
+    from gcs.errors import UserError
+    from gcs.web.module import WebMap
+
+    address = ctx.options.web
+    try:
+        return WebMap(ctx, ground, address, tiles=ctx.options.tiles)
+    except OSError as exc:
+        raise UserError(f"--web {address.host}:{address.port}: cannot listen there: "
+                        f"{exc.strerror or exc}") from None
 
 
 def _safe(url: str) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from planner.scenario import Scenario
 
@@ -29,6 +30,8 @@ class RunOptions:
     confirm: Callable[[str], bool] | None = None  # asks the operator; None: stdin prompt
     zenoh_config: str | None = None  # a Zenoh JSON5 file to join with (protocol.zenoh_session)
     accept_unknown_robots: bool = False  # plan robots that are not in the scenario too
+    web: Any = None  # gcs.web.WebAddress: serve the live map there (--web)
+    tiles: Path | None = None  # a local z/x/y tile folder for the map (--tiles)
 
     @property
     def joins_zenoh(self) -> bool:

@@ -91,6 +91,8 @@ class LayerStep:
     loss_raw: float
     loss: float  # H(t) / H0
     max_goal_distance_m: float
+    # The layer's Voronoi cells in robot_ids order ((k, 2) ENU vertex arrays), for a map.
+    cells: tuple[np.ndarray, ...] = ()
 
 
 class CoverageController:
@@ -147,6 +149,7 @@ class CoverageController:
             loss_raw=loss_raw,
             loss=float(normalised(loss_raw, self.h0)),
             max_goal_distance_m=distance,
+            cells=tuple(part.cells),
         )
         self._near_since = self.rule.near_since(self._near_since, step.t, distance)
         self.last = step

@@ -1,0 +1,397 @@
+// The live incident map. Everything it loads comes from the GCS that served it: no tiles,
+// fonts or scripts from anywhere else. State arrives over the WebSocket (api/ws); the page
+// draws the region, fence, importance field, Voronoi cells, vehicles, trails and drops.
+"use strict";
+
+const TOKEN = new URLSearchParams(location.search).get("token");
+const withToken = (path) => (TOKEN ? `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(TOKEN)}` : path);
+const COLORS = {
+  idle: "#7b8794", armed: "#e08e00", air: "#1f6feb", dropped: "#8e24aa", landed: "#2e7d32",
+  lost: "#d62828", robot: "#00838f", sensor: "#c2185b",
+};
+const COMMAND_LABELS = { hold: "Hold", resume: "Resume", rtl: "Return", land: "Land", abort: "Abort" };
+const ALARM_EVENTS = new Set(["lost", "link_lost", "robot_lost", "rejected_release", "error", "aborted"]);
+const STALE_LINK_S = 3;
+
+const map = L.map("map", { zoomControl: true, attributionControl: false, preferCanvas: false });
+L.control.scale({ imperial: false, maxWidth: 160 }).addTo(map);
+const layers = {
+  grid: L.layerGroup().addTo(map),
+  cells: L.layerGroup().addTo(map),
+  trails: L.layerGroup().addTo(map),
+  drops: L.layerGroup().addTo(map),
+  vehicles: L.layerGroup().addTo(map),
+};
+let staticLayer = null;
+let lastState = null;
+const markers = {};   // vehicle id -> marker
+const trails = {};    // vehicle id -> polyline
+const dropMarkers = {}; // vehicle id -> actual drop marker
+const seenEvents = new Set();
+
+// Graticule: lat/lon lines at a round step for the zoom, redrawn on every move.
+const GRID_STEPS = [1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5];
+function drawGrid() {
+  layers.grid.clearLayers();
+  const b = map.getBounds();
+  const span = Math.max(b.getEast() - b.getWest(), b.getNorth() - b.getSouth());
+  const step = GRID_STEPS.find((s) => span / s <= 8) || 10;
+  const digits = Math.max(0, -Math.floor(Math.log10(step)));
+  const style = { color: "#9aa5b1", weight: 1, opacity: 0.6, interactive: false };
+  for (let lat = Math.ceil(b.getSouth() / step) * step; lat < b.getNorth(); lat += step) {
+    L.polyline([[lat, b.getWest()], [lat, b.getEast()]], style).addTo(layers.grid);
+    label([lat, b.getWest()], `${Math.abs(lat).toFixed(digits)}°${lat >= 0 ? "N" : "S"}`, [-4, 14]);
+  }
+  for (let lon = Math.ceil(b.getWest() / step) * step; lon < b.getEast(); lon += step) {
+    L.polyline([[b.getSouth(), lon], [b.getNorth(), lon]], style).addTo(layers.grid);
+    label([b.getSouth(), lon], `${Math.abs(lon).toFixed(digits)}°${lon >= 0 ? "E" : "W"}`, [-2, 30]);
+  }
+  function label(at, text, anchor) {
+    L.marker(at, { interactive: false, keyboard: false,
+      icon: L.divIcon({ className: "grid-label", html: text, iconSize: null, iconAnchor: anchor }) })
+      .addTo(layers.grid);
+  }
+}
+map.on("moveend zoomend resize", drawGrid);
+
+function lonlatToLatLng(c) { return [c[1], c[0]]; }
+
+function drawStatic(s) {
+  staticLayer = s;
+  document.getElementById("incident").textContent = s.name;
+  if (s.tiles) L.tileLayer(withToken(s.tiles), { maxZoom: 22 }).addTo(map).bringToBack();
+  L.imageOverlay(withToken(s.importance.url), s.importance.bounds, { opacity: 1, interactive: false }).addTo(map);
+  L.geoJSON(s.fence, { style: { color: COLORS.lost, weight: 2, dashArray: "8 6", fill: false } }).addTo(map);
+  const region = L.geoJSON(s.region, { style: { color: "#1d2733", weight: 2, fill: false } }).addTo(map);
+  map.fitBounds(region.getBounds(), { padding: [30, 30] });
+  if (s.staging) {
+    L.circleMarker([s.staging.lat, s.staging.lon], { radius: 6, color: "#1d2733", weight: 2, fillColor: "#fff", fillOpacity: 1 })
+      .bindTooltip("staging").addTo(map);
+  }
+  for (const d of s.planned_drops) {
+    L.circleMarker([d.lat, d.lon], { radius: 11, color: COLORS.dropped, weight: 2, dashArray: "4 3", fill: false })
+      .bindTooltip(`planned drop of ${d.vehicle} (${d.sensor})`).addTo(layers.drops);
+    L.circleMarker([d.lat, d.lon], { radius: 2, color: COLORS.dropped, fillOpacity: 1 }).addTo(layers.drops);
+  }
+  drawGrid();
+}
+
+// Vehicles --------------------------------------------------------------------------------
+function droneColor(v) {
+  switch (v.status) {
+    case "lost": case "aborted": return COLORS.lost;
+    case "airborne": return COLORS.air;
+    case "dropped": return COLORS.dropped;
+    case "landed": return COLORS.landed;
+    case "started": case "prepared": return COLORS.armed;
+    default: return v.armed ? COLORS.armed : COLORS.idle;
+  }
+}
+function vehicleColor(v) {
+  if (v.type === "drone") return droneColor(v);
+  if (v.lost) return COLORS.lost;
+  return v.type === "dropped_sensor" ? COLORS.sensor : COLORS.robot;
+}
+function droneSvg(color, heading) {
+  return `<svg width="30" height="30" viewBox="-15 -15 30 30" style="transform: rotate(${heading || 0}deg)">` +
+    `<path d="M0,-13 L9,10 L0,5 L-9,10 Z" fill="${color}" stroke="#fff" stroke-width="2"/></svg>`;
+}
+function robotSvg(color, sensor) {
+  const shape = sensor ? `<rect x="-6" y="-6" width="12" height="12" rx="2" fill="${color}" stroke="#fff" stroke-width="2"/>`
+    : `<circle r="7" fill="${color}" stroke="#fff" stroke-width="2"/>`;
+  return `<svg width="18" height="18" viewBox="-9 -9 18 18">${shape}</svg>`;
+}
+function vehicleIcon(v) {
+  const color = vehicleColor(v);
+  const drone = v.type === "drone";
+  const svg = drone ? droneSvg(color, v.heading_deg) : robotSvg(color, v.type === "dropped_sensor");
+  const size = drone ? 30 : 18;
+  const html = `<div class="veh veh-${v.type} s-${v.status}" data-vehicle="${v.id}" data-lat="${v.lat}" ` +
+    `data-lon="${v.lon}" data-status="${v.status}" data-mode="${v.mode || ""}">${svg}` +
+    `<span class="veh-label">${v.id}${drone && v.mode ? " · " + v.mode : ""}</span></div>`;
+  return L.divIcon({ className: "veh-icon", html, iconSize: [size, size], iconAnchor: [size / 2, size / 2] });
+}
+function iconKey(v) { return [v.status, v.mode, v.armed, Math.round(v.heading_deg || 0), v.lost].join("|"); }
+
+function drawVehicles(state) {
+  for (const v of state.vehicles) {
+    if (v.lat == null || v.lon == null) continue;
+    let m = markers[v.id];
+    if (!m) {
+      m = markers[v.id] = L.marker([v.lat, v.lon], { icon: vehicleIcon(v), keyboard: false,
+        zIndexOffset: v.type === "drone" ? 1000 : 0 }).addTo(layers.vehicles);
+      m._key = iconKey(v);
+    } else {
+      m.setLatLng([v.lat, v.lon]);
+      if (m._key !== iconKey(v)) { m.setIcon(vehicleIcon(v)); m._key = iconKey(v); }
+      const el = m.getElement() && m.getElement().querySelector(".veh");
+      if (el) { el.dataset.lat = v.lat; el.dataset.lon = v.lon; }
+    }
+    m.bindTooltip(tooltipOf(v));
+  }
+  for (const [id, pts] of Object.entries(state.trails || {})) {
+    const v = state.vehicles.find((x) => x.id === id);
+    const latlngs = pts.map(lonlatToLatLng);
+    if (!trails[id]) {
+      trails[id] = L.polyline(latlngs, { color: v ? vehicleColor(v) : "#555", weight: v && v.type === "drone" ? 3 : 2,
+        opacity: 0.75, interactive: false }).addTo(layers.trails);
+    } else {
+      trails[id].setLatLngs(latlngs);
+      if (v) trails[id].setStyle({ color: vehicleColor(v) });
+    }
+  }
+}
+function tooltipOf(v) {
+  const parts = [`<b>${v.id}</b> (${v.type.replace("_", " ")})`, v.status];
+  if (v.mode) parts.push(`mode ${v.mode}`);
+  if (v.alt != null) parts.push(`alt ${v.alt.toFixed(1)} m`);
+  if (v.battery_pct != null) parts.push(`battery ${v.battery_pct} %`);
+  return parts.join("<br>");
+}
+
+function drawDrops(state) {
+  for (const d of state.drops) {
+    if (!d.actual || dropMarkers[d.vehicle]) continue;
+    const html = `<div class="drop" data-drop="${d.vehicle}" data-t="${d.t}"><div class="diamond"></div>` +
+      `<span class="veh-label">${d.sensor || "sensor"} dropped${d.error_m != null ? ` · ${d.error_m.toFixed(1)} m off` : ""}</span></div>`;
+    dropMarkers[d.vehicle] = L.marker([d.actual.lat, d.actual.lon], { zIndexOffset: 500,
+      icon: L.divIcon({ className: "drop-icon", html, iconSize: [22, 22], iconAnchor: [11, 11] }) })
+      .bindTooltip(`drop of ${d.vehicle} at t = ${d.t} s`).addTo(layers.drops);
+  }
+}
+
+let cellsShown = null;
+function drawCells(state) {
+  if (!state.cells || state.cells === cellsShown) return;
+  cellsShown = state.cells;
+  layers.cells.clearLayers();
+  const types = Object.fromEntries(state.vehicles.map((v) => [v.id, v.type]));
+  L.geoJSON(state.cells, { interactive: false, style: (f) => {
+    const color = types[f.properties.robot] === "dropped_sensor" ? COLORS.sensor : COLORS.robot;
+    return { color, weight: 1.5, opacity: 0.8, fillColor: color, fillOpacity: 0.05 };
+  } }).addTo(layers.cells);
+  for (const f of state.cells.features) {
+    if (!f.properties.goal_enu) continue;
+    const ring = f.geometry.coordinates[0];
+    // the goal is the cell's centroid; marked as a small cross at the ring's mean (close enough)
+    const lat = ring.reduce((a, c) => a + c[1], 0) / ring.length;
+    const lon = ring.reduce((a, c) => a + c[0], 0) / ring.length;
+    L.circleMarker([lat, lon], { radius: 2, color: "#444", weight: 1, interactive: false }).addTo(layers.cells);
+  }
+}
+
+// Panel -----------------------------------------------------------------------------------
+function fmtClock(t) {
+  if (t == null) return "—";
+  const s = Math.max(0, Math.floor(t));
+  return `${Math.floor(s / 60)}:${String(s % 60).padStart(2, "0")}`;
+}
+function headline(state) {
+  const drones = state.vehicles.filter((v) => v.type === "drone");
+  if (state.finished) return ["RUN OVER", state.failures.length ? "alarm" : "done"];
+  if (drones.some((d) => d.status === "lost")) return ["DRONE LOST", "alarm"];
+  if (drones.some((d) => d.status === "aborted")) return ["ABORTED", "alarm"];
+  const done = state.drops.filter((d) => d.actual).length;
+  if (drones.some((d) => d.status === "airborne")) return ["DRONE IN FLIGHT", "flying"];
+  if (done && done === state.drops.length) return ["SENSORS DROPPED", "dropped"];
+  if (!state.launched) return ["PREPARING", "waiting"];
+  return ["GROUND LAYER COVERING", "dropped"];
+}
+function drawPanel(state) {
+  const [text, cls] = headline(state);
+  document.getElementById("headline").textContent = text;
+  document.getElementById("status").className = `status-${cls}`;
+  document.getElementById("clock").textContent = fmtClock(state.t);
+  document.getElementById("loss").textContent = state.loss == null ? "—" : state.loss.toFixed(3);
+  const planned = state.drops.length, done = state.drops.filter((d) => d.actual).length;
+  document.getElementById("drop-count").textContent = `${done} / ${planned}`;
+  const available = state.operator && state.operator.available;
+  document.getElementById("operator-note").hidden = !!available;
+
+  const drones = state.vehicles.filter((v) => v.type === "drone");
+  const box = document.getElementById("drones");
+  for (const v of drones) {
+    let card = box.querySelector(`[data-card="${v.id}"]`);
+    if (!card) {
+      card = document.createElement("div");
+      card.dataset.card = v.id;
+      card.innerHTML = `<div class="top"><span class="name">${v.id}</span><span class="badge"></span></div>` +
+        `<div class="facts"></div><div class="commands"></div>`;
+      box.appendChild(card);
+      addCommandButtons(card.querySelector(".commands"), v.id);
+    }
+    card.className = `card s-${v.status}`;
+    card.querySelector(".badge").textContent = v.status;
+    const bat = v.battery_pct == null ? "—" : `${v.battery_pct} %`;
+    const age = v.link_age_s == null ? "—" : `${v.link_age_s.toFixed(1)} s`;
+    card.querySelector(".facts").innerHTML =
+      `<div><span>mode</span><b data-field="mode">${v.mode || "—"}</b></div>` +
+      `<div><span>armed</span><b>${v.armed ? "ARMED" : "no"}</b></div>` +
+      `<div><span>battery</span><b class="${v.battery_pct != null && v.battery_pct < 25 ? "battery-low" : ""}">${bat}</b></div>` +
+      `<div><span>link</span><b class="${v.link_age_s > STALE_LINK_S ? "stale" : ""}">${age}</b></div>` +
+      `<div><span>alt</span><b>${v.alt == null ? "—" : v.alt.toFixed(0) + " m"}</b></div>` +
+      `<div><span>speed</span><b>${v.speed == null ? "—" : v.speed.toFixed(1) + " m/s"}</b></div>` +
+      `<div><span>heading</span><b>${v.heading_deg == null ? "—" : v.heading_deg.toFixed(0) + "°"}</b></div>` +
+      `<div><span>drop</span><b>${v.dropped ? "done" : "pending"}</b></div>`;
+  }
+  const all = document.getElementById("all-commands");
+  if (!all.childElementCount && drones.length > 1) {
+    all.innerHTML = `<span class="who">all drones:</span>`;
+    addCommandButtons(all, null);
+  }
+  for (const b of document.querySelectorAll("button[data-command]")) b.disabled = !available || state.finished;
+
+  const robots = state.vehicles.filter((v) => v.type !== "drone");
+  document.getElementById("robots").innerHTML = robots.map((r) =>
+    `<div class="robot-row ${r.type === "dropped_sensor" ? "sensor" : ""} ${r.lost ? "lost" : ""}" data-robot="${r.id}">` +
+    `<span><span class="dot"></span>${r.id}</span><span>${r.status}</span>` +
+    `<span>${r.link_age_s == null ? "" : r.link_age_s.toFixed(1) + " s"}</span></div>`).join("");
+  drawChart(state);
+}
+
+function addCommandButtons(container, vehicle) {
+  for (const [cmd, label] of Object.entries(COMMAND_LABELS)) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.textContent = label;
+    b.dataset.command = cmd;
+    if (vehicle) b.dataset.vehicle = vehicle;
+    if (cmd === "abort") b.className = "danger";
+    b.disabled = true;
+    b.title = "operator commands are not available in this run";
+    b.addEventListener("click", () => (cmd === "abort" ? confirmAbort(vehicle) : sendCommand(cmd, vehicle, false)));
+    container.appendChild(b);
+  }
+}
+
+function confirmAbort(vehicle) {
+  const box = document.getElementById("confirm");
+  document.getElementById("confirm-text").textContent =
+    `Abort ${vehicle || "every drone"}? The flight stops and the drone comes down; this cannot be undone in this run.`;
+  box.hidden = false;
+  const yes = document.getElementById("confirm-yes"), no = document.getElementById("confirm-cancel");
+  const close = () => { box.hidden = true; yes.onclick = no.onclick = null; };
+  no.onclick = () => { close(); logLocal(`abort of ${vehicle || "all drones"} cancelled`); };
+  yes.onclick = () => { close(); sendCommand("abort", vehicle, true); };
+  no.focus();
+}
+
+async function sendCommand(command, vehicle, confirm) {
+  logLocal(`${COMMAND_LABELS[command]} → ${vehicle || "all drones"}…`);
+  try {
+    const headers = { "Content-Type": "application/json" };
+    if (TOKEN) headers["X-GCS-Token"] = TOKEN;
+    const r = await fetch("api/command", { method: "POST", headers, body: JSON.stringify({ command, vehicle, confirm }) });
+    const body = await r.json();
+    if (!r.ok) { logLocal(`${command}: ${body.error}`, true); return; }
+    for (const res of body.results || []) {
+      logLocal(`${res.vehicle}: ${res.command} ${res.acked ? "accepted" : "NOT accepted"}${res.detail ? " (" + res.detail + ")" : ""}`, !res.acked);
+    }
+  } catch (e) { logLocal(`${command}: ${e}`, true); }
+}
+
+// Loss chart: live curve over the planned (offline) one, drops as vertical lines.
+function drawChart(state) {
+  const cv = document.getElementById("loss-chart");
+  const dpr = window.devicePixelRatio || 1;
+  const w = cv.clientWidth || 360, h = cv.clientHeight || 130;
+  if (cv.width !== w * dpr) { cv.width = w * dpr; cv.height = h * dpr; }
+  const g = cv.getContext("2d");
+  g.setTransform(dpr, 0, 0, dpr, 0, 0);
+  g.clearRect(0, 0, w, h);
+  const pad = { l: 34, r: 8, t: 8, b: 18 };
+  const off = staticLayer ? staticLayer.offline_loss : { t: [], loss: [] };
+  const live = state.loss_curve || { t: [], loss: [] };
+  const tMax = Math.max(10, state.t || 0, live.t.length ? live.t[live.t.length - 1] : 0,
+    Math.min(off.t.length ? off.t[off.t.length - 1] : 0, Math.max(60, (state.t || 0) * 1.5)));
+  const x = (t) => pad.l + (t / tMax) * (w - pad.l - pad.r);
+  const y = (v) => pad.t + (1 - Math.min(1.05, v) / 1.05) * (h - pad.t - pad.b);
+  g.strokeStyle = "#d0d7de"; g.fillStyle = "#5f6b7a"; g.font = "10px system-ui, sans-serif"; g.lineWidth = 1;
+  for (const v of [0, 0.25, 0.5, 0.75, 1]) {
+    g.beginPath(); g.moveTo(pad.l, y(v)); g.lineTo(w - pad.r, y(v)); g.stroke();
+    g.fillText(v.toFixed(2), 4, y(v) + 3);
+  }
+  g.fillText("0 s", pad.l, h - 4);
+  g.fillText(`${Math.round(tMax)} s`, w - pad.r - 34, h - 4);
+  const line = (ts, vs, color, dash, width) => {
+    if (!ts.length) return;
+    g.beginPath(); g.setLineDash(dash); g.strokeStyle = color; g.lineWidth = width;
+    ts.forEach((t, i) => { if (t <= tMax) (i ? g.lineTo(x(t), y(vs[i])) : g.moveTo(x(t), y(vs[i]))); });
+    g.stroke(); g.setLineDash([]);
+  };
+  line(off.t, off.loss, "#8c959f", [5, 4], 1.5);
+  line(live.t, live.loss, "#1f6feb", [], 2.5);
+  g.strokeStyle = COLORS.dropped; g.lineWidth = 2;
+  for (const d of state.drops) {
+    if (d.t == null) continue;
+    g.beginPath(); g.moveTo(x(d.t), pad.t); g.lineTo(x(d.t), h - pad.b); g.stroke();
+  }
+}
+
+// Event log ---------------------------------------------------------------------------------
+function eventText(ev) {
+  switch (ev.type) {
+    case "drop": return `DROP of ${ev.sensor || "sensor"}${ev.error_m != null ? `, ${ev.error_m.toFixed(1)} m from plan` : ""}`;
+    case "statustext": return `autopilot: “${ev.text}”`;
+    default: return ev.message ? `${ev.type.replace(/_/g, " ")}: ${ev.message}` : ev.type.replace(/_/g, " ");
+  }
+}
+function addEvents(events) {
+  const log = document.getElementById("log");
+  for (const ev of events) {
+    const key = `${ev.t}|${ev.type}|${ev.vehicle}|${ev.text || ev.message || ""}`;
+    if (seenEvents.has(key)) continue;
+    seenEvents.add(key);
+    const li = document.createElement("li");
+    li.className = ev.type === "drop" ? "ev-drop" : ev.type === "statustext" ? "ev-statustext"
+      : ALARM_EVENTS.has(ev.type) ? "ev-alarm" : ev.type.startsWith("operator") ? "ev-command" : "";
+    li.dataset.type = ev.type;
+    li.innerHTML = `<span class="t">${ev.t.toFixed(1)} s</span>${ev.vehicle ? `<span class="v">${ev.vehicle}</span>` : ""}`;
+    li.appendChild(document.createTextNode(eventText(ev)));
+    log.prepend(li);
+  }
+  while (log.childElementCount > 400) log.lastElementChild.remove();
+}
+function logLocal(text, alarm) {
+  const log = document.getElementById("log");
+  const li = document.createElement("li");
+  li.className = alarm ? "ev-alarm" : "ev-command";
+  li.dataset.type = "page";
+  li.innerHTML = `<span class="t">${lastState ? lastState.t.toFixed(1) + " s" : ""}</span>`;
+  li.appendChild(document.createTextNode(text));
+  log.prepend(li);
+}
+
+// Connection --------------------------------------------------------------------------------
+window.gcsMap = { messages: 0, states: 0, firstDropSeenAt: null };
+function onState(state) {
+  lastState = state;
+  window.gcsMap.states += 1;
+  if (state.events) addEvents(state.events);
+  drawCells(state);
+  drawVehicles(state);
+  drawDrops(state);
+  drawPanel(state);
+}
+function connect() {
+  const url = new URL(withToken("api/ws"), location.href);
+  url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
+  const ws = new WebSocket(url);
+  const banner = document.getElementById("link-banner");
+  ws.onopen = () => { banner.hidden = true; };
+  ws.onmessage = (msg) => {
+    window.gcsMap.messages += 1;
+    const data = JSON.parse(msg.data);
+    if (data.kind === "events") addEvents(data.events);
+    else if (data.kind === "state") onState(data);
+  };
+  ws.onclose = () => {
+    banner.hidden = false;
+    banner.textContent = lastState && lastState.finished ? "The run is over: the GCS has stopped serving."
+      : "No connection to the GCS: retrying…";
+    if (!(lastState && lastState.finished)) setTimeout(connect, 1000);
+  };
+}
+
+fetch(withToken("api/static")).then((r) => r.json()).then((s) => { drawStatic(s); connect(); })
+  .catch((e) => { document.getElementById("headline").textContent = `cannot load the map: ${e}`; });
