@@ -28,6 +28,16 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$ST
   touch "$STAMP"
 fi
 
+# The live map's browser tests drive Debian's chromium through Playwright (never a browser
+# that `playwright install` would download).
+if [ "${1:-demo}" = test ] && [ ! -x /usr/bin/chromium ] && [ "$(id -u)" = 0 ] &&
+   command -v apt-get >/dev/null 2>&1; then
+  echo "installing chromium for the browser tests (apt-get)" >&2
+  { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; } \
+    >"$VENV/apt-chromium.log" 2>&1 ||
+    echo "chromium could not be installed (see $VENV/apt-chromium.log); the browser tests skip" >&2
+fi
+
 export MAVLINK20=1
 # The planner keys a sub-folder of this on a hash of its sources (planner/jit.py).
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"

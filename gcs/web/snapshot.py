@@ -73,10 +73,14 @@ def importance_png(scenario: Scenario, n: int = IMPORTANCE_GRID) -> bytes:
     gx, gy = np.meshgrid(xs, ys)
     phi = np.asarray(from_scenario(scenario).evaluate(gx.ravel(), gy.ravel()),
                      dtype=float).reshape(n, n)
-    top = float(np.nanmax(phi)) if np.isfinite(phi).any() else 0.0
-    level = np.clip(phi / top, 0.0, 1.0) if top > 0 else np.zeros_like(phi)
+    # phi has a broad floor (the wind factor) under the plume: shade from its median up, so
+    # that the plume, not the floor, is what the eye finds.
+    finite = phi[np.isfinite(phi)]
+    low, high = (float(np.median(finite)), float(finite.max())) if finite.size else (0.0, 0.0)
+    level = np.clip((phi - low) / (high - low), 0.0, 1.0) if high > low else np.zeros_like(phi)
+    level = np.nan_to_num(level)
     rgba = colormaps["YlOrRd"](level)
-    rgba[..., 3] = 0.08 + 0.62 * np.sqrt(level)  # the plume stands out, the rest stays faint
+    rgba[..., 3] = 0.04 + 0.66 * level ** 0.8  # the plume stands out, the rest stays faint
     buf = io.BytesIO()
     imsave(buf, rgba, format="png")
     return buf.getvalue()

@@ -13,8 +13,24 @@ const COMMAND_LABELS = { hold: "Hold", resume: "Resume", rtl: "Return", land: "L
 const ALARM_EVENTS = new Set(["lost", "link_lost", "robot_lost", "rejected_release", "error", "aborted"]);
 const STALE_LINK_S = 3;
 
-const map = L.map("map", { zoomControl: true, attributionControl: false, preferCanvas: false });
+const map = L.map("map", { zoomControl: false, attributionControl: false });
+L.control.zoom({ position: "bottomleft" }).addTo(map);
 L.control.scale({ imperial: false, maxWidth: 160 }).addTo(map);
+const legend = L.control({ position: "bottomright" });
+legend.onAdd = () => {
+  const div = L.DomUtil.create("div", "map-legend");
+  div.innerHTML = [
+    `<svg width="16" height="16" viewBox="-15 -15 30 30"><path d="M0,-13 L9,10 L0,5 L-9,10 Z" fill="${COLORS.air}"/></svg> drone`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="${COLORS.robot}"/></svg> ground robot`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><rect x="-6" y="-6" width="12" height="12" fill="${COLORS.sensor}"/></svg> dropped sensor`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="none" stroke="${COLORS.dropped}" stroke-width="2" stroke-dasharray="4 3"/></svg> planned drop`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><rect x="-5" y="-5" width="10" height="10" transform="rotate(45)" fill="${COLORS.dropped}"/></svg> actual drop`,
+    `<svg width="16" height="16"><line x1="0" y1="8" x2="16" y2="8" stroke="${COLORS.lost}" stroke-width="2" stroke-dasharray="5 3"/></svg> fence`,
+    `<span class="swatch"></span> importance (hazard)`,
+  ].map((x) => `<div>${x}</div>`).join("");
+  return div;
+};
+legend.addTo(map);
 const layers = {
   grid: L.layerGroup().addTo(map),
   cells: L.layerGroup().addTo(map),
@@ -44,7 +60,7 @@ function drawGrid() {
   }
   for (let lon = Math.ceil(b.getWest() / step) * step; lon < b.getEast(); lon += step) {
     L.polyline([[b.getSouth(), lon], [b.getNorth(), lon]], style).addTo(layers.grid);
-    label([b.getSouth(), lon], `${Math.abs(lon).toFixed(digits)}°${lon >= 0 ? "E" : "W"}`, [-2, 30]);
+    label([b.getNorth(), lon], `${Math.abs(lon).toFixed(digits)}°${lon >= 0 ? "E" : "W"}`, [-3, -4]);
   }
   function label(at, text, anchor) {
     L.marker(at, { interactive: false, keyboard: false,
@@ -193,7 +209,8 @@ function headline(state) {
   if (drones.some((d) => d.status === "aborted")) return ["ABORTED", "alarm"];
   const done = state.drops.filter((d) => d.actual).length;
   if (drones.some((d) => d.status === "airborne")) return ["DRONE IN FLIGHT", "flying"];
-  if (done && done === state.drops.length) return ["SENSORS DROPPED", "dropped"];
+  const returning = drones.some((d) => d.status === "dropped" && d.alt != null && d.alt > 1);
+  if (done && done === state.drops.length) return [returning ? "DRONE RETURNING" : "SENSORS DROPPED", "dropped"];
   if (!state.launched) return ["PREPARING", "waiting"];
   return ["GROUND LAYER COVERING", "dropped"];
 }

@@ -1,0 +1,398 @@
+"""The live map (`gcs plan --web`): its server over real HTTP, and the page in a real browser.
+
+The browser is Debian's chromium driven by Playwright (never a downloaded browser). The
+end-to-end test loads the page during an embedded run and watches the drone marker move,
+the drop marker appear within a second of the drop's arrival, a command button change the
+drone's mode, and that no request leaves 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+import pytest
+import yaml
+
+from gcs.web.address import WebAddress, parse_web_address
+from gcs.web.server import WebServer
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+HERE = Path(__file__).parent
+ROOT = HERE.parent
+# Screenshots also go here when set (the ones in docs/ were made so).
+SHOTS_ENV = "GCS_WEB_SCREENSHOTS"
+
+# The e2e test's incident: like test_gcs_plan_e2e's small one, with a longer way from the
+# staging point to the drop, so that the page sees the flight at a low speedup.
+WEB_INCIDENT = {
+    "name": "Small test incident",
+    "incident": "gcs-web-e2e",
+    "origin": {"lat": 27.3380, "lon": -82.5280, "alt_m": 5.0},
+    "region": {"xmin": -300, "xmax": 300, "ymin": -300, "ymax": 300},
+    "importance": {"kind": "plume", "spill": [150.0, 0.0], "sigma_x": 20, "sigma_y": 90,
+                   "wind": {"k": 0.1, "y0": 0}},
+    "control": {"t_final_s": 600, "drop_tolerance_m": 0.1},
+    "staging": [-250, -250],
+    "agents": [
+        {"id": "drone-1", "type": "drone", "speed_mps": 15, "sysid": 3, "altitude_m": 10,
+         "payload": {"id": "sensor-1", "speed_mps": 5}},
+        {"id": "ugv-1", "type": "ground_robot", "speed_mps": 5, "start": [-200, -200]},
+        {"id": "ugv-2", "type": "ground_robot", "speed_mps": 5, "start": [-200, 200]},
+        {"id": "ugv-3", "type": "ground_robot", "speed_mps": 5, "start": [200, -200]},
+    ],
+    "flight": {"climb_mps": 5, "descent_mps": 3},
+}
+SPEEDUP = 4
+
+# Installed before the page's own script: when the drop first arrives over the WebSocket,
+# and when its marker first is in the DOM (one clock: performance.now()).
+WATCH_JS = """
+window.__watch = { wsDropAt: null, domDropAt: null };
+const NativeWebSocket = window.WebSocket;
+window.WebSocket = function (url, protocols) {
+  const ws = new NativeWebSocket(url, protocols);
+  ws.addEventListener("message", (m) => {
+    if (window.__watch.wsDropAt === null &&
+        (m.data.includes('"type":"drop"') || m.data.includes('"actual":{')))
+      window.__watch.wsDropAt = performance.now();
+  });
+  return ws;
+};
+window.WebSocket.prototype = NativeWebSocket.prototype;
+new MutationObserver(() => {
+  if (window.__watch.domDropAt === null && document.querySelector("[data-drop]"))
+    window.__watch.domDropAt = performance.now();
+}).observe(document, { childList: true, subtree: true });
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def need_browser() -> None:
+    """Skip without chromium on a developer's machine; in CI it must be there (dev.sh)."""
+    if CHROMIUM.exists():
+        return
+    if os.environ.get("CI"):
+        pytest.fail(f"{CHROMIUM} is missing: ./dev.sh test installs it (apt-get) as root")
+    pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
+
+
+@contextlib.contextmanager
+def browser_page(viewport: tuple[int, int] = (1280, 800)) -> Iterator[tuple[Any, list[str]]]:
+    """A chromium page; every request that would leave 127.0.0.1 is refused and listed."""
+    need_browser()
+    from playwright.sync_api import sync_playwright
+
+    outside: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            context = browser.new_context(viewport={"width": viewport[0],
+                                                    "height": viewport[1]})
+
+            def guard(route: Any) -> None:
+                url = route.request.url
+                if url.startswith("data:") or urlparse(url).hostname == "127.0.0.1":
+                    route.continue_()
+                else:
+                    outside.append(url)
+                    route.abort()
+
+            context.route("**/*", guard)
+            page = context.new_page()
+            page.on("request", lambda r: None if _local(r.url) else outside.append(r.url))
+            page.on("websocket", lambda ws: None if _local(ws.url) else outside.append(ws.url))
+            yield page, outside
+        finally:
+            browser.close()
+
+
+def _local(url: str) -> bool:
+    return url.startswith("data:") or urlparse(url).hostname == "127.0.0.1"
+
+
+def http(url: str, *, data: dict | None = None, headers: dict | None = None
+         ) -> tuple[int, Any]:
+    body = json.dumps(data).encode() if data is not None else None
+    req = urllib.request.Request(url, data=body, headers={
+        **({"Content-Type": "application/json"} if data is not None else {}), **(headers or {})})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r:
+            raw = r.read()
+            return r.status, json.loads(raw) if r.headers.get_content_type().endswith(
+                "json") else raw
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read() or b"null")
+
+
+# The address ---------------------------------------------------------------------------------
+
+def test_web_address_defaults_to_loopback_and_asks_a_token_elsewhere() -> None:
+    assert parse_web_address("8080") == WebAddress("127.0.0.1", 8080)
+    assert parse_web_address("[::1]:9000") == WebAddress("::1", 9000)
+    assert parse_web_address("localhost:80").loopback
+    assert WebAddress("127.0.0.1", 1).new_token() is None
+    token = WebAddress("0.0.0.0", 1).new_token()
+    assert token is not None and len(token) >= 20
+    for bad in ("", "x", "127.0.0.1:", "1.2.3.4:99999", "host.example:80", "::1:80"):
+        with pytest.raises(ValueError):
+            parse_web_address(bad)
+
+
+def test_gcs_plan_refuses_a_bad_web_address_in_one_line(tmp_path: Path) -> None:
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text(yaml.safe_dump(WEB_INCIDENT), encoding="utf-8")
+    for flags, word in ((["--web", "nowhere:80"], "--web"),
+                        (["--web", "8080", "--tiles", str(tmp_path / "none")], "--tiles")):
+        proc = subprocess.run([sys.executable, "-m", "gcs.cli", "plan", "--scenario",
+                               str(scenario), "--run-dir", str(tmp_path / "run"), *flags],
+                              capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and word in lines[0], proc.stderr
+
+
+# The server, with stand-in data ------------------------------------------------------------
+
+STATIC = {"name": "Stand-in incident", "incident": "stand-in",
+          "origin": {"lat": 27.338, "lon": -82.528},
+          "region": {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon",
+                     "coordinates": [[[-82.529, 27.337], [-82.527, 27.337], [-82.527, 27.339],
+                                      [-82.529, 27.339], [-82.529, 27.337]]]}},
+          "importance": {"url": "api/importance.png",
+                         "bounds": [[27.337, -82.529], [27.339, -82.527]]},
+          "planned_drops": [], "offline_loss": {"t": [0, 10], "loss": [1, 0.5]},
+          "tiles": None}
+STATIC["fence"] = STATIC["region"]
+ONE_PIXEL_PNG = bytes.fromhex(
+    "89504e470d0a1a0a0000000d4948445200000001000000010806000000"
+    "1f15c4890000000d49444154789c6360000002000001e221bc330000000049454e44ae426082")
+
+
+def stand_in_state(with_events: bool = False) -> dict[str, Any]:
+    state = {"t": 1.0, "loss": 0.9, "drops": [], "trails": {}, "launched": True,
+             "finished": False, "failures": [], "loss_curve": {"t": [0, 1], "loss": [1, 0.9]},
+             "cells": {"type": "FeatureCollection", "features": []},
+             "operator": {"available": False, "commands": ["hold"]},
+             "vehicles": [{"id": "drone-1", "type": "drone", "status": "airborne", "mode": "AUTO",
+                           "armed": True, "lat": 27.338, "lon": -82.528, "heading_deg": 90,
+                           "battery_pct": 80, "link_age_s": 0.2, "alt": 10}]}
+    if with_events:
+        state["events"] = []
+    return state
+
+
+@contextlib.contextmanager
+def stand_in_server(token: str | None = None, commands: list | None = None
+                    ) -> Iterator[WebServer]:
+    def command(name: str, vehicle: str | None) -> tuple[int, dict[str, Any]]:
+        if commands is not None:
+            commands.append((name, vehicle))
+        return 200, {"results": []}
+
+    server = WebServer(host="127.0.0.1", port=0, token=token,
+                       static=lambda: json.dumps(STATIC).encode(),
+                       importance_png=lambda: ONE_PIXEL_PNG, state=stand_in_state,
+                       events_since=lambda seq: (seq, []), command=command)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def test_a_token_is_required_where_one_was_given() -> None:
+    with stand_in_server(token="s3cret-token") as server:
+        base = f"http://127.0.0.1:{server.port}"
+        for path in ("/", "/api/state", "/static/app.js", "/api/static"):
+            status, body = http(base + path)
+            assert status == 401 and "token" in body["error"], path
+        status, body = http(base + "/api/command", data={"command": "hold", "vehicle": None})
+        assert status == 401
+        assert http(base + "/api/state?token=wrong")[0] == 401
+        status, state = http(base + "/api/state?token=s3cret-token")
+        assert status == 200 and state["vehicles"][0]["id"] == "drone-1"
+        status, _ = http(base + "/api/state", headers={"X-GCS-Token": "s3cret-token"})
+        assert status == 200
+
+
+def test_commands_are_json_from_this_origin_and_abort_is_confirmed() -> None:
+    sent: list = []
+    with stand_in_server(commands=sent) as server:
+        base = f"http://127.0.0.1:{server.port}"
+        url = base + "/api/command"
+        assert http(url, data={"command": "abort", "vehicle": "drone-1"})[0] == 400
+        assert http(url, data={"command": "fly-away", "vehicle": None})[0] == 400
+        assert http(url, data={"command": "hold"},
+                    headers={"Origin": "http://evil.example"})[0] == 403
+        assert http(base + "/api/state", headers={"Host": "evil.example"})[0] == 421
+        req = urllib.request.Request(url, data=b"command=hold",
+                                     headers={"Content-Type": "text/plain"})
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(req, timeout=10)
+        assert err.value.code == 415
+        assert sent == []  # nothing above reached the operator
+        assert http(url, data={"command": "abort", "vehicle": "drone-1", "confirm": True},
+                    headers={"Origin": base})[0] == 200
+        assert http(url, data={"command": "hold", "vehicle": None})[0] == 200
+        assert sent == [("abort", "drone-1"), ("hold", None)]
+
+
+def test_the_page_greys_the_commands_without_an_operator() -> None:
+    with stand_in_server() as server, browser_page() as (page, outside):
+        page.goto(f"http://127.0.0.1:{server.port}/")
+        page.wait_for_selector('[data-card="drone-1"]')
+        buttons = page.locator('button[data-command][data-vehicle="drone-1"]')
+        assert buttons.count() == 5
+        assert all(buttons.nth(i).is_disabled() for i in range(5))
+        assert page.locator("#operator-note").is_visible()
+        assert page.locator('.veh[data-vehicle="drone-1"]').count() == 1  # the marker
+        assert outside == []
+
+
+# The page during a real run ---------------------------------------------------------------
+
+def wait_port(port: int, proc: subprocess.Popen, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        assert proc.poll() is None, "gcs plan exited before serving the map"
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+            return
+        except OSError:
+            assert time.monotonic() < deadline, "the map did not open its port"
+            time.sleep(0.2)
+
+
+def metres_between(a: tuple[float, float], b: tuple[float, float]) -> float:
+    dlat = (b[0] - a[0]) * 111_320.0
+    dlon = (b[1] - a[1]) * 111_320.0 * math.cos(math.radians(a[0]))
+    return math.hypot(dlat, dlon)
+
+
+def save_shot(page: Any, tmp_path: Path, name: str) -> Path:
+    path = tmp_path / name
+    page.screenshot(path=str(path))
+    assert path.stat().st_size > 10_000  # a drawn page, not a blank one
+    if os.environ.get(SHOTS_ENV):
+        target = Path(os.environ[SHOTS_ENV])
+        target.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(target / name))
+    return path
+
+
+def drone_mode(page: Any) -> str:
+    return page.locator('[data-card="drone-1"] [data-field="mode"]').inner_text()
+
+
+@pytest.mark.timeout(600)
+def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
+    need_browser()
+    scenario = tmp_path / "web.yaml"
+    scenario.write_text(yaml.safe_dump(WEB_INCIDENT), encoding="utf-8")
+    port = free_port()
+    log = (tmp_path / "gcs.log").open("w")
+    proc = subprocess.Popen(
+        [sys.executable, str(HERE / "web_standin_gcs.py"), "plan", "--scenario", str(scenario),
+         "--speedup", str(SPEEDUP), "--web", f"127.0.0.1:{port}", "--yes",
+         "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path / "run"),
+         "--report", str(tmp_path / "report.json")],
+        stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
+        env=dict(os.environ, MAVLINK20="1"))
+    try:
+        wait_port(port, proc, timeout=240)  # the plan (an offline simulation) comes first
+        base = f"http://127.0.0.1:{port}/"
+        with browser_page() as (page, outside):
+            page.add_init_script(WATCH_JS)
+            page.goto(base)
+            marker = page.locator('.veh[data-vehicle="drone-1"]')
+
+            # The drone marker moves while it flies to its drop point.
+            page.wait_for_function(
+                "document.querySelector('.veh[data-vehicle=\"drone-1\"]')?.dataset.status"
+                " === 'airborne'", timeout=120_000)
+            first = (float(marker.get_attribute("data-lat")),
+                     float(marker.get_attribute("data-lon")))
+            moved = 0.0
+            deadline = time.monotonic() + 30
+            while moved < 30.0 and time.monotonic() < deadline:
+                page.wait_for_timeout(250)
+                now = (float(marker.get_attribute("data-lat")),
+                       float(marker.get_attribute("data-lon")))
+                moved = metres_between(first, now)
+            assert moved >= 30.0, f"the drone marker moved only {moved:.1f} m"
+            save_shot(page, tmp_path, "live-map-mid-run.png")
+
+            # The drop marker appears within a second of the drop reaching the page.
+            page.wait_for_selector("[data-drop='drone-1']", timeout=120_000)
+            watch = page.evaluate("window.__watch")
+            assert watch["wsDropAt"] is not None and watch["domDropAt"] is not None
+            assert watch["domDropAt"] - watch["wsDropAt"] < 1000.0, watch
+            assert page.locator("#log li.ev-drop").count() >= 1
+            assert page.locator("#log li.ev-statustext").count() >= 1  # "Gripper ..."
+            status, state = http(base + "api/state")
+            (drop,) = state["drops"]
+            assert drop["actual"] is not None and drop["vehicle"] == "drone-1"
+            assert {"t", "loss", "vehicles", "drops"} <= state.keys()
+
+            # A command button reaches the vehicle: its mode changes.
+            hold = page.locator('button[data-command="hold"][data-vehicle="drone-1"]')
+            page.wait_for_function(
+                "!document.querySelector('button[data-command=\"hold\"]"
+                "[data-vehicle=\"drone-1\"]').disabled", timeout=10_000)
+            hold.click()
+            page.wait_for_function(
+                "document.querySelector('[data-card=\"drone-1\"] [data-field=\"mode\"]')"
+                ".textContent === 'LOITER'", timeout=20_000)
+            status, state = http(base + "api/state")
+            assert next(v for v in state["vehicles"] if v["id"] == "drone-1")["mode"] == "LOITER"
+            save_shot(page, tmp_path, "live-map-after-drop.png")
+
+            # Abort asks first; cancelled, nothing is sent.
+            page.locator('button[data-command="abort"][data-vehicle="drone-1"]').click()
+            assert page.locator("#confirm").is_visible()
+            page.locator("#confirm-cancel").click()
+            assert not page.locator("#confirm").is_visible()
+            page.wait_for_timeout(500)
+            assert drone_mode(page) == "LOITER"
+
+            # Land: the drone comes down where it is and the run ends as usual.
+            page.locator('button[data-command="land"][data-vehicle="drone-1"]').click()
+            page.wait_for_function(
+                "document.querySelector('[data-card=\"drone-1\"] [data-field=\"mode\"]')"
+                ".textContent === 'LAND'", timeout=20_000)
+            assert outside == [], f"requests left 127.0.0.1: {outside}"
+        assert proc.wait(timeout=240) == 0, (tmp_path / "gcs.log").read_text()[-3000:]
+        report = json.loads((tmp_path / "report.json").read_text())
+        assert report["web"] == {"host": "127.0.0.1", "port": port, "token_required": False}
+        assert report["drops"][0]["actual"] is not None
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        log.close()
