@@ -385,7 +385,9 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
             assert outside == [], f"requests left 127.0.0.1: {outside}"
         assert proc.wait(timeout=240) == 0, (tmp_path / "gcs.log").read_text()[-3000:]
         report = json.loads((tmp_path / "report.json").read_text())
-        assert report["web"] == {"host": "127.0.0.1", "port": port, "token_required": False}
+        web = report["web"]
+        assert (web["host"], web["port"], web["token_required"]) == ("127.0.0.1", port, False)
+        assert web["pushes"] > 0 and web["server_cpu_s"] > 0
         assert report["drops"][0]["actual"] is not None
     finally:
         if proc.poll() is None:

@@ -240,3 +240,7 @@ class WebMap(RunModule):
 
     def close(self) -> None:
         self.server.stop()
+        web = self.ctx.report.extra.get("web", {})
+        web["pushes"] = self.server.pushes
+        if self.server.cpu_s is not None:
+            web["server_cpu_s"] = round(self.server.cpu_s, 3)

@@ -23,6 +23,7 @@ import asyncio
 import hmac
 import json
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,7 @@ class WebServer:
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self.pushes = 0  # state messages sent (to all clients: one count per push)
+        self.cpu_s: float | None = None  # the server thread's CPU time, once it has stopped
 
     # Life ----------------------------------------------------------------------------------
     def start(self, timeout: float = 10.0) -> None:
@@ -87,6 +89,7 @@ class WebServer:
         finally:
             loop.run_until_complete(self._shutdown())
             loop.close()
+            self.cpu_s = time.thread_time()  # everything the map cost on this thread
 
     async def _bind(self) -> None:
         self._urgent, self._stopping = asyncio.Event(), asyncio.Event()

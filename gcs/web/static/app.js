@@ -209,6 +209,8 @@ function headline(state) {
   if (drones.some((d) => d.status === "aborted")) return ["ABORTED", "alarm"];
   const done = state.drops.filter((d) => d.actual).length;
   if (drones.some((d) => d.status === "airborne")) return ["DRONE IN FLIGHT", "flying"];
+  if (drones.some((d) => ["LOITER", "BRAKE", "HOLD", "AUTO.LOITER"].includes(d.mode) && d.alt > 1))
+    return ["DRONE HOLDING (OPERATOR)", "flying"];
   const returning = drones.some((d) => d.status === "dropped" && d.alt != null && d.alt > 1);
   if (done && done === state.drops.length) return [returning ? "DRONE RETURNING" : "SENSORS DROPPED", "dropped"];
   if (!state.launched) return ["PREPARING", "waiting"];
