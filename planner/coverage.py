@@ -18,7 +18,7 @@ positions it partitions Q with `planner.integrals.partition` and returns
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -92,7 +92,7 @@ class LayerStep:
     loss: float  # H(t) / H0
     max_goal_distance_m: float
     # The layer's Voronoi cells in robot_ids order ((k, 2) ENU vertex arrays), for a map.
-    cells: tuple[np.ndarray, ...] = ()
+    cells: tuple[np.ndarray, ...] = field(default=(), compare=False, repr=False)
 
 
 class CoverageController:
