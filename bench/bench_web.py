@@ -5,8 +5,8 @@ flown twice in a subprocess: without --web, then with --web and one WebSocket cl
 reading every push as the page does. Printed per run: wall and CPU seconds of the GCS
 process (os.wait4's rusage), CPU per wall second; for the --web run also the messages and
 state snapshots per second the client received, their mean size, the extra CPU against
-the run without the map (per wall second, so that runs of different length compare; on a
-shared machine this difference is within the noise of the planning and the simulators),
+the run without the map (CPU seconds: both runs fly the same vehicle time; on a shared
+machine this difference carries the noise of the planning and the simulators),
 and the map server thread's own CPU time (snapshots, JSON, sockets), from report.json.
 
 Teams: the small test incident, Sarasota (configs/sarasota.yaml), and 10 drones + 100
@@ -135,7 +135,7 @@ def bench(name: str, scenario: Path, speedup: float, t_final: float, tmp: Path) 
     web = fly(scenario, speedup, t_final, tmp / f"{name}-web", port)
     count.stop.set()
     reader.join(timeout=10)
-    extra = web.cpu_per_wall - base.cpu_per_wall
+    extra = web.cpu_s - base.cpu_s  # the same vehicle-time work, so CPU seconds compare
     size = count.bytes / count.messages if count.messages else 0
     print(f"{name:28s} speedup {speedup:g}, t_final {t_final:g} s")
     print(f"  without --web: wall {base.wall_s:6.1f} s  CPU {base.cpu_s:6.1f} s  "
@@ -143,8 +143,8 @@ def bench(name: str, scenario: Path, speedup: float, t_final: float, tmp: Path) 
     print(f"  with --web:    wall {web.wall_s:6.1f} s  CPU {web.cpu_s:6.1f} s  "
           f"CPU/wall {web.cpu_per_wall:5.2f}  (exit {web.returncode})")
     print(f"  page: {count.rate:4.2f} snapshots/s, {count.message_rate:4.2f} messages/s, "
-          f"{size / 1024:5.1f} KiB a message; extra CPU {extra:+.3f} s per wall s "
-          f"({100 * extra / base.cpu_per_wall:+.0f} % of the run without the map)")
+          f"{size / 1024:5.1f} KiB a message; extra CPU {extra:+.2f} s "
+          f"({100 * extra / base.cpu_s:+.0f} % of the run without the map)")
     if web.server_cpu_s is not None:
         print(f"  the map server's own thread: {web.server_cpu_s:.2f} s CPU over "
               f"{web.wall_s:.1f} s = {100 * web.server_cpu_s / web.wall_s:.1f} % of a core "
