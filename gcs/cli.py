@@ -148,6 +148,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="refuse to fly unless every scenario drone answers (default: fly the drones "
         "that answered, re-planned for them)",
     )
+    plan.add_argument(
+        "--web",
+        metavar="[HOST:]PORT",
+        help="serve the live map at http://HOST:PORT/ (HOST default 127.0.0.1; any other "
+        "interface needs the token printed on the console)",
+    )
+    plan.add_argument(
+        "--tiles", metavar="DIR", help="a local folder of z/x/y map tiles for --web"
+    )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
     plan.add_argument(
@@ -212,6 +221,7 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
             raise UserError(f"--force {check}: not a pre-flight check "
                             f"({', '.join(FORCEABLE)})")
     signing_key = _signing_key(args)
+    web, tiles = _web_options(args)
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir
     options = RunOptions(
         scenario=scenario,
@@ -235,6 +245,8 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
         setup_signing=bool(args.setup_signing),
         force=tuple(args.force),
         require_all=bool(args.require_all),
+        web=web,
+        tiles=tiles,
     )
     _check_writable(options)
     return options
@@ -252,6 +264,25 @@ def _signing_key(args: argparse.Namespace) -> Any:
         return load_key(args.signing_key)
     except SigningKeyError as exc:
         raise UserError(f"--signing-key {exc}") from None
+
+
+def _web_options(args: argparse.Namespace) -> tuple[Any, Path | None]:
+    """--web [HOST:]PORT and --tiles DIR, checked."""
+    web = tiles = None
+    if args.web is not None:
+        from gcs.web.address import parse_web_address
+
+        try:
+            web = parse_web_address(args.web)
+        except ValueError as exc:
+            raise UserError(f"--web {exc}") from None
+    if args.tiles is not None:
+        if args.web is None:
+            raise UserError("--tiles is a folder of map tiles for --web; pass --web too")
+        tiles = Path(args.tiles)
+        if not tiles.is_dir():
+            raise UserError(f"--tiles {tiles}: not a folder (expected DIR/z/x/y.png)")
+    return web, tiles
 
 
 def _check_writable(options: Any) -> None:

@@ -137,6 +137,8 @@ class LiveRun:
                        ConsoleFeed(ctx, self.ground), GeoOutputs(ctx, self.ground),
                        GeoFence(ctx), Preflight(ctx),
                        RunRecord(ctx, self.ground, saved.record if saved else None)]
+        if options.web is not None:
+            ctx.modules.append(_web_map(ctx, self.ground))
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None
@@ -434,6 +436,19 @@ class LiveRun:
         for module in reversed(self.modules):  # the bridge closes before the simulators
             with contextlib.suppress(Exception):
                 module.close()
+
+
+def _web_map(ctx: RunContext, ground: GroundLayer) -> RunModule:
+    """The live map (aiohttp imported only when asked for); a port in use is the user's."""
+    from gcs.errors import UserError
+    from gcs.web.module import WebMap
+
+    address = ctx.options.web
+    try:
+        return WebMap(ctx, ground, address, tiles=ctx.options.tiles)
+    except OSError as exc:
+        raise UserError(f"--web {address.host}:{address.port}: cannot listen there: "
+                        f"{exc.strerror or exc}") from None
 
 
 def _safe(url: str) -> str:

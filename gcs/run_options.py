@@ -37,6 +37,8 @@ class RunOptions:
     force: tuple[str, ...] = ()  # pre-flight checks whose fail does not stop the launch
     require_all: bool = False  # every scenario drone must answer, or nothing flies
     resumed: bool = False  # `--resume`: carries on a run a crashed GCS left (gcs.resume)
+    web: Any = None  # gcs.web.WebAddress: serve the live map there (--web)
+    tiles: Path | None = None  # a local z/x/y tile folder for the map (--tiles)
 
     @property
     def joins_zenoh(self) -> bool:

@@ -95,6 +95,11 @@ class LayerStep:
     # or exports the layer; None where a step is built by hand.
     partition: Partition | None = field(default=None, compare=False, repr=False)
 
+    @property
+    def cells(self) -> tuple[np.ndarray, ...]:
+        """The layer's Voronoi cells in robot_ids order ((k, 2) ENU vertex arrays)."""
+        return tuple(self.partition.cells) if self.partition is not None else ()
+
 
 class CoverageController:
     """Goals, loss and convergence of one layer over time, from its agents' positions."""
