@@ -117,11 +117,13 @@ def _sys_status(d: SimDrone):
     health = SENSORS if d.ekf_ok else SENSORS & ~M.MAV_SYS_STATUS_SENSOR_GPS
     if d.ekf_ok:
         health |= M.MAV_SYS_STATUS_PREARM_CHECK
+    fence_present, fence_enabled, fence_health = d.fence.sys_status_bits()
     b = d.battery
     return d.mav.sys_status_encode(
-        SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK, SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK,
-        health, 150, int(b.voltage_v * 1000), int(b.current_a * 100), int(b.remaining_pct),
-        0, 0, 0, 0, 0, 0)
+        SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK | fence_present,
+        SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK | fence_enabled,
+        health | fence_health, 150, int(b.voltage_v * 1000), int(b.current_a * 100),
+        int(b.remaining_pct), 0, 0, 0, 0, 0, 0)
 
 
 def _gps_raw_int(d: SimDrone):

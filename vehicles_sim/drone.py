@@ -35,6 +35,7 @@ from vehicles_sim import _drone_authority as authority
 from vehicles_sim import _drone_commands as commands
 from vehicles_sim import _drone_telemetry as telemetry
 from vehicles_sim._drone_auto import AutoEngine, LandHere, ReturnHome
+from vehicles_sim._drone_fence import Fence
 from vehicles_sim._drone_flight import Kinematics
 from vehicles_sim._drone_geo import LocalGeodetic
 from vehicles_sim._drone_gripper import Gripper, GripperEvent
@@ -169,6 +170,7 @@ class SimDrone:
                                      lambda: self.mode == AUTO and self.auto.running,
                                      self._mission_changed)
         self.auto = AutoEngine(self)
+        self.fence = Fence(self)
         self.streams = telemetry.StreamScheduler(
             catch_up_s=max(1.0, telemetry.CATCH_UP_WALL_S * clock.speedup))
 
@@ -522,6 +524,7 @@ class SimDrone:
             k.target = None  # on the ground and not climbing: a copter does not taxi
         k.advance(dt)
         self._touchdown_or_liftoff(t)
+        self.fence.step()
         if self.armed and self.landed:
             climbing = self.kin.target is not None and self.kin.target[2] > 0
             if climbing:

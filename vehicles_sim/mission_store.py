@@ -164,6 +164,14 @@ def _param_error(item: MissionItem) -> int | None:
             return mavlink.MAV_MISSION_INVALID_PARAM1
         if not _in_range(p2, 0, 65535, integer=True):
             return mavlink.MAV_MISSION_INVALID_PARAM2
+    elif cmd in (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                 mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+        if not _in_range(p1, 3, MAX_ITEMS, integer=True):  # the polygon's vertex count
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+    elif cmd in (mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                 mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION):
+        if not 0 < p1 <= 1e7:  # radius, metres
+            return mavlink.MAV_MISSION_INVALID_PARAM1
     elif cmd in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TIME):
         if not _in_range(p1, 0, MAX_HOLD_S):
             return mavlink.MAV_MISSION_INVALID_PARAM1
@@ -250,6 +258,11 @@ class MissionStore:
     def mission(self) -> list[MissionItem]:
         """The mission list, seq 0 being home."""
         return self._lists[MISSION]
+
+    @property
+    def fence(self) -> list[MissionItem]:
+        """The fence list (replaced whole by an upload, so identity tells a change)."""
+        return self._lists[FENCE]
 
     @property
     def uploading(self) -> bool:

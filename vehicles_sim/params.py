@@ -8,6 +8,7 @@ parameters are read by the vehicle only at boot, as ArduPilot does.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 # MAV_PARAM_TYPE values.
@@ -53,6 +54,10 @@ def default_params(sysid: int, *, gripper: bool, wp_speed_cms: float) -> list[Pa
         Param("GRIP_NEUTRAL", 1500, INT16),
         Param("GRIP_REGRAB", 0, INT16),
         Param("SERVO9_FUNCTION", GRIPPER_SERVO_FUNCTION if gripper else 0, INT16),
+        Param("FENCE_ENABLE", 0, INT8),
+        Param("FENCE_TYPE", 7, INT8),
+        Param("FENCE_ACTION", 1, INT8),
+        Param("FENCE_ALT_MAX", 100, REAL32),
     ]
 
 
@@ -84,7 +89,7 @@ class ParamTable:
         if i is None:
             return None
         p = self._params[i]
-        if value != value:  # NaN is never stored
+        if not math.isfinite(value):  # ArduPilot ignores a NaN or infinite PARAM_SET
             return p
         p.value = float(value) if p.ptype == REAL32 else float(round(value))
         return p
