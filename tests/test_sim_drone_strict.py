@@ -202,6 +202,8 @@ def test_the_configured_gcs_sysid_may_take_over_and_a_disarmed_drone_obeys_anyon
             Gcs(url, source_system=66)
         try:
             script.recv("HEARTBEAT")
+            script.mav.param_request_read_send(1, 1, b"MAV_GCS_SYSID", -1)
+            assert script.recv("PARAM_VALUE").param_value == 200
             _arm_in_guided(script)
             assert other.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == M.MAV_RESULT_DENIED
             assert operator.command(M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED

@@ -151,6 +151,8 @@ class SimDrone:
         wp_speed = min(DEFAULT_WP_SPEED_MPS, agent.speed_mps)
         self.params = ParamTable(default_params(self.sysid, gripper=True,
                                                 wp_speed_cms=wp_speed * 100.0))
+        if gcs_sysid is not None:  # ArduPilot's name for the GCS it answers to
+            self.params.set("MAV_GCS_SYSID", gcs_sysid)
         flight = scenario.flight
         start = scenario.start_of(agent)
         self.kin = Kinematics(speed_mps=wp_speed, max_speed_mps=agent.speed_mps,
