@@ -43,6 +43,25 @@ def gcs(fleet):
     g.close()
 
 
+def _upload(gcs: Gcs, items: list[tuple], mission_type: int = 0):
+    """Upload; the final ACK other than INVALID_SEQUENCE. At 20x on a loaded machine the
+    drone's re-request (1 vehicle s = 50 ms) can cross our answer, and the duplicate item is
+    refused with INVALID_SEQUENCE while the transfer goes on, as on ArduPilot."""
+    gcs.backlog.clear()  # requests and ACKs left over from an earlier transfer
+    gcs.mav.mission_count_send(1, 1, len(items), mission_type)
+    while True:
+        msg = gcs.recv(["MISSION_REQUEST", "MISSION_ACK"], 5.0)
+        if msg.get_type() == "MISSION_ACK":
+            if msg.type != M.MAV_MISSION_INVALID_SEQUENCE:
+                return msg
+            continue
+        if msg.seq >= len(items):
+            continue
+        frame, cmd, p1, p2, p3, p4, x, y, z = items[msg.seq]
+        gcs.mav.mission_item_int_send(1, 1, msg.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y,
+                                      z, mission_type)
+
+
 def _mission_count(gcs: Gcs) -> int:
     gcs.mav.mission_request_list_send(1, 1, 0)
     return gcs.recv("MISSION_COUNT").count
@@ -67,8 +86,8 @@ def _mission_count(gcs: Gcs) -> int:
     ((REL, M.MAV_CMD_NAV_WAYPOINT, -5, 0, 0, 0, X, Y, 10), M.MAV_MISSION_INVALID_PARAM1),
 ])
 def test_unusable_parameters_are_refused_at_upload_naming_the_parameter(gcs, item, result):
-    assert gcs.upload(MISSION).type == M.MAV_MISSION_ACCEPTED
-    ack = gcs.upload([HOME, TAKEOFF, item, MISSION[-1]])
+    assert _upload(gcs, MISSION).type == M.MAV_MISSION_ACCEPTED
+    ack = _upload(gcs, [HOME, TAKEOFF, item, MISSION[-1]])
     assert ack.type == result
     assert _mission_count(gcs) == len(MISSION)  # the old mission is kept whole
 
@@ -96,7 +115,7 @@ def test_a_failing_mission_handler_is_skipped_and_the_vehicle_keeps_flying(gcs, 
         raise RuntimeError("a handler bug")
 
     monkeypatch.setattr(_drone_commands, "change_speed", broken)
-    assert gcs.upload(MISSION).type == M.MAV_MISSION_ACCEPTED
+    assert _upload(gcs, MISSION).type == M.MAV_MISSION_ACCEPTED
     gcs.arm_when_ready()
     assert gcs.set_mode(4).result == M.MAV_RESULT_ACCEPTED
     assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0).result == M.MAV_RESULT_ACCEPTED
@@ -143,7 +162,7 @@ def test_a_second_tcp_client_is_served_beside_the_first(fleet, gcs):
         gcs.collect(0.1)
         assert gcs.recv("HEARTBEAT").autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
         # the mission protocol of the first goes on while the second is connected
-        assert gcs.upload(MISSION).type == M.MAV_MISSION_ACCEPTED
+        assert _upload(gcs, MISSION).type == M.MAV_MISSION_ACCEPTED
     finally:
         other.close()
     gcs.mav.ping_send(14, 14, 0, 0)
@@ -157,7 +176,7 @@ def _armed(gcs: Gcs) -> bool:
 
 
 def _arm_in_guided(gcs: Gcs) -> None:
-    assert gcs.upload(MISSION).type == M.MAV_MISSION_ACCEPTED
+    assert _upload(gcs, MISSION).type == M.MAV_MISSION_ACCEPTED
     gcs.arm_when_ready()
     assert gcs.set_mode(4).result == M.MAV_RESULT_ACCEPTED
     assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30).result == \
@@ -248,22 +267,22 @@ def _sys_status(gcs: Gcs):
 
 
 def test_fence_is_stored_apart_from_the_mission_and_read_back(gcs):
-    assert gcs.upload(MISSION).type == M.MAV_MISSION_ACCEPTED
+    assert _upload(gcs, MISSION).type == M.MAV_MISSION_ACCEPTED
     fence = _fence_square(45.0)
-    assert gcs.upload(fence, M.MAV_MISSION_TYPE_FENCE).type == M.MAV_MISSION_ACCEPTED
+    assert _upload(gcs, fence, M.MAV_MISSION_TYPE_FENCE).type == M.MAV_MISSION_ACCEPTED
     got = gcs.download(M.MAV_MISSION_TYPE_FENCE)
     assert [(i.command, i.param1, i.x, i.y) for i in got] == [
         (M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 4, f[6], f[7]) for f in fence]
     assert _mission_count(gcs) == len(MISSION)
     bad = [(*v[:2], 2, *v[3:]) if i == 0 else v for i, v in enumerate(fence)]  # 2 vertices
-    ack = gcs.upload(bad, M.MAV_MISSION_TYPE_FENCE)
+    ack = _upload(gcs, bad, M.MAV_MISSION_TYPE_FENCE)
     assert ack.type == M.MAV_MISSION_INVALID_PARAM1
 
 
 @pytest.mark.parametrize("breach", ["polygon", "altitude"])
 def test_a_fence_breach_switches_to_rtl_and_says_so(gcs, breach):
     fence = _fence_square(45.0)
-    assert gcs.upload(fence, M.MAV_MISSION_TYPE_FENCE).type == M.MAV_MISSION_ACCEPTED
+    assert _upload(gcs, fence, M.MAV_MISSION_TYPE_FENCE).type == M.MAV_MISSION_ACCEPTED
     _set_param(gcs, "FENCE_ALT_MAX", 20.0)
     status = _sys_status(gcs)
     bit = M.MAV_SYS_STATUS_GEOFENCE
