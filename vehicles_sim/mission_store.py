@@ -169,6 +169,14 @@ def _param_error(item: MissionItem) -> int | None:
             return mavlink.MAV_MISSION_INVALID_PARAM1
         if cmd == mavlink.MAV_CMD_NAV_WAYPOINT and not _in_range(p2, 0, 1e6):
             return mavlink.MAV_MISSION_INVALID_PARAM2  # acceptance radius, metres
+    elif cmd in (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                 mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+        if not _in_range(p1, 3, MAX_ITEMS, integer=True):  # the polygon's vertex count
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+    elif cmd in (mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                 mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION):
+        if not 0 < p1 <= 1e7:  # radius, metres
+            return mavlink.MAV_MISSION_INVALID_PARAM1
     return None
 
 

@@ -8,6 +8,7 @@ parameters are read by the vehicle only at boot, as ArduPilot does.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 # MAV_PARAM_TYPE values.
@@ -105,7 +106,7 @@ class ParamTable:
         if i is None:
             return None
         p = self._params[i]
-        if value != value:  # NaN is never stored
+        if not math.isfinite(value):  # ArduPilot ignores a NaN or infinite PARAM_SET
             return p
         p.value = float(value) if p.ptype == REAL32 else float(round(value))
         return p
