@@ -384,12 +384,24 @@ def _exchange(link: MavLink, inbox: Inbox, request: Message, timing: _Timing, re
 
 # Verification --------------------------------------------------------------------------
 
+# A global frame and its _INT twin name the same coordinates (the _INT ones only say x/y are
+# degrees * 1e7, which MISSION_ITEM_INT always is): PX4 reads items uploaded in GLOBAL (0) /
+# GLOBAL_RELATIVE_ALT (3) back as GLOBAL_INT (5) / GLOBAL_RELATIVE_ALT_INT (6).
+_INT_TWIN = {0: 5, 3: 6, 10: 11}  # GLOBAL, GLOBAL_RELATIVE_ALT, GLOBAL_TERRAIN_ALT
+
+
+def same_frame(a: int, b: int) -> bool:
+    """True when frames `a` and `b` mean the same thing for a mission item."""
+    return _INT_TWIN.get(a, a) == _INT_TWIN.get(b, b)
+
+
 def verify(uploaded: Sequence[MissionItem], downloaded: Sequence[MissionItem],
            autopilot: Autopilot) -> list[str]:
     """Differences between what was sent and what the vehicle stored; [] when they match.
 
     Allows for the autopilot's known rewrites: ArduPilot replaces item 0 by the actual home
-    and reads MAV_FRAME_MISSION back as frame 0; DO items keep only their first params.
+    and reads MAV_FRAME_MISSION back as frame 0; PX4 reads global frames back as their _INT
+    twins (`same_frame`); DO items keep only their first params.
     """
     r = rules(autopilot)
     problems: list[str] = []
@@ -414,7 +426,8 @@ def _item_differences(up: MissionItem, down: MissionItem, mission_frame_as: int 
     frame = up.frame
     if frame == MAV_FRAME_MISSION and mission_frame_as is not None:
         frame = mission_frame_as
-    if down.frame != frame and not (up.is_do or up.command == MAV_CMD_NAV_RETURN_TO_LAUNCH):
+    if not same_frame(down.frame, frame) and not (
+            up.is_do or up.command == MAV_CMD_NAV_RETURN_TO_LAUNCH):
         out.append(f"{where}: frame {down.frame}, expected {frame}")
     names = ["param1", "param2"] if up.is_do else []
     if up.command == MAV_CMD_NAV_WAYPOINT:

@@ -7,7 +7,8 @@ MISSION_REQUEST_INT, MISSION_ITEM_REACHED repeated ~10 times at 1 Hz for NAV and
 never for RTL (some can be skipped, as at high speed factors), the in-mission gripper is seen
 only as its item reached, a direct DO_GRIPPER gets COMMAND_ACK IN_PROGRESS then ACCEPTED
 after 3 s of vehicle time (no ACK at all without a gripper), STATUSTEXT lines end in a tab,
-MISSION_START switches to mission mode and arms, and both are refused for a mission whose
+items uploaded in MAV_FRAME_GLOBAL / GLOBAL_RELATIVE_ALT read back as GLOBAL_INT /
+GLOBAL_RELATIVE_ALT_INT (5 / 6), MISSION_START switches to mission mode and arms, and both are refused for a mission whose
 NAV_TAKEOFF altitude (AMSL) is not above home (PX4's feasibility check); `home` may lie at
 any altitude, not only the scenario origin's. A disarm in the air is DENIED (unless forced);
 a switch to AUTO.RTL abandons the mission, flies home and lands. Time runs `speedup` times
@@ -35,6 +36,9 @@ FRAME_MISSION = 2
 CMD_WAYPOINT, CMD_RTL, CMD_LAND, CMD_TAKEOFF = 16, 20, 21, 22
 CMD_CHANGE_SPEED, CMD_GRIPPER = 178, 211
 M_PER_DEG = 111_320.0
+# On download PX4 gives items uploaded in GLOBAL / GLOBAL_RELATIVE_ALT as the _INT frames.
+DOWNLOAD_FRAME = {mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
+                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 MIN_TAKEOFF_M = 1.0  # a take-off lower than this above home is refused (as MIS_TAKEOFF_ALT)
 
 
@@ -290,8 +294,10 @@ class Px4LikeVehicle:
             self._ack(gcs, mavlink.MAV_MISSION_INVALID_SEQUENCE)
             return
         it = self.mission[msg.seq]
+        # PX4 stores global items as their _INT frames and reads them back so.
+        frame = DOWNLOAD_FRAME.get(it.frame, it.frame)
         self._send(mavlink.MAVLink_mission_item_int_message(
-            *gcs, it.seq, it.frame, it.command, int(it.seq == self._current), it.autocontinue,
+            *gcs, it.seq, frame, it.command, int(it.seq == self._current), it.autocontinue,
             *it.params, it.x, it.y, it.z, 0))
 
     _on_mission_request = _on_mission_request_int

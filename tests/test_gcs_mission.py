@@ -88,6 +88,16 @@ def test_verify_allows_ardupilot_rewrites_and_catches_real_differences():
     assert mission.verify(up, down[:-1], Autopilot.ARDUPILOT) == ["6 items uploaded, 5 read back"]
 
 
+def test_verify_takes_each_global_frame_and_its_int_twin_as_one():
+    up = build(Autopilot.PX4)
+    as_int = [replace(i, frame={0: 5, 3: 6}.get(i.frame, i.frame)) for i in up]
+    assert mission.verify(up, as_int, Autopilot.PX4) == []
+    # ...but a relative altitude read back as an absolute one is still a difference.
+    swapped = [replace(i, frame={0: 6, 3: 5}.get(i.frame, i.frame)) for i in up]
+    problems = mission.verify(up, swapped, Autopilot.PX4)
+    assert any("MAV_CMD_NAV_TAKEOFF: frame 6, expected 0" in p for p in problems), problems
+
+
 # Protocol against the PX4-like vehicle ---------------------------------------------------
 
 def test_upload_download_clear_px4(px4):
@@ -100,6 +110,10 @@ def test_upload_download_clear_px4(px4):
     assert [(i.command, i.frame, i.x, i.y, i.z) for i in v.mission] == [
         (i.command, i.frame, i.x, i.y, i.z) for i in items]
     down = mission.download(link, 1, 1)
+    # PX4 reads GLOBAL / GLOBAL_RELATIVE_ALT items back as GLOBAL_INT / GLOBAL_RELATIVE_ALT_INT.
+    twins = {MAV_FRAME_GLOBAL: 5, MAV_FRAME_GLOBAL_RELATIVE_ALT: 6}
+    assert [i.frame for i in down] == [twins.get(i.frame, i.frame) for i in items]
+    assert {i.frame for i in down} >= {5, 6}
     assert mission.verify(items, down, Autopilot.PX4) == []
     mission.clear(link, 1, 1)
     assert v.mission == [] and mission.download(link, 1, 1) == []
