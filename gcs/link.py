@@ -325,10 +325,26 @@ class MavLink:
                 self._conn.mav.send(msg)
             except OSError as exc:
                 log.debug("%s: send failed: %s", self.url, exc)
+            else:
+                self._tlog_sent(msg)
         with self._lock:
             callbacks = list(self._sent_subscribers)
         for cb in callbacks:
             self._call(cb, msg)
+
+    def _tlog_sent(self, msg: Message) -> None:
+        """The one place a sent message reaches the tlog (a message that must never be
+        logged, such as one carrying a key, is kept out here)."""
+        buf = msg.get_msgbuf()
+        if buf:
+            self._tlog_write(buf)
+
+    def _tlog_write(self, buf: bytes | bytearray) -> None:
+        """One packet in pymavlink's tlog format: wall time in microseconds, big-endian."""
+        with self._tlog_lock:
+            if self._tlog is not None:
+                usec = int(time.time() * 1.0e6) & ~3
+                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
 
     def send_heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(
@@ -405,10 +421,7 @@ class MavLink:
         buf = msg.get_msgbuf()
         self.bytes_received += len(buf)
         self.messages_received += 1
-        with self._tlog_lock:
-            if self._tlog is not None:
-                usec = int(time.time() * 1.0e6) & ~3
-                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+        self._tlog_write(buf)
         sender: Sender = (msg.get_srcSystem(), msg.get_srcComponent())
         event: LinkEvent | None = None
         rejected: LinkEvent | None = None

@@ -15,7 +15,7 @@ from px4_like_vehicle import Px4LikeVehicle
 
 from gcs import commands, mission
 from gcs.autopilot import Autopilot, px4_custom_mode
-from gcs.link import LinkError, MavLink, VehicleNotFound, parse_url
+from gcs.link import LinkError, MavLink, VehicleNotFound, mavlink, parse_url
 from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
@@ -219,26 +219,32 @@ def test_two_vehicles_on_one_link_never_mix(gcs_link, vehicles):
     assert gcs_link.vehicle(11).mode == "AUTO.LOITER" and a.custom_mode == px4_custom_mode(4, 3)
 
 
-def test_tlog_holds_every_received_message(tmp_path, vehicles):
+def test_tlog_holds_both_directions_with_wall_time_stamps(tmp_path, vehicles):
     tlog = tmp_path / "run.tlog"
     link = MavLink.open("udpin:127.0.0.1:0", tlog_path=tlog)
     try:
         vehicles(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=5, speedup=10)
         link.wait_vehicle(5, timeout=3.0)
-        time.sleep(0.5)
+        commands.request_message(link, 5, 1, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        time.sleep(1.2)  # at least one more GCS HEARTBEAT
     finally:
         link.close()
     received = link.messages_received
     reader = mavutil.mavlink_connection(str(tlog))
-    types: dict[str, int] = {}
+    types: dict[tuple[int, str], int] = {}
     stamps = []
     while (m := reader.recv_match()) is not None:
-        types[m.get_type()] = types.get(m.get_type(), 0) + 1
+        key = (m.get_srcSystem(), m.get_type())
+        types[key] = types.get(key, 0) + 1
         stamps.append(m._timestamp)
     reader.close()
-    assert sum(types.values()) == received > 10
-    assert types["HEARTBEAT"] >= 3 and types["GLOBAL_POSITION_INT"] >= 10
-    assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60
+    from_vehicle = sum(n for (src, _), n in types.items() if src == 5)
+    assert from_vehicle == received > 10
+    assert types[(5, "HEARTBEAT")] >= 3 and types[(5, "GLOBAL_POSITION_INT")] >= 10
+    # What the GCS (sysid 255) sent is there too: its HEARTBEATs and its command.
+    assert types[(255, "HEARTBEAT")] >= 2 and types[(255, "COMMAND_LONG")] >= 1
+    assert (5, "COMMAND_ACK") in types
+    assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60  # wall time
     # pymavlink's own log tool (what MAVProxy users reach for) reads it the same way.
     dump = Path(sys.executable).parent / "mavlogdump.py"
     if not dump.exists():
@@ -247,7 +253,8 @@ def test_tlog_holds_every_received_message(tmp_path, vehicles):
                          capture_output=True, text=True, timeout=60,
                          env={**os.environ, "MAVLINK20": "1"})
     lines = [ln for ln in out.stdout.splitlines() if "HEARTBEAT" in ln]
-    assert out.returncode == 0 and len(lines) == types["HEARTBEAT"]
+    heartbeats = types[(5, "HEARTBEAT")] + types[(255, "HEARTBEAT")]
+    assert out.returncode == 0 and len(lines) == heartbeats
 
 
 def test_tcp_link_reports_closed_peer_and_reconnects(vehicles):

@@ -153,14 +153,15 @@ def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str],
     assert any(line.startswith("*** ") and "DROP drone-1" in line
                for line in proc.stdout.splitlines())
 
-    # Every MAVLink byte received went to a tlog that pymavlink reads back.
+    # Every MAVLink byte received and sent went to a tlog that pymavlink reads back.
     (tlog,) = (tmp_path / "run").glob("*.tlog")
     log = mavutil.mavlink_connection(str(tlog))
-    seen = set()
+    seen, sent = set(), set()
     while (msg := log.recv_match()) is not None:
-        seen.add(msg.get_type())
+        (sent if msg.get_srcSystem() == 255 else seen).add(msg.get_type())
     wanted = tlog_types or {"HEARTBEAT", "GLOBAL_POSITION_INT", "STATUSTEXT", "MISSION_REQUEST"}
     assert seen >= wanted, wanted - seen
+    assert sent >= {"HEARTBEAT", "COMMAND_LONG", "MISSION_COUNT", "MISSION_ITEM_INT"}, sent
     assert (tmp_path / "run" / "loss.png").stat().st_size > 10_000
     rows = (tmp_path / "run" / "loss.csv").read_text().splitlines()
     assert rows[0] == "t_s,loss" and float(rows[1].split(",")[1]) == pytest.approx(1.0)
