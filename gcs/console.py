@@ -82,11 +82,37 @@ def event_line(ev: Event) -> str:
         parts.append(f"enu ({e:.1f}, {n:.1f})")
     if "alt" in ev:
         parts.append(f"alt {ev['alt']:.1f} m")
+    if ev.get("type") == "statustext":
+        parts.append(f"{ev.get('severity_name', ev.get('severity'))}: {ev.get('text', '')}")
+    if ev.get("type") == "operator_command":
+        parts.append(f"{ev.get('command')} {'acked' if ev.get('acked') else 'NOT ACKED'}")
+        if ev.get("detail"):
+            parts.append(f"({ev['detail']})")
     if ev.get("error_m") is not None:
         parts.append(f"error {ev['error_m']:.2f} m")
     if ev.get("message"):
         parts.append(f"- {ev['message']}")
     return " ".join(parts)
+
+
+DROP_STYLE = "bold black on yellow"
+
+
+def event_style(ev: Event) -> str | None:
+    """How an event stands out in the live log: drops highlighted, autopilot messages by
+    severity (EMERGENCY..ERROR red, WARNING yellow, NOTICE and INFO plain, DEBUG dim)."""
+    if ev.get("type") == "drop":
+        return DROP_STYLE
+    if ev.get("type") == "statustext":
+        severity = ev.get("severity", 6)
+        if severity <= 3:
+            return "bold red"
+        if severity == 4:
+            return "yellow"
+        return "dim" if severity >= 7 else None
+    if ev.get("type") == "operator_command":
+        return "bold cyan" if ev.get("acked") else "bold red"
+    return None
 
 
 class RunConsole:
@@ -97,7 +123,8 @@ class RunConsole:
         self.live_mode = self.console.is_terminal if live is None else live
         self._lock = threading.RLock()
         self._vehicles: dict[str, VehicleStatus] = {}
-        self._log: deque[tuple[str, bool]] = deque(maxlen=EVENT_LOG_LINES)
+        self._log: deque[tuple[str, str | None]] = deque(maxlen=EVENT_LOG_LINES)
+        self._keys_help: str | None = None
         self._loss: deque[float] = deque(maxlen=SPARK_WIDTH)
         self._loss_t: float | None = None
         self._last_status_t: float | None = None
@@ -154,7 +181,7 @@ class RunConsole:
         line = event_line(ev)
         is_drop = ev.get("type") == "drop"
         with self._lock:
-            self._log.append((line, is_drop))
+            self._log.append((line, event_style(ev)))
         if not self.live_mode:
             self.console.print(
                 ("*** " + line + " ***") if is_drop else line,
@@ -164,7 +191,7 @@ class RunConsole:
             )
             return
         if is_drop and self._live is not None:
-            self._live.console.print(Text(line, style="bold black on yellow"))
+            self._live.console.print(Text(line, style=DROP_STYLE))
             self._live.refresh()
 
     # Rendering -------------------------------------------------------------------------
@@ -238,11 +265,21 @@ class RunConsole:
         with self._lock:
             lines = list(self._log)
         text = Text()
-        for i, (line, is_drop) in enumerate(lines):
+        for i, (line, style) in enumerate(lines):
             if i:
                 text.append("\n")
-            text.append(line, style="bold black on yellow" if is_drop else None)
+            text.append(line, style=style)
         return Panel(text, title="events", title_align="left")
 
+    def set_keys_help(self, text: str | None) -> None:
+        """The operator's keys, shown under the event log (None: no keys)."""
+        with self._lock:
+            self._keys_help = text
+
     def render(self) -> RenderableType:
-        return Group(self.vehicle_table(), self.loss_panel(), self.log_panel())
+        parts: list[RenderableType] = [self.vehicle_table(), self.loss_panel(), self.log_panel()]
+        with self._lock:
+            keys = self._keys_help
+        if keys:
+            parts.append(Text(keys, style="bold"))
+        return Group(*parts)

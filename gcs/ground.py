@@ -1,5 +1,8 @@
 """The GCS's bridge to the ground robots on Zenoh: goals out, poses and liveliness in.
 
+Operator commands on `hazmat/{incident}/commands` are validated here (protocol.ground) and
+handed to the handler set with `set_command_handler`.
+
 Nothing Zenoh-typed leaves this module: robots are ids (str), poses are `RobotPose`
 dataclasses, appear/disappear are `RobotChange` items on `changes` (a queue.Queue) and, if
 given, calls of `on_change(robot_id, alive)` from a Zenoh thread (keep it short).
@@ -102,6 +105,7 @@ class GroundBridge:
         self._seq: dict[str, int] = {}
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
+        self._command_handler: Callable[[proto.OperatorCommand], None] | None = None
         self._session = open_session(zenoh_config)
         try:
             self._events_pub = self._session.declare_publisher(
@@ -112,6 +116,9 @@ class GroundBridge:
             )
             self._token_sub = self._session.liveliness().declare_subscriber(
                 proto.all_tokens_key(self.incident), self._on_token, history=True
+            )
+            self._command_sub = self._session.declare_subscriber(
+                proto.commands_key(self.incident), self._on_command
             )
             self._gcs_token = self._session.liveliness().declare_token(
                 proto.gcs_token_key(self.incident, str(self._session.info.zid()))
@@ -181,6 +188,27 @@ class GroundBridge:
             return
         if self._on_pose_cb is not None:
             self._call_user("on_pose", self._on_pose_cb, latest)
+
+    def set_command_handler(self, handler: Callable[[proto.OperatorCommand], None] | None
+                            ) -> None:
+        """Where valid operator commands from `hazmat/{incident}/commands` go (a Zenoh
+        thread calls it: hand the work on). None: commands are dropped."""
+        self._command_handler = handler
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            command = proto.decode_command(sample.payload.to_bytes())
+        except proto.ProtocolError as exc:
+            log.warning("dropped operator command on %s: %s", key, exc)
+            self._count(key, "malformed")
+            return
+        handler = self._command_handler
+        if handler is None:
+            log.warning("dropped operator command %s: nothing takes commands", command.id)
+            self._count(key, "no_handler")
+            return
+        self._call_user("on_command", handler, command)
 
     def _t_verdict(self, robot: str, t: float, mono: float) -> str | None:
         """Why a pose at `t` is refused (under self._lock), or None to take it."""

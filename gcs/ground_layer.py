@@ -168,10 +168,11 @@ class GroundLayer(RunModule):
         self.ctx.console.update_loss(t, step.loss)
 
     def converged(self) -> bool:
-        """Centroidal, with every sensor that can still come in the layer (a drone lost
-        before its drop will not bring one)."""
+        """Centroidal, with every sensor that can still come in the layer (a drone lost or
+        sent home before its drop will not bring one)."""
         gone = {d.drop.sensor_id for d in self.ctx.drones
-                if d.drop is not None and d.machine.lost and not d.machine.has_dropped}
+                if d.drop is not None and (d.machine.lost or d.machine.aborted)
+                and not d.machine.has_dropped}
         sensors = {d.sensor_id for d in self.ctx.plan.drops} - gone
         with self._lock:
             return self.coverage.converged(sensors <= self.layer)

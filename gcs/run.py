@@ -43,12 +43,14 @@ from gcs.errors import Interrupted, RunFailed
 from gcs.flight_watch import FlightWatch, describe_drones
 from gcs.ground_layer import GroundLayer
 from gcs.link import LinkError, LinkEvent, MavLink
+from gcs.operator import OperatorCommands
 from gcs.plan_drops import AirPlan, plan_air_layer
 from gcs.qgc_plan import write_mission_plans
 from gcs.report import THRESHOLDS, RunReport, threshold_key
 from gcs.run_clock import RunClock
 from gcs.run_module import RunContext, RunModule
 from gcs.run_options import RunOptions
+from gcs.statustext_watch import StatusTextWatch
 from protocol.zenoh_session import ZenohConfigError, config_from_args
 
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
@@ -119,6 +121,7 @@ class LiveRun:
         # on_finish in this order puts the cause (a lost vehicle) before its effect.
         ctx.modules = [self.embedded, FlightWatch(ctx), self.drops, self.ground,
                        ConsoleFeed(ctx, self.ground)]
+        ctx.modules += [StatusTextWatch(ctx), OperatorCommands(ctx)]
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None
@@ -162,6 +165,8 @@ class LiveRun:
             ctx.console.stop()
             for line in describe_drones(ctx):
                 print(line, flush=True)
+            if not isinstance(exc, Interrupted):  # Ctrl-C, not SIGTERM: ask on a terminal
+                ctx.operator.offer_abort()
         except Exception as exc:  # a bug or an unforeseen fault: one line, details on file
             trace = options.run_dir / "error.txt"
             trace.write_text(traceback.format_exc(), encoding="utf-8")

@@ -7,6 +7,7 @@ on what is well formed. Keys:
 - `hazmat/{incident}/ground/{robot}/pose`  robot -> GCS
 - `hazmat/{incident}/ground/{robot}`       liveliness token, held while the robot runs
 - `hazmat/{incident}/events`               GCS -> anyone, the `--events` objects
+- `hazmat/{incident}/commands`             operator -> GCS: hold / resume / rtl / land / abort
 - `hazmat/{incident}/gcs/{zid}`            liveliness token, held while a GCS runs
 
 Payloads are UTF-8 JSON objects. A position is `enu` ([east, north] metres in the scenario
@@ -75,6 +76,10 @@ def pose_key(incident: str, robot: str) -> str:
 
 def events_key(incident: str) -> str:
     return f"{ROOT}/{validate_id(incident, 'incident')}/events"
+
+
+def commands_key(incident: str) -> str:
+    return f"{ROOT}/{validate_id(incident, 'incident')}/commands"
 
 
 def all_tokens_key(incident: str) -> str:
@@ -270,3 +275,50 @@ def encode_event(event: dict[str, Any]) -> bytes:
         return json.dumps(event, separators=(",", ":"), allow_nan=False).encode()
     except (TypeError, ValueError) as exc:
         raise ProtocolError(f"event is not JSON-serialisable: {exc}") from None
+
+
+# Operator commands -----------------------------------------------------------------------
+
+# hold: stop where it is; resume: go on with the mission where it stopped; rtl: return home
+# and land; land: land where it is; abort: every drone returns home at once.
+OPERATOR_COMMANDS = ("hold", "resume", "rtl", "land", "abort")
+
+
+@dataclass(frozen=True)
+class OperatorCommand:
+    command: str
+    vehicle: str | None  # a drone id, or None for every drone
+    id: str  # the request id: the GCS's operator_command events carry it back
+    t: float  # the sender's wall clock (time.time()), to refuse stale replays
+
+
+def _command_fields(command: Any, vehicle: Any, request_id: Any) -> None:
+    if command not in OPERATOR_COMMANDS:
+        raise ProtocolError(f"command {json.dumps(command)[:40]}: expected one of "
+                            f"{', '.join(OPERATOR_COMMANDS)}")
+    if vehicle is not None:
+        validate_id(vehicle, "vehicle")
+        if command == "abort":
+            raise ProtocolError("abort sends every drone home: it takes no vehicle")
+    validate_id(request_id, "id")
+
+
+def encode_command(command: str, vehicle: str | None, request_id: str, t: float) -> bytes:
+    """An operator command as UTF-8 JSON; ProtocolError naming a bad field."""
+    _command_fields(command, vehicle, request_id)
+    obj: dict[str, Any] = {"command": command, "id": request_id, "t": float(_num("t", t))}
+    if vehicle is not None:
+        obj["vehicle"] = vehicle
+    return json.dumps(obj, separators=(",", ":")).encode()
+
+
+def decode_command(payload: bytes) -> OperatorCommand:
+    """Validate an operator command: `command`, `id` and `t` required, `vehicle` optional."""
+    obj = _object(payload)
+    for name in ("command", "id", "t"):
+        if name not in obj:
+            raise ProtocolError(f"{name}: missing")
+    vehicle = obj.get("vehicle")
+    _command_fields(obj["command"], vehicle, obj["id"])
+    t = _number("t", obj["t"], 0.0, 1e11)
+    return OperatorCommand(obj["command"], vehicle, obj["id"], t)

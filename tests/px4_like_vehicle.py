@@ -8,11 +8,14 @@ never for RTL (some can be skipped, as at high speed factors), the in-mission gr
 only as its item reached, a direct DO_GRIPPER gets COMMAND_ACK IN_PROGRESS then ACCEPTED
 after 3 s of vehicle time (no ACK at all without a gripper), STATUSTEXT lines end in a tab,
 items uploaded in MAV_FRAME_GLOBAL / GLOBAL_RELATIVE_ALT read back as GLOBAL_INT /
-GLOBAL_RELATIVE_ALT_INT (5 / 6), MISSION_START switches to mission mode and arms, and both are refused for a mission whose
-NAV_TAKEOFF altitude (AMSL) is not above home (PX4's feasibility check); `home` may lie at
-any altitude, not only the scenario origin's. A disarm in the air is DENIED (unless forced);
-a switch to AUTO.RTL abandons the mission, flies home and lands. Time runs `speedup` times
-faster than the wall clock and every timestamp follows it.
+GLOBAL_RELATIVE_ALT_INT (5 / 6), MISSION_START switches to mission mode and arms, and both
+are refused for a mission whose NAV_TAKEOFF altitude (AMSL) is not above home (PX4's
+feasibility check); `home` may lie at any altitude, not only the scenario origin's. A disarm
+in the air is DENIED (unless forced); a switch to AUTO.RTL abandons the mission, flies home
+and lands; AUTO.LAND lands where it is; AUTO.LOITER stops and holds; AUTO.MISSION goes on
+with the item it was flying. Long STATUSTEXT lines go out in 50-character chunks sharing an
+id (`statustext`). Time runs `speedup` times faster than the wall clock and every timestamp
+follows it.
 
 It speaks real MAVLink 2 over a real socket (`url`, any pymavlink connection string) from one
 thread, answers only messages addressed to its own sysid and records what it accepted.
@@ -31,7 +34,7 @@ from vehicles_sim.clock import SimClock
 mavlink = mavutil.mavlink
 
 MAIN_AUTO = 4
-SUB_LOITER, SUB_MISSION, SUB_RTL = 3, 4, 5
+SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 3, 4, 5, 6
 FRAME_MISSION = 2
 CMD_WAYPOINT, CMD_RTL, CMD_LAND, CMD_TAKEOFF = 16, 20, 21, 22
 CMD_CHANGE_SPEED, CMD_GRIPPER = 178, 211
@@ -100,6 +103,8 @@ class Px4LikeVehicle:
     refused_starts: int = 0  # MISSION_START / arming refused for an infeasible mission
     refused_disarms: int = 0  # disarm commands refused in the air
     rtl_commands: int = 0  # DO_SET_MODE to AUTO.RTL while armed (the mission stops)
+    modes_commanded: list[tuple[int, float]] = field(default_factory=list)  # (mode, t)
+    track: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, e, n, up
 
     def __post_init__(self) -> None:
         self.clock = SimClock(self.speedup)
@@ -116,6 +121,9 @@ class Px4LikeVehicle:
         self._running = False
         self._hold_until: float | None = None
         self._rtl_commanded = False
+        self._land_commanded = False
+        self._chunk_id = 0
+        self._say: list[tuple[str, int]] = []
         self._reached: list[_Reached] = []
         self._gripper_ack: tuple[float, tuple[int, int]] | None = None
         self._stop = threading.Event()
@@ -162,6 +170,10 @@ class Px4LikeVehicle:
                 if msg is None:
                     break
                 self._handle(msg)
+            with self._lock:
+                say, self._say = self._say, []
+            for text, severity in say:
+                self.statustext(text, severity)
             t = self.clock.now()
             if self.heartbeats_on and t >= next_hb:
                 self._heartbeat()
@@ -184,8 +196,26 @@ class Px4LikeVehicle:
             state, 3))
 
     def _statustext(self, text: str) -> None:
-        self._send(mavlink.MAVLink_statustext_message(
-            mavlink.MAV_SEVERITY_INFO, (text + "\t").encode()[:50], 0, 0))
+        self.statustext(text)
+
+    def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """From the test: the vehicle's thread sends this STATUSTEXT line next."""
+        with self._lock:
+            self._say.append((text, severity))
+
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """(vehicle thread) A line as PX4 sends it: ending in a tab, in 50-byte chunks with
+        a shared id when longer (the last chunk shorter than 50, so NUL-terminated)."""
+        data = (text + "\t").encode()
+        if len(data) <= 50:
+            self._send(mavlink.MAVLink_statustext_message(severity, data, 0, 0))
+            return
+        self._chunk_id = self._chunk_id % 65535 + 1
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")  # an empty last chunk carries the terminating NUL
+        for seq, chunk in enumerate(chunks):
+            self._send(mavlink.MAVLink_statustext_message(severity, chunk, self._chunk_id, seq))
 
     def _boot_ms(self) -> int:
         return self.clock.boot_ms()
@@ -327,9 +357,9 @@ class Px4LikeVehicle:
                     [1, 0, 0, 0], 0, 0, 0))
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             self.custom_mode = px4_mode(int(msg.param2), int(msg.param3))
-            if self.custom_mode == px4_mode(MAIN_AUTO, SUB_RTL) and self.armed:
-                self._rtl_commanded = True  # the mission stops: fly home and land
-                self.rtl_commands += 1
+            self.modes_commanded.append((self.custom_mode, self.clock.now()))
+            if self.armed:
+                self._mode_in_flight(self.custom_mode)
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_ACCEPTED)
         elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             self._on_arm(msg, gcs)
@@ -354,6 +384,16 @@ class Px4LikeVehicle:
             self._gripper_action(int(round(msg.param2)) == 0, direct=True)
         else:
             self._cmd_ack(gcs, cmd, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _mode_in_flight(self, mode: int) -> None:
+        """AUTO.RTL: the mission stops, fly home and land; AUTO.LAND: land here;
+        AUTO.LOITER: stop and hold; AUTO.MISSION: go on with the current item."""
+        self._rtl_commanded = mode == px4_mode(MAIN_AUTO, SUB_RTL)
+        self._land_commanded = mode == px4_mode(MAIN_AUTO, SUB_LAND)
+        if self._rtl_commanded:
+            self.rtl_commands += 1
+        if mode == px4_mode(MAIN_AUTO, SUB_MISSION) and self.mission:
+            self._running = self._current < len(self.mission)
 
     def _on_arm(self, msg: Any, gcs: tuple[int, int]) -> None:
         cmd = msg.command
@@ -423,11 +463,20 @@ class Px4LikeVehicle:
             gcs = self._gripper_ack[1]
             self._gripper_ack = None
             self._cmd_ack(gcs, CMD_GRIPPER, mavlink.MAV_RESULT_ACCEPTED)
+        if self.armed:
+            self.track.append((t, self.e, self.n, self.up))
         if self._rtl_commanded and dt > 0:
             if self._move_horizontal(0.0, 0.0, dt) and self._move_up(0.0, dt):
                 self._rtl_commanded = False
                 self._land()
             return
+        if self._land_commanded and dt > 0:
+            if self._move_up(0.0, dt):
+                self._land_commanded = False
+                self._land()
+            return
+        if self.armed and self.custom_mode == px4_mode(MAIN_AUTO, SUB_LOITER):
+            return  # holding where it is
         if not self._running or dt <= 0:
             return
         if self._current >= len(self.mission):

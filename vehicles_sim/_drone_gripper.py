@@ -21,6 +21,7 @@ class GripperEvent:
     t: float
     text: str
     dropped: bool = False
+    severity: int = 6  # MAV_SEVERITY_INFO
 
 
 class Gripper:
@@ -38,7 +39,8 @@ class Gripper:
         """Start a release; returns the lines to print now."""
         self.pwm = self.release_pwm
         if not self.loaded:
-            return [GripperEvent(t, "Gripper: no load to release")]
+            # A WARNING: the operator must see that this sortie drops nothing.
+            return [GripperEvent(t, "Gripper: no load to release", severity=4)]
         if self._releasing:
             return []
         self._releasing = True

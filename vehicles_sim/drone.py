@@ -387,7 +387,7 @@ class SimDrone:
 
     def _gripper_events(self, events: list[GripperEvent]) -> None:
         for e in events:
-            self.statustext(e.text)
+            self.statustext(e.text, e.severity)
             if e.dropped:
                 self._report_drop(e.t)
 
