@@ -18,6 +18,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NoReturn
 
+from gcs.command_cmd import add_command_parser, run_command
 from gcs.errors import Interrupted, RunFailed, UserError
 from gcs.keys_cmd import add_keys_parser, run_keys
 from gcs.router_cmd import add_router_parser, run_router
@@ -121,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
     add_keys_parser(sub)
     add_router_parser(sub)
+    add_command_parser(sub)
     return parser
 
 
@@ -276,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
         return run_keys(args)
     if args.command == "router":
         return run_router(args)
+    if args.command == "command":
+        return run_command(args)
     return _plan_command(args)
 
 

@@ -104,7 +104,9 @@ def test_empty_gripper_is_reported_and_drops_nothing():
             gcs.recv("HEARTBEAT")
             ack = gcs.command(M.MAV_CMD_DO_GRIPPER, 1, M.GRIPPER_ACTION_RELEASE)
             assert ack.result == M.MAV_RESULT_ACCEPTED
-            gcs.recv("STATUSTEXT", condition=lambda m: m.text == "Gripper: no load to release")
+            empty = gcs.recv("STATUSTEXT",
+                             condition=lambda m: m.text == "Gripper: no load to release")
+            assert empty.severity == M.MAV_SEVERITY_WARNING  # stands out on a console
             seen = _fly(gcs, _mission(scenario))
         finally:
             gcs.close()
