@@ -60,6 +60,7 @@ class OperatorCommands(RunModule):
         self._worker: threading.Thread | None = None
         self._bridge: Any = None
         self._keys: Any = None  # gcs.console_keys.KeyReader while the console takes keys
+        self._keys_done = False  # the terminal was given back for good (Ctrl-C, the end)
         self.history: list[dict[str, Any]] = []
 
     # Entry points ------------------------------------------------------------------------
@@ -196,9 +197,16 @@ class OperatorCommands(RunModule):
             bridge.set_command_handler(self.on_remote_command)
 
     def on_tick(self, t: float) -> None:
-        if self._keys is None and self.ctx.launch_t is not None and self._takes_keys():
-            from gcs.console_keys import KeyCommands, KeyReader
+        if self._keys is not None or self._keys_done or self.ctx.launch_t is None:
+            return
+        if not self._takes_keys():
+            self._keys_done = True
+            return
+        from gcs.console_keys import KeyCommands, KeyReader
 
+        with self._lock:  # against stop_keys on the main thread (Ctrl-C)
+            if self._keys_done:
+                return
             keys = KeyCommands([d.name for d in self.ctx.drones], self._key_command,
                                self.ctx.console.set_keys_help)
             self._keys = KeyReader(keys)
@@ -211,8 +219,10 @@ class OperatorCommands(RunModule):
         self.submit(command, vehicle, source="console")
 
     def stop_keys(self) -> None:
-        """Give the terminal back (cooked mode), e.g. before asking a question on it."""
-        keys, self._keys = self._keys, None
+        """Give the terminal back (cooked mode) for good, e.g. before asking a question."""
+        with self._lock:
+            self._keys_done = True
+            keys, self._keys = self._keys, None
         if keys is not None:
             keys.stop()
             self.ctx.console.set_keys_help(None)
