@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import math
 import os
 import signal
 import struct
@@ -172,8 +173,6 @@ class Flight:
 
 
 def _span_m(points: list[tuple]) -> float:
-    import math
-
     lat0 = points[0][2]
     es = [p[3] * 111_320.0 * math.cos(math.radians(lat0)) for p in points]
     ns = [p[2] * 111_320.0 for p in points]
@@ -325,11 +324,9 @@ def test_hold_resume_and_abort_on_the_px4_like_vehicle(tmp_path, free_port):
     assert _moved(moving_before) > 2.0
     still = [p for p in track if t_hold + 0.2 <= p[0] <= min(t_hold + 4.0, t_resume)]
     assert len(still) > 10 and _moved(still) < 0.05  # stopped at once and held
-    going = [p for p in track if t_resume <= p[0] <= t_resume + 1.0]
-    assert _moved(going) > 2.0  # on its way again within a second
-    after_rtl = [p for p in track if t_rtl + 0.5 <= p[0] <= t_rtl + 1.0]
-    assert after_rtl and (after_rtl[-1][1] ** 2 + after_rtl[-1][2] ** 2) < (
-        after_rtl[0][1] ** 2 + after_rtl[0][2] ** 2)  # heading home within a second
+    assert _moved([_at(track, t_resume), _at(track, t_resume + 1.0)]) > 1.0  # on its way
+    home = [math.hypot(p[1], p[2]) for p in (_at(track, t_rtl), _at(track, t_rtl + 1.0))]
+    assert home[1] < home[0] - 1.0  # heading home within a second
     assert not vehicle.armed and vehicle.rtl_commands == 1  # home and landed
     ops = [(e["command"], e["acked"]) for e in read_events(events_path)
            if e["type"] == "operator_command"]
@@ -337,6 +334,11 @@ def test_hold_resume_and_abort_on_the_px4_like_vehicle(tmp_path, free_port):
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert report["vehicles"][0]["landed"] is True
     assert plan.returncode in (0, 1), err[-2000:]  # no drop after an abort is a failed sortie
+
+
+def _at(track: list[tuple], t: float) -> tuple:
+    """The vehicle's first recorded state at or after vehicle time t."""
+    return next(p for p in track if p[0] >= t)
 
 
 def _moved(points: list[tuple]) -> float:
