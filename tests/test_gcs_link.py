@@ -15,7 +15,7 @@ from px4_like_vehicle import Px4LikeVehicle
 
 from gcs import commands, mission
 from gcs.autopilot import Autopilot, px4_custom_mode
-from gcs.link import LinkError, MavLink, VehicleNotFound, mavlink, parse_url
+from gcs.link import LinkError, MavLink, VehicleNotFound, parse_url
 from protocol.mavlink import mavutil
 
 mavlink = mavutil.mavlink
