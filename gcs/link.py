@@ -345,6 +345,8 @@ class MavLink:
                 self._conn.mav.send(msg)
             except OSError as exc:
                 log.debug("%s: send failed: %s", self.url, exc)
+            else:
+                self._tlog_sent(msg)
 
     # Signing (gcs.link_signing) ---------------------------------------------------------
     def send_setup_signing(self, sysid: int, compid: int) -> None:
@@ -374,6 +376,20 @@ class MavLink:
         if self._signatures is None:
             raise LinkError(f"{self.url}: no signing key on this link")
         return self._signatures
+
+    def _tlog_sent(self, msg: Message) -> None:
+        """The one place a sent message reaches the tlog (a message that must never be
+        logged, such as one carrying a key, is kept out here)."""
+        buf = msg.get_msgbuf()
+        if buf and _signing.tlog_safe(msg):
+            self._tlog_write(buf)
+
+    def _tlog_write(self, buf: bytes | bytearray) -> None:
+        """One packet in pymavlink's tlog format: wall time in microseconds, big-endian."""
+        with self._tlog_lock:
+            if self._tlog is not None:
+                usec = int(time.time() * 1.0e6) & ~3
+                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
 
     def send_heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(
@@ -457,10 +473,8 @@ class MavLink:
             if refused:
                 return  # not this link's traffic: no state, no subscriber, no tlog
         self.messages_received += 1
-        with self._tlog_lock:
-            if self._tlog is not None and _signing.tlog_safe(msg):
-                usec = int(time.time() * 1.0e6) & ~3
-                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+        if _signing.tlog_safe(msg):
+            self._tlog_write(buf)
         event: LinkEvent | None = None
         rejected: LinkEvent | None = None
         with self._lock:

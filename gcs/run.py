@@ -45,6 +45,7 @@ from gcs.flight_watch import FlightWatch, describe_drones
 from gcs.geo_outputs import GeoOutputs, write_plan_export
 from gcs.ground_layer import GroundLayer
 from gcs.link import LinkError, LinkEvent, MavLink
+from gcs.operator import OperatorCommands
 from gcs.plan_drops import AirPlan, plan_air_layer
 from gcs.plan_summary import drop_lines
 from gcs.preflight import Preflight
@@ -55,6 +56,7 @@ from gcs.run_module import RunContext, RunModule
 from gcs.run_options import RunOptions
 from gcs.run_record import RunRecord
 from gcs.signed_links import SignedLinks
+from gcs.statustext_watch import StatusTextWatch
 from protocol.zenoh_session import ZenohConfigError, config_from_args
 
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
@@ -137,6 +139,7 @@ class LiveRun:
                        ConsoleFeed(ctx, self.ground), GeoOutputs(ctx, self.ground),
                        GeoFence(ctx), Preflight(ctx),
                        RunRecord(ctx, self.ground, saved.record if saved else None)]
+        ctx.modules += [StatusTextWatch(ctx), OperatorCommands(ctx)]
         if options.web is not None:
             ctx.modules.append(_web_map(ctx, self.ground))
         self.links: list[MavLink] = []
@@ -180,6 +183,8 @@ class LiveRun:
             ctx.console.stop()
             for line in describe_drones(ctx):
                 print(line, flush=True)
+            if not isinstance(exc, Interrupted):  # Ctrl-C, not SIGTERM: ask on a terminal
+                ctx.operator.offer_abort()
         except Exception as exc:  # a bug or an unforeseen fault: one line, details on file
             trace = options.run_dir / "error.txt"
             trace.write_text(traceback.format_exc(), encoding="utf-8")

@@ -174,9 +174,8 @@ def _param_error(item: MissionItem) -> int | None:
         if not _in_range(p1, 3, MAX_ITEMS, integer=True):  # the polygon's vertex count
             return mavlink.MAV_MISSION_INVALID_PARAM1
     elif cmd in (mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
-                 mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION):
-        if not 0 < p1 <= 1e7:  # radius, metres
-            return mavlink.MAV_MISSION_INVALID_PARAM1
+                 mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION) and not 0 < p1 <= 1e7:
+        return mavlink.MAV_MISSION_INVALID_PARAM1  # the radius, metres
     return None
 
 
