@@ -14,19 +14,19 @@ import contextlib
 import logging
 import math
 import socket
-import struct
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from gcs.autopilot import Autopilot
+from gcs.link_events import LinkEvent, is_vehicle_heartbeat
 from gcs.link_inbox import ClockEstimate, Inbox
 from gcs.link_signing import LinkSigning, SignatureGuard
 from gcs.link_transport import Endpoint, LinkError, open_connection, parse_url
 from gcs.plausibility import TelemetryGate
+from gcs.tlog import Tlog
 from gcs.vehicle_state import (
     VehicleState,
     apply_heartbeat,
@@ -48,44 +48,12 @@ HEARTBEAT_PERIOD_S = 1.0
 LOST_AFTER_S = 2.5
 RECONNECT_PERIOD_S = 1.0
 _MAVLINK2_MAGIC = 0xFD
-_IGNORED_TYPES = frozenset(
-    {
-        mavlink.MAV_TYPE_GCS,
-        mavlink.MAV_TYPE_GIMBAL,
-        mavlink.MAV_TYPE_ADSB,
-        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-        mavlink.MAV_TYPE_CAMERA,
-    }
-)
-
 Message = Any  # a pymavlink MAVLink_message
 Sender = tuple[int, int]
 
 
 class VehicleNotFound(LinkError):
     """No autopilot with that sysid (and compid) has sent a HEARTBEAT on this link."""
-
-
-@dataclass(frozen=True)
-class LinkEvent:
-    # vehicle_found | vehicle_lost | vehicle_rebooted | telemetry_rejected | link_closed |
-    # link_restored | signature_rejected
-    kind: str
-    link_url: str
-    sysid: int | None = None
-    compid: int | None = None
-    vehicle_time_s: float | None = None
-    wall_time: float = 0.0
-    again: bool = False  # vehicle_found for a vehicle that was lost before
-    detail: str = ""
-
-
-def _is_vehicle_heartbeat(msg: Message) -> bool:
-    return (
-        msg.type not in _IGNORED_TYPES
-        and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
-        and msg.get_srcComponent() != mavlink.MAV_COMP_ID_GIMBAL
-    )
 
 
 class MavLink:
@@ -108,9 +76,8 @@ class MavLink:
         self._event_callbacks: list[Callable[[LinkEvent], None]] = []
         self._inboxes: list[Inbox] = []
         self._stop = threading.Event()
-        self._tlog = open(tlog_path, "wb") if tlog_path is not None else None  # noqa: SIM115
-        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
-        self._tlog_lock = threading.Lock()
+        self._tlog = Tlog(tlog_path)  # both directions, never a message carrying a key
+        self.tlog_path = self._tlog.path
         self._link_down = False
         self.bytes_received = 0
         self.messages_received = 0
@@ -175,10 +142,7 @@ class MavLink:
                 t.join(timeout=2.0)
         with contextlib.suppress(Exception):
             self._conn.close()
-        with self._tlog_lock:
-            if self._tlog is not None:
-                self._tlog.close()
-                self._tlog = None
+        self._tlog.close()
 
     def __enter__(self) -> MavLink:
         return self
@@ -382,14 +346,7 @@ class MavLink:
         logged, such as one carrying a key, is kept out here)."""
         buf = msg.get_msgbuf()
         if buf and _signing.tlog_safe(msg):
-            self._tlog_write(buf)
-
-    def _tlog_write(self, buf: bytes | bytearray) -> None:
-        """One packet in pymavlink's tlog format: wall time in microseconds, big-endian."""
-        with self._tlog_lock:
-            if self._tlog is not None:
-                usec = int(time.time() * 1.0e6) & ~3
-                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+            self._tlog.write(buf)
 
     def send_heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(
@@ -442,9 +399,7 @@ class MavLink:
                 with contextlib.suppress(LinkError):
                     self.send_heartbeat()
                 next_heartbeat = now + HEARTBEAT_PERIOD_S
-                with self._tlog_lock:
-                    if self._tlog is not None:
-                        self._tlog.flush()
+                self._tlog.flush()
             self._check_lost(now)
             self._stop.wait(0.05)
 
@@ -474,11 +429,11 @@ class MavLink:
                 return  # not this link's traffic: no state, no subscriber, no tlog
         self.messages_received += 1
         if _signing.tlog_safe(msg):
-            self._tlog_write(buf)
+            self._tlog.write(buf)
         event: LinkEvent | None = None
         rejected: LinkEvent | None = None
         with self._lock:
-            if mtype == "HEARTBEAT" and _is_vehicle_heartbeat(msg):
+            if mtype == "HEARTBEAT" and is_vehicle_heartbeat(msg):
                 event = self._on_heartbeat(msg, sender, buf[0] == _MAVLINK2_MAGIC)
             state = self._vehicles.get(sender)
             if state is not None:

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from gcs.link_events import LinkEvent
 from protocol import signing as _signing
 
 log = logging.getLogger(__name__)
@@ -49,8 +50,6 @@ class SignatureGuard:
 
     def check(self, msg: Any, sender: Sender, url: str) -> tuple[bool, Any]:
         """(refuse it?, the first refusal's LinkEvent from this sender or None)."""
-        from gcs.link import LinkEvent  # the event type lives with the link
-
         if _signing.verified(msg):
             with self._lock:
                 self._verified[sender] = self._verified.get(sender, 0) + 1

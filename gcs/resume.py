@@ -299,7 +299,8 @@ def carried_report(saved: SavedRun, fresh: RunReport) -> RunReport:
 def execute_resume(options: RunOptions, saved: SavedRun) -> RunReport:
     """Check the vehicles, then go on with the run; RunFailed if it fails (report written)."""
     from gcs.plan_drops import plan_air_layer
-    from gcs.run import LiveRun, new_report
+    from gcs.plan_report import new_report
+    from gcs.run import LiveRun
 
     check_vehicles(options, saved)
     plan = plan_air_layer(options.scenario)

@@ -13,7 +13,7 @@ The run, in order (each stage is recorded in the report as it is reached):
    and the drones have landed.
 
 This module only orchestrates. Every feature is a RunModule (gcs.run_module) with hooks
-for messages, ticks and the end of the run; `MODULES` lists them in hook order.
+for messages, ticks and the end of the run; gcs/run_modules.py lists them in hook order.
 
 The ground layer starts moving at the run's t = 0, while the drones are still being
 connected and prepared, as in the paper (phases 1 and 2 both start at t = 0); the loss is
@@ -36,27 +36,23 @@ import traceback
 from typing import Any
 
 from gcs import launch, resume
-from gcs.console_feed import ConsoleFeed
 from gcs.drop_watch import DropWatch
 from gcs.embedded import EmbeddedVehicles
 from gcs.errors import Interrupted, RunFailed
-from gcs.fence import GeoFence
-from gcs.flight_watch import FlightWatch, describe_drones
-from gcs.geo_outputs import GeoOutputs, write_plan_export
+from gcs.flight_watch import describe_drones
+from gcs.geo_outputs import write_plan_export
 from gcs.ground_layer import GroundLayer
 from gcs.link import LinkError, LinkEvent, MavLink
-from gcs.operator import OperatorCommands
 from gcs.plan_drops import AirPlan, plan_air_layer
+from gcs.plan_report import new_report
 from gcs.plan_summary import drop_lines
-from gcs.preflight import Preflight
 from gcs.qgc_plan import write_mission_plans
-from gcs.report import THRESHOLDS, RunReport, threshold_key
+from gcs.report import RunReport
 from gcs.run_clock import RunClock
 from gcs.run_module import RunContext, RunModule
+from gcs.run_modules import run_modules
 from gcs.run_options import RunOptions
-from gcs.run_record import RunRecord
 from gcs.signed_links import SignedLinks
-from gcs.statustext_watch import StatusTextWatch
 from protocol.zenoh_session import ZenohConfigError, config_from_args
 
 LAND_WAIT_S = 240.0  # vehicle seconds past the end for the drones to land
@@ -67,37 +63,6 @@ __all__ = ["RunFailed", "RunOptions", "execute", "LiveRun"]
 
 
 # Planning and its outputs ----------------------------------------------------------------
-
-def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
-    from planner.metrics import time_to_loss
-
-    scenario = options.scenario
-    report = RunReport(scenario=options.scenario_path, mode=options.mode)
-    for drop in plan.drops:
-        report.add_planned_drop(
-            drop.drone_id, drop.sensor_id, drop.lat, drop.lon, drop.enu, drop.altitude_m
-        )
-    for agent in scenario.agents:
-        sysid = scenario.sysid_of(agent) if agent.type == "drone" else None
-        report.add_vehicle(agent.id, agent.type, sysid, plan.homes[agent.id].as_dict())
-    for drop in plan.drops:  # a dropped sensor starts where its drone is to release it
-        home = {"lat": drop.lat, "lon": drop.lon, "alt": scenario.origin.alt_m}
-        report.add_vehicle(drop.sensor_id, "dropped_sensor", None, home, carried_by=drop.drone_id)
-    offline = plan.offline
-    report.extra["offline"] = {
-        "strategy": offline.strategy,
-        "drop_time_s": offline.drop_time_s,
-        "time_to_loss_s": {
-            threshold_key(th): time_to_loss(offline.t, offline.loss, th) for th in THRESHOLDS
-        },
-        "final_loss": float(offline.loss[-1]) if len(offline.loss) else None,
-        "air_layer_converged": plan.converged,
-    }
-    report.extra["t_final_s"] = options.t_final
-    report.extra["speedup"] = options.speedup
-    report.stage("planned")
-    return report
-
 
 def execute(options: RunOptions) -> RunReport:
     """Plan, write, and (unless dry-run) fly; RunFailed if the run failed (report written)."""
@@ -132,16 +97,7 @@ class LiveRun:
         self.ground = GroundLayer(ctx)
         self.drops = DropWatch(ctx)
         self.signing = SignedLinks(ctx)
-        # Hook order: flight phases before drops (a take-off gates the sensor fallback);
-        # on_finish in this order puts the cause (a lost vehicle) before its effect.
-        # GeoFence, then Preflight: on_prepared fences a drone, then checks it before arming.
-        ctx.modules = [self.embedded, self.signing, FlightWatch(ctx), self.drops, self.ground,
-                       ConsoleFeed(ctx, self.ground), GeoOutputs(ctx, self.ground),
-                       GeoFence(ctx), Preflight(ctx),
-                       RunRecord(ctx, self.ground, saved.record if saved else None)]
-        ctx.modules += [StatusTextWatch(ctx), OperatorCommands(ctx)]
-        if options.web is not None:
-            ctx.modules.append(_web_map(ctx, self.ground))
+        ctx.modules = run_modules(ctx, self, saved)
         self.links: list[MavLink] = []
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None
@@ -441,19 +397,6 @@ class LiveRun:
         for module in reversed(self.modules):  # the bridge closes before the simulators
             with contextlib.suppress(Exception):
                 module.close()
-
-
-def _web_map(ctx: RunContext, ground: GroundLayer) -> RunModule:
-    """The live map (aiohttp imported only when asked for); a port in use is the user's."""
-    from gcs.errors import UserError
-    from gcs.web.module import WebMap
-
-    address = ctx.options.web
-    try:
-        return WebMap(ctx, ground, address, tiles=ctx.options.tiles)
-    except OSError as exc:
-        raise UserError(f"--web {address.host}:{address.port}: cannot listen there: "
-                        f"{exc.strerror or exc}") from None
 
 
 def _safe(url: str) -> str:
