@@ -5,7 +5,7 @@ resume reads them back (`load_saved`), then, before anything in RUN_DIR is touch
 that the vehicles still fly this run (`check_vehicles`): every drone answers on its link as
 the same (sysid, compid, autopilot), holds the mission this run uploaded (MISSION_CURRENT's
 mission_id where the autopilot gives one, else the items downloaded and compared with
-gcs.mission.verify), and was started. Then the run goes on (`execute_resume`): the same
+gcs.mission.verify), and was started. Then the run goes on (gcs.resume_cmd.execute_resume): the same
 clock, a `resumed` event appended to the same events file, each drone put in the phase it
 is in (`resume_tracks`) with no upload, no arm and no start, and the report completed.
 
@@ -293,19 +293,6 @@ def carried_report(saved: SavedRun, fresh: RunReport) -> RunReport:
             entry = report.record_actual_drop(ev["vehicle"], ev["lat"], ev["lon"],
                                               tuple(ev["enu"]), ev.get("alt"), ev["t"])
             entry["evidence"] = ev.get("evidence")
-    return report
-
-
-def execute_resume(options: RunOptions, saved: SavedRun) -> RunReport:
-    """Check the vehicles, then go on with the run; RunFailed if it fails (report written)."""
-    from gcs.plan_drops import plan_air_layer
-    from gcs.plan_report import new_report
-    from gcs.run import LiveRun
-
-    check_vehicles(options, saved)
-    plan = plan_air_layer(options.scenario)
-    report = carried_report(saved, new_report(options, plan))
-    LiveRun(options, plan, report, saved=saved).run()
     return report
 
 

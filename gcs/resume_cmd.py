@@ -11,6 +11,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from gcs.errors import RunFailed, UserError
 
@@ -46,7 +47,7 @@ def run_resume(args: argparse.Namespace) -> int:
 
 def _resume(args: argparse.Namespace) -> int:
     from gcs.link import LinkError, parse_url
-    from gcs.resume import execute_resume, load_saved, resume_options
+    from gcs.resume import load_saved, resume_options
     from planner.scenario import ScenarioError, load
     from protocol.zenoh_session import ZenohConfigError, parse_endpoint
 
@@ -76,3 +77,17 @@ def _resume(args: argparse.Namespace) -> int:
     options = resume_options(saved, scenario, args.connect, args.zenoh)
     execute_resume(options, saved)
     return EXIT_OK
+
+
+def execute_resume(options: Any, saved: Any) -> Any:
+    """Check the vehicles, then go on with the run; RunFailed if it fails (report written)."""
+    from gcs.plan_drops import plan_air_layer
+    from gcs.plan_report import new_report
+    from gcs.resume import carried_report, check_vehicles
+    from gcs.run import LiveRun
+
+    check_vehicles(options, saved)
+    plan = plan_air_layer(options.scenario)
+    report = carried_report(saved, new_report(options, plan))
+    LiveRun(options, plan, report, saved=saved).run()
+    return report
