@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import math
 import re
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -76,9 +75,10 @@ def test_simulate_writes_geojson_kml_and_json_with_drop_points(exported, capsys)
 
     checked = check_geojson(tmp / "run.geojson")
     by_kind = checked["by_kind"]
-    assert {"region", "cell", "drop_planned", "drop_actual", "path", "position", "iso",
-            "staging", "spill"} <= by_kind.keys()
-    assert "fence" not in by_kind  # this scenario has no fence
+    assert {"region", "fence", "cell", "drop_planned", "drop_actual", "path", "position",
+            "iso", "staging", "spill"} <= by_kind.keys()
+    (fence,) = by_kind["fence"]  # the region plus flight.fence_margin_m (20 m by default)
+    assert fence["properties"]["margin_m"] == 20.0
     assert {c["properties"]["layer"] for c in by_kind["cell"]} == {"ground"}
     assert len(by_kind["cell"]) == 4  # three robots and the dropped sensor
     assert sum(c["properties"]["mass"] for c in by_kind["cell"]) == pytest.approx(1.0, abs=1e-9)
@@ -98,17 +98,16 @@ def test_simulate_writes_geojson_kml_and_json_with_drop_points(exported, capsys)
 
 
 def test_a_fence_margin_gives_the_fence_polygon():
-    scenario = from_dict(SMALL)
-    # flight.fence_margin_m is the field the fence issue adds; a stand-in scenario has it
-    fenced = SimpleNamespace(flight=SimpleNamespace(fence_margin_m=20.0),
-                             region=scenario.region, origin=scenario.origin)
-    fence = geo_export.fence_feature(fenced)
-    assert fence is not None and fence["properties"]["margin_m"] == 20.0
+    data = {**SMALL, "flight": {**SMALL.get("flight", {}), "fence_margin_m": 35.0}}
+    scenario = from_dict(data)
+    fence = geo_export.fence_feature(scenario)
+    assert fence is not None and fence["properties"]["margin_m"] == 35.0
     region = geo_export.region_feature(scenario)
     from shapely.geometry import shape
 
-    assert shape(fence["geometry"]).contains(shape(region["geometry"]))
-    assert geo_export.fence_feature(scenario) is None
+    # The fence is the region grown by the margin on every side.
+    grown, inner = shape(fence["geometry"]), shape(region["geometry"])
+    assert grown.contains(inner) and grown.area > inner.area
 
 
 def test_ring_is_closed_ccw_and_degenerate_cells_are_left_out():
