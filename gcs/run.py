@@ -85,6 +85,9 @@ def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
         "final_loss": float(offline.loss[-1]) if len(offline.loss) else None,
         "air_layer_converged": plan.converged,
     }
+    from planner.importance import from_scenario as importance_of
+
+    report.extra["importance_shares"] = importance_of(scenario).shares
     report.extra["t_final_s"] = options.t_final
     report.extra["speedup"] = options.speedup
     report.stage("planned")
@@ -101,6 +104,9 @@ def execute(options: RunOptions) -> RunReport:
     if options.dry_run:
         report.completed = True
         report.write(options.report_path)
+        from planner.importance import describe_shares, from_scenario
+
+        print(f"gcs plan: {describe_shares(from_scenario(options.scenario))}")
         print(f"gcs plan: dry run: plan written; report {options.report_path}")
         return report
     LiveRun(options, plan, report).run()

@@ -15,6 +15,10 @@ bottom and top boundaries are single straight lines (no kink is ever integrated 
   attraction + offset over the whole cell it is left out (relative effect < 1e-16).
 
 Moments are taken about the agent (q - p), which keeps the loss free of cancellation.
+
+The general form (planner.importance: rotated plumes, several sources) adds, per source, the
+same plume integral over the cell rotated into that source's downwind frame; the attraction
+and offset are integrated once in Q's own frame.
 """
 
 from __future__ import annotations
@@ -24,6 +28,12 @@ import math
 import numpy as np
 
 from planner.importance import (
+    B_CX,
+    B_CY,
+    B_DX,
+    B_DY,
+    B_LEN,
+    BLOCK_HEADER,
     P_D,
     P_HAS_ATTR,
     P_HAS_WIND,
@@ -31,8 +41,10 @@ from planner.importance import (
     P_K,
     P_MUX,
     P_MUY,
+    P_NSRC,
     P_NXB,
     P_OFFSET,
+    P_SRC_START,
     P_SX,
     P_SY,
     P_TAB_H,
@@ -209,8 +221,8 @@ def _plume_y_bound(params, ylo, yhi):
 
 
 @njit(cache=True)
-def _plume_window(params, xmin, xmax, ymin, ymax):
-    """Half-width in x around mu_x outside which the plume is negligible for this cell."""
+def _plume_floor(params, xmin, xmax, ymin, ymax):
+    """A lower bound of attraction + offset over the cell's bounding box."""
     floor = params[P_OFFSET]
     if params[P_HAS_ATTR] != 0.0:
         mux = params[P_MUX]
@@ -219,6 +231,12 @@ def _plume_window(params, xmin, xmax, ymin, ymax):
         fy = max(abs(ymin - muy), abs(ymax - muy))
         r2 = (fx * fx + fy * fy) / (params[P_D] * params[P_D])
         floor += params[P_W_ATTR] * max(0.0, 1.0 - r2 * r2 * r2)
+    return floor
+
+
+@njit(cache=True)
+def _plume_window(params, floor, ymin, ymax):
+    """Half-width in x around mu_x outside which the plume is negligible for this cell."""
     gy = params[P_W_PLUME] * _plume_y_bound(params, ymin, ymax)
     if gy <= 0.0:
         return -1.0
@@ -245,11 +263,60 @@ def _first_above(values, n, x):
 
 
 @njit(cache=True)
+def _bounding_box(vx, vy, m):
+    xmin = vx[0]
+    xmax = vx[0]
+    ymin = vy[0]
+    ymax = vy[0]
+    for v in range(m):
+        xmin = min(xmin, vx[v])
+        xmax = max(xmax, vx[v])
+        ymin = min(ymin, vy[v])
+        ymax = max(ymax, vy[v])
+    return xmin, xmax, ymin, ymax
+
+
+@njit(cache=True)
 def polygon_integrals(vx, vy, m, px, py, params, acc):
     """Unnormalised integrals of phi over the polygon, about p: acc = mass, mx, my, loss."""
     acc[:] = 0.0
     if m < 3:
         return
+    xmin, xmax, ymin, ymax = _bounding_box(vx, vy, m)
+    floor = _plume_floor(params, xmin, xmax, ymin, ymax)
+    _cell_integrals(vx, vy, m, px, py, params, floor, acc)
+    nsrc = int(params[P_NSRC])
+    if nsrc == 0:
+        return
+    # The general form: each source's plume in its own frame (a rotation, so the cell
+    # stays a convex CCW polygon and the loss |q - p|^2 is unchanged).
+    ux = np.empty(m)
+    uy = np.empty(m)
+    part = np.zeros(4)
+    at = int(params[P_SRC_START])
+    for _ in range(nsrc):
+        cx = params[at + B_CX]
+        cy = params[at + B_CY]
+        dx = params[at + B_DX]
+        dy = params[at + B_DY]
+        size = int(params[at + B_LEN])
+        block = params[at + BLOCK_HEADER:at + size]
+        for v in range(m):
+            ux[v] = cx * vx[v] + cy * vy[v]
+            uy[v] = dx * vx[v] + dy * vy[v]
+        part[:] = 0.0
+        _cell_integrals(ux, uy, m, cx * px + cy * py, dx * px + dy * py, block, floor, part)
+        acc[0] += part[0]
+        acc[1] += cx * part[1] + dx * part[2]
+        acc[2] += cy * part[1] + dy * part[2]
+        acc[3] += part[3]
+        at += size
+
+
+@njit(cache=True)
+def _cell_integrals(vx, vy, m, px, py, params, floor, acc):
+    """Add one paper-form phi's integrals over the polygon to acc; `floor` bounds the rest
+    of phi over the cell from below (for leaving out a negligible plume)."""
     xs = np.empty(m)
     for v in range(m):  # insertion sort of the vertex x-coordinates
         x = vx[v]
@@ -263,7 +330,7 @@ def polygon_integrals(vx, vy, m, px, py, params, acc):
     for v in range(m):
         ymin = min(ymin, vy[v])
         ymax = max(ymax, vy[v])
-    half = _plume_window(params, xs[0], xs[m - 1], ymin, ymax)
+    half = _plume_window(params, floor, ymin, ymax)
     mux = params[P_MUX]
     nxb = int(params[P_NXB])
     xb0 = int(params[P_XB_START])

@@ -11,6 +11,14 @@ plume that integrates to 1) suggests the terms may have been normalised before t
 added; `normalise_terms=True` reads it that way: plume and attraction each integrate to 1
 over Q before the sum, so the plume carries half of the importance instead of ~2 %.
 
+The general form (responders' terms): several sources, each with its own plume oriented
+downwind (wind FROM `from_deg`, clockwise from north), weight (its share of the release
+rate), spreads and logistic front; `weights` multiply the plume, attraction and offset terms.
+Each source's plume is the paper's plume in that source's own downwind frame (x' crosswind,
+y' downwind), so a cell is rotated into the frame and integrated by the paper's kernel
+(planner._quadrature). The paper's form (one source, the wind from the south) keeps its own
+fast path and its numbers exactly.
+
 Kind "plume" is the paper's composite function. Kind "gaussian" is the plain Gaussian of the
 velocity-limit experiments: the Gaussian plus the offset, with the wind term only when the
 scenario gives one and the attraction only when the scenario asks for it explicitly.
@@ -38,7 +46,12 @@ P_HY = 11  # length scale of the plume's y factor (sigma_y, or 1/k with wind if 
 P_NXB, P_XB_START = 12, 13  # x breakpoints of the plume's Gaussian in x
 P_TAB_Y0, P_TAB_H, P_TAB_N, P_TAB_START = 14, 15, 16, 17
 P_W_PLUME, P_W_ATTR = 18, 19  # weights of the plume and attraction terms in the sum
-HEADER_SIZE = 20
+P_NSRC, P_SRC_START = 20, 21  # general form: number of source blocks and where they begin
+HEADER_SIZE = 22
+# A source block: its frame (crosswind c, downwind d unit vectors), its length, then a
+# paper-form parameter array of that source's plume alone in its own frame.
+B_CX, B_CY, B_DX, B_DY, B_LEN = 0, 1, 2, 3, 4
+BLOCK_HEADER = 5
 
 # y antiderivative tables: G_k(y) = int_{ymin}^{y} (t - mu_y)^k g(t) dt, k = 0, 1, 2, with
 # g the plume's y factor (Gaussian times logistic), their derivatives F_k = (y-mu_y)^k g and
@@ -103,10 +116,14 @@ class Importance:
     offset: float = 1e-12
     kind: str = "plume"
     normalise_terms: bool = False
+    # General form: the plumes (empty: the paper's one plume at `spill`) and term weights.
+    sources: tuple[PlumeSource, ...] = ()
+    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)  # plume, attraction, offset
     d: float = field(init=False)
     w_plume: float = field(init=False)
     w_attraction: float = field(init=False)
     normaliser: float = field(init=False)
+    shares: dict[str, float] = field(init=False)  # share of phi's mass in each term over Q
     params: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -120,19 +137,31 @@ class Importance:
         self.bounds = tuple(float(b) for b in self.bounds)  # type: ignore[assignment]
         self.spill = (float(self.spill[0]), float(self.spill[1]))
         self.d = attraction_range(self.spill, self.bounds)
-        self.params = _build_params(self)
+        self.sources = tuple(self.sources)
+        self.weights = tuple(float(w) for w in self.weights)  # type: ignore[assignment]
+        if any(w < 0 for w in self.weights) or len(self.weights) != 3:
+            raise ValueError(f"weights {self.weights}: expected three numbers >= 0")
+        self.params = _build_general(self) if self.sources else _build_params(self)
         self.normaliser = float(1.0 / self.params[P_SCALE])
+
+    @property
+    def general(self) -> bool:
+        """True when phi is the general form (rotated plumes, several sources)."""
+        return bool(self.sources)
 
     def raw(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """phi before normalisation: plume (x wind) + attraction + offset."""
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
-        val = self.w_plume * plume(x, y, self.spill, self.sigma_x, self.sigma_y)
-        if self.wind is not None:
-            val = val * wind(y, *self.wind)
+        if self.sources:
+            val = self.w_plume * sum(s.weight * s.value(x, y) for s in self.sources)
+        else:
+            val = self.w_plume * plume(x, y, self.spill, self.sigma_x, self.sigma_y)
+            if self.wind is not None:
+                val = val * wind(y, *self.wind)
         if self.attraction:
             val = val + self.w_attraction * attraction(x, y, self.spill, self.d)
-        return val + self.offset
+        return val + self.offset * self.weights[2]
 
     def evaluate(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Normalised phi at the points (x, y); integrates to 1 over the bounds."""
@@ -141,19 +170,109 @@ class Importance:
     __call__ = evaluate
 
 
-def from_scenario(scenario) -> Importance:  # noqa: ANN001 (planner.scenario.Scenario)
-    """The scenario's importance function over its region."""
-    imp = scenario.importance
+@dataclass(frozen=True)
+class PlumeSource:
+    """One plume of the general form: the paper's plume in its source's downwind frame.
+
+    x' = c . (q - s) crosswind, y' = d . (q - s) downwind, d the unit vector the wind blows
+    toward, c = d turned 90 degrees clockwise (so from_deg = 180 gives x' = x, y' = y):
+        plume = exp(-x'^2 / 2 sigma_x^2 - y'^2 / 2 sigma_y^2) / (1 + exp(-k (y' + front)))
+    with no logistic when k is None. `weight` is its share of the plume term.
+    """
+
+    x: float
+    y: float
+    weight: float
+    from_deg: float
+    sigma_x: float
+    sigma_y: float
+    k: float | None = 0.1
+    front_upwind_m: float = 10.0
+
+    @property
+    def downwind(self) -> tuple[float, float]:
+        """Unit vector (east, north) the wind blows toward."""
+        a = math.radians(self.from_deg)
+        return (-math.sin(a), -math.cos(a))
+
+    @property
+    def crosswind(self) -> tuple[float, float]:
+        dx, dy = self.downwind
+        return (dy, -dx)
+
+    def frame(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(crosswind, downwind) coordinates about the source."""
+        cx, cy = self.crosswind
+        dx, dy = self.downwind
+        ex = np.asarray(x, dtype=float) - self.x
+        ey = np.asarray(y, dtype=float) - self.y
+        return cx * ex + cy * ey, dx * ex + dy * ey
+
+    def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The plume, peak 1 at the source (before the logistic)."""
+        u, v = self.frame(x, y)
+        val = np.exp(-0.5 * ((u / self.sigma_x) ** 2 + (v / self.sigma_y) ** 2))
+        if self.k is not None:
+            val = val * expit(self.k * (v + self.front_upwind_m))
+        return val
+
+
+def plume_sources(imp, bounds) -> tuple[PlumeSource, ...]:  # noqa: ANN001 (scenario.Importance)
+    """The general-form plumes of a scenario importance section; () for the paper's form
+    (one source and no wind, or the wind from the south in its (k, y0) form)."""
+    sources = imp.source_list
+    w = imp.wind
+    paper_wind = w is None or w.from_deg is None
+    if paper_wind and len(sources) == 1 and tuple(sources[0].position) == tuple(imp.spill):
+        return ()
+    total = sum(s.rate_gps for s in sources)
+    out = []
+    for s in sources:
+        sx, sy = float(s.position[0]), float(s.position[1])
+        if w is None:
+            k, front, from_deg = None, 0.0, 180.0
+        elif w.from_deg is None:  # the paper's front at the absolute north coordinate y0
+            k, front, from_deg = w.k, sy - w.y0, 180.0
+        else:
+            k, front, from_deg = w.k, w.front_upwind_m, w.from_deg
+        out.append(PlumeSource(x=sx, y=sy, weight=s.rate_gps / total, from_deg=from_deg,
+                               sigma_x=imp.sigma_x, sigma_y=imp.sigma_y, k=k,
+                               front_upwind_m=front))
+    return tuple(out)
+
+
+def from_section(imp, bounds) -> Importance:  # noqa: ANN001 (planner.scenario.Importance)
+    """An importance (or truth) section of a scenario as phi over `bounds`."""
     wind_term = (imp.wind.k, imp.wind.y0) if imp.wind is not None else None
     if imp.kind == "plume":
         use_attraction = imp.attraction
     else:  # the plain Gaussian: attraction only when the file asks for it
         use_attraction = "attraction" in imp.model_fields_set and imp.attraction
+    wts = imp.weights
     return Importance(
-        bounds=scenario.region.bounds, spill=tuple(imp.spill), sigma_x=imp.sigma_x,
+        bounds=bounds, spill=tuple(imp.spill), sigma_x=imp.sigma_x,
         sigma_y=imp.sigma_y, wind=wind_term, attraction=use_attraction, offset=imp.offset,
         kind=imp.kind, normalise_terms=imp.normalise_terms,
+        sources=plume_sources(imp, bounds),
+        weights=(wts.plume, wts.attraction, wts.offset),
     )
+
+
+def from_scenario(scenario) -> Importance:  # noqa: ANN001 (planner.scenario.Scenario)
+    """The scenario's importance function over its region."""
+    return from_section(scenario.importance, scenario.region.bounds)
+
+
+def truth_from_scenario(scenario) -> Importance:  # noqa: ANN001 (planner.scenario.Scenario)
+    """The true plume's importance (the `truth` section, else the importance)."""
+    return from_section(scenario.true_importance, scenario.region.bounds)
+
+
+def describe_shares(imp: Importance) -> str:
+    """One line: how phi's mass over Q is shared between its terms."""
+    s = imp.shares
+    return (f"phi's mass over Q: plume {100 * s['plume']:.1f} %, attraction "
+            f"{100 * s['attraction']:.1f} %, offset {100 * s['offset']:.2g} %")
 
 
 # Parameter array ------------------------------------------------------------------------
@@ -233,12 +352,8 @@ def _build_params(imp: Importance) -> np.ndarray:
         erf((xmax - imp.spill[0]) / sx2) - erf((xmin - imp.spill[0]) / sx2))
     plume_int = gx_int * tables[0, -1]
     attr_int = _attraction_integral(imp) if imp.attraction else 0.0
-    imp.w_plume = 1.0 / plume_int if imp.normalise_terms and plume_int > 0 else 1.0
-    imp.w_attraction = 1.0 / attr_int if imp.normalise_terms and attr_int > 0 else 1.0
-    z_total = (imp.w_plume * plume_int + imp.w_attraction * attr_int
-               + imp.offset * (xmax - xmin) * (ymax - ymin))
-    if not z_total > 0:
-        raise ValueError("importance integrates to zero over the region")
+    _set_weights(imp, plume_int, attr_int)
+    z_total = _total(imp, plume_int, attr_int)
 
     header = np.zeros(HEADER_SIZE)
     header[P_MUX], header[P_MUY] = imp.spill
@@ -247,7 +362,7 @@ def _build_params(imp: Importance) -> np.ndarray:
         header[P_HAS_WIND], header[P_K], header[P_Y0] = 1.0, imp.wind[0], imp.wind[1]
     header[P_HAS_ATTR] = 1.0 if imp.attraction else 0.0
     header[P_D] = imp.d
-    header[P_OFFSET] = imp.offset
+    header[P_OFFSET] = imp.offset * imp.weights[2]
     header[P_SCALE] = 1.0 / z_total
     header[P_HY] = hy
     header[P_NXB] = len(xb)
@@ -256,3 +371,89 @@ def _build_params(imp: Importance) -> np.ndarray:
     header[P_TAB_START] = HEADER_SIZE + len(xb)
     header[P_W_PLUME], header[P_W_ATTR] = imp.w_plume, imp.w_attraction
     return np.concatenate([header, xb, tables.ravel()])
+
+
+def _set_weights(imp: Importance, plume_int: float, attr_int: float) -> None:
+    """w_plume, w_attraction: the normalisation of the terms (if asked) times the weights."""
+    wp, wa, _ = imp.weights
+    imp.w_plume = 1.0 / plume_int if imp.normalise_terms and plume_int > 0 else 1.0
+    imp.w_attraction = 1.0 / attr_int if imp.normalise_terms and attr_int > 0 else 1.0
+    if wp != 1.0:
+        imp.w_plume *= wp
+    if wa != 1.0:
+        imp.w_attraction *= wa
+
+
+def _total(imp: Importance, plume_int: float, attr_int: float) -> float:
+    """Z, with the shares of each term recorded on `imp`."""
+    xmin, xmax, ymin, ymax = imp.bounds
+    terms = {"plume": imp.w_plume * plume_int, "attraction": imp.w_attraction * attr_int,
+             "offset": imp.offset * imp.weights[2] * (xmax - xmin) * (ymax - ymin)}
+    z_total = terms["plume"] + terms["attraction"] + terms["offset"]
+    if not z_total > 0:
+        raise ValueError("importance integrates to zero over the region")
+    imp.shares = {name: float(v / z_total) for name, v in terms.items()}
+    return z_total
+
+
+# General form ----------------------------------------------------------------------------
+
+def _frame_box(src: PlumeSource, bounds: tuple[float, float, float, float]
+               ) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """Q's corners (CCW) in the source's frame, and their bounding box."""
+    xmin, xmax, ymin, ymax = bounds
+    cx, cy = src.crosswind
+    dx, dy = src.downwind
+    corners = np.array([(xmin, ymin), (xmax, ymin), (xmax, ymax), (xmin, ymax)])
+    u = cx * corners[:, 0] + cy * corners[:, 1]
+    v = dx * corners[:, 0] + dy * corners[:, 1]
+    box = (float(u.min()), float(u.max()), float(v.min()), float(v.max()))
+    return np.stack([u, v], axis=1), box
+
+
+def _source_block(src: PlumeSource, bounds: tuple[float, float, float, float]
+                  ) -> tuple[np.ndarray, float]:
+    """The source's block and its plume's integral over Q (unit weight)."""
+    from planner._quadrature import polygon_integrals  # numba: only for the general form
+
+    corners, box = _frame_box(src, bounds)
+    cx, cy = src.crosswind
+    dx, dy = src.downwind
+    su, sv = cx * src.x + cy * src.y, dx * src.x + dy * src.y
+    margin = 1e-9 * max(1.0, max(abs(b) for b in box))
+    box = (box[0] - margin, box[1] + margin, box[2] - margin, box[3] + margin)
+    wind_term = None if src.k is None else (src.k, sv - src.front_upwind_m)
+    alone = Importance(bounds=box, spill=(su, sv), sigma_x=src.sigma_x, sigma_y=src.sigma_y,
+                       wind=wind_term, attraction=False, offset=0.0)
+    params = alone.params.copy()
+    acc = np.zeros(4)
+    polygon_integrals(np.ascontiguousarray(corners[:, 0]), np.ascontiguousarray(corners[:, 1]),
+                      4, 0.0, 0.0, params, acc)
+    head = np.array([cx, cy, dx, dy, float(BLOCK_HEADER + params.size)])
+    return np.concatenate([head, params]), float(acc[0])
+
+
+def _build_general(imp: Importance) -> np.ndarray:
+    """The attraction and offset in a paper-form header (its own plume weighted 0), then one
+    block per source."""
+    base = Importance(bounds=imp.bounds, spill=imp.spill, sigma_x=imp.sigma_x,
+                      sigma_y=imp.sigma_y, wind=None, attraction=imp.attraction,
+                      offset=imp.offset, weights=(1.0, 1.0, imp.weights[2]))
+    blocks, integrals = zip(*(_source_block(s, imp.bounds) for s in imp.sources), strict=True)
+    plume_int = float(sum(s.weight * i for s, i in zip(imp.sources, integrals, strict=True)))
+    attr_int = _attraction_integral(imp) if imp.attraction else 0.0
+    _set_weights(imp, plume_int, attr_int)
+    z_total = _total(imp, plume_int, attr_int)
+    params = base.params.copy()
+    params[P_W_PLUME] = 0.0
+    params[P_W_ATTR] = imp.w_attraction
+    params[P_SCALE] = 1.0 / z_total
+    start = params.size
+    params[P_NSRC] = len(blocks)
+    params[P_SRC_START] = start
+    out = [params]
+    for src, block in zip(imp.sources, blocks, strict=True):
+        block = block.copy()
+        block[BLOCK_HEADER + P_W_PLUME] = imp.w_plume * src.weight
+        out.append(block)
+    return np.concatenate(out)

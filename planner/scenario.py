@@ -41,6 +41,10 @@ MAX_COORD_M = 1_000_000.0  # ENU coordinates: a local frame, not the solar syste
 MAX_ALT_M = 10_000.0  # origin.alt_m: above Everest is not a ground incident
 MIN_ALT_M = -500.0  # the Dead Sea shore is -430 m
 MAX_WIND_K = 100.0  # 1/m: a wind front 1 cm wide is already a step
+MAX_WIND_SPEED_MPS = 60.0  # above a category-4 hurricane nobody flies
+MAX_RATE_GPS = 1e6  # a tonne per second
+DEFAULT_RATE_GPS = 100.0
+MAX_SOURCES = 16
 MIN_SIGMA_M = 1e-3
 MAX_RATE_MPS = 50.0  # climb / descent
 MAX_ACCEL_MPS2 = 100.0
@@ -102,10 +106,44 @@ class Region(_Model):
 
 
 class Wind(_Model):
-    """Logistic wind term 1 / (1 + exp(-k (y - y0))): wind blows from -y toward +y."""
+    """The wind, in one of two forms.
+
+    Paper form (`k`, `y0`): the logistic wind term 1 / (1 + exp(-k (y - y0))), wind from -y
+    toward +y (from the south), y0 an absolute north coordinate.
+    Responders' form (`from_deg`, `speed_mps`): the direction the wind blows FROM, degrees
+    clockwise from true north (meteorological: 240 = from the south-west, blowing toward
+    060); the plume lies downwind of each source, its logistic front `front_upwind_m` metres
+    upwind of the source with steepness `k`. `speed_mps` scales the concentration readings
+    (ppm ~ rate / speed); phi is normalised, so it does not change phi's shape.
+    """
 
     k: Annotated[float, Field(gt=0, le=MAX_WIND_K)] = 0.1
     y0: Coord = 20.0
+    from_deg: Annotated[float, Field(ge=0, le=360)] | None = None
+    speed_mps: Annotated[float, Field(gt=0, le=MAX_WIND_SPEED_MPS)] = 3.0
+    front_upwind_m: Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)] = 10.0
+
+    @model_validator(mode="after")
+    def _one_form(self) -> Wind:
+        if self.from_deg is not None and "y0" in self.model_fields_set:
+            raise ValueError("y0 is the paper's south-wind form; with from_deg give "
+                             "front_upwind_m (the front's distance upwind of the source)")
+        return self
+
+
+class Source(_Model):
+    """One release: where it is (ENU metres) and how much it releases (grams per second)."""
+
+    position: Point
+    rate_gps: Annotated[float, Field(gt=0, le=MAX_RATE_GPS)] = DEFAULT_RATE_GPS
+
+
+class Weights(_Model):
+    """Multipliers of phi's three terms before it is normalised (1, 1, 1: the paper)."""
+
+    plume: Annotated[float, Field(ge=0, le=1e6)] = 1.0
+    attraction: Annotated[float, Field(ge=0, le=1e6)] = 1.0
+    offset: Annotated[float, Field(ge=0, le=1e6)] = 1.0
 
 
 class Importance(_Model):
@@ -126,6 +164,25 @@ class Importance(_Model):
     # False: the paper's plain sum. True: plume and attraction each integrate to 1 over Q
     # before they are added (see planner.importance).
     normalise_terms: bool = False
+    # One or more releases; absent: one source at `spill`. `spill` (the attraction's centre)
+    # defaults to the first source's position.
+    sources: Annotated[list[Source], Field(min_length=1, max_length=MAX_SOURCES)] | None = None
+    weights: Weights = Weights()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _spill_from_sources(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "spill" not in data and isinstance(
+                data.get("sources"), list) and data["sources"]:
+            first = data["sources"][0]
+            if isinstance(first, dict) and "position" in first:
+                data = {**data, "spill": first["position"]}
+        return data
+
+    @property
+    def source_list(self) -> list[Source]:
+        """The releases: `sources`, or one source at `spill`."""
+        return list(self.sources) if self.sources else [Source(position=self.spill)]
 
 
 class Control(_Model):
@@ -191,6 +248,24 @@ class Ground(_Model):
     replan_period_s: Annotated[float, Field(gt=0, le=10)] = 0.2
 
 
+class Estimation(_Model):
+    """The source-term estimate from the sensors' readings (planner.estimation)."""
+
+    period_s: Annotated[float, Field(gt=0, le=MAX_T_FINAL_S)] = 10.0  # importance update
+    replan_m: Distance = 20.0  # re-target a drone when its drop point moves farther
+    reading_rate_hz: Annotated[float, Field(gt=0, le=100)] = 1.0  # per sensing agent
+    noise_ppm: Annotated[float, Field(ge=0, le=1e6)] = 0.05  # additive noise, 1 sigma
+    noise_rel: Annotated[float, Field(ge=0, le=10)] = 0.1  # multiplicative noise, 1 sigma
+    threshold_ppm: Annotated[float, Field(ge=0, le=1e6)] = 0.1  # detection threshold
+    particles: Annotated[int, Field(ge=10, le=100_000)] = 1000
+    components: Annotated[int, Field(ge=1, le=MAX_SOURCES)] = 8  # plumes in the estimate
+    source_sd_m: Annotated[float, Field(gt=0, le=MAX_REGION_SIDE_M)] = 100.0  # prior
+    wind_sd_deg: Annotated[float, Field(gt=0, le=180)] = 30.0  # prior
+    rate_log_sd: Annotated[float, Field(gt=0, le=10)] = 1.0  # prior, natural log
+    spread_log_sd: Annotated[float, Field(gt=0, le=10)] = 0.3  # prior, natural log
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
 class Scenario(_Model):
     name: Annotated[str, Field(max_length=MAX_TEXT)]
     incident: Annotated[str, Field(pattern=r"^[a-z0-9_-]{1,64}$")]
@@ -203,6 +278,10 @@ class Scenario(_Model):
     agents: Annotated[list[Agent], Field(min_length=1, max_length=MAX_AGENTS)]
     flight: Flight = Flight()
     ground: Ground = Ground()
+    # The plume the simulated sensors measure (default: the importance itself), and the
+    # estimator that learns it from their readings.
+    truth: Importance | None = None
+    estimation: Estimation = Estimation()
 
     @field_validator("agents")
     @classmethod
@@ -227,9 +306,15 @@ class Scenario(_Model):
         r = self.region
         if not r.contains(self.staging):
             raise ValueError(f"staging {list(self.staging)} lies outside the region {r.bounds}")
-        if not r.contains(self.importance.spill):
-            spill = list(self.importance.spill)
-            raise ValueError(f"importance.spill {spill} lies outside {r.bounds}")
+        for section, imp in (("importance", self.importance), ("truth", self.truth)):
+            if imp is None:
+                continue
+            if not r.contains(imp.spill):
+                raise ValueError(f"{section}.spill {list(imp.spill)} lies outside {r.bounds}")
+            for i, src in enumerate(imp.sources or []):
+                if not r.contains(src.position):
+                    raise ValueError(f"{section}.sources[{i}].position "
+                                     f"{list(src.position)} lies outside {r.bounds}")
         for a in self.agents:
             if a.start is not None and not r.contains(a.start):
                 raise ValueError(f"agent {a.id!r} start {list(a.start)} lies outside {r.bounds}")
@@ -239,6 +324,11 @@ class Scenario(_Model):
         return self
 
     # Derived views -------------------------------------------------------------------
+    @property
+    def true_importance(self) -> Importance:
+        """The plume the sensors measure: `truth`, else the importance itself."""
+        return self.truth if self.truth is not None else self.importance
+
     @property
     def drones(self) -> list[Agent]:
         return [a for a in self.agents if a.type == "drone"]
