@@ -72,13 +72,13 @@ def _layer_rhs(pos, active, layer, which, limits, gains, deadband, bounds, param
 
 
 @njit(cache=True)
-def _rhs(pos, active, layer, limits, gains, deadband, bounds, params,
+def _rhs(pos, active, layer, limits, gains, deadband, bounds, air_params, params,
          vel, goals, masses, losses):
     vel[:] = 0.0
     goals[:] = np.nan
     masses[:] = np.nan
     losses[:] = np.nan
-    _layer_rhs(pos, active, layer, AIR, limits, gains, deadband, bounds, params,
+    _layer_rhs(pos, active, layer, AIR, limits, gains, deadband, bounds, air_params,
                vel, goals, masses, losses)
     _layer_rhs(pos, active, layer, GROUND, limits, gains, deadband, bounds, params,
                vel, goals, masses, losses)
@@ -111,7 +111,8 @@ def _drop_gap(pos, active, layer, goals, vel, drop_tolerance):
 
 
 @njit(cache=True)
-def _rk4_step(pos, h, active, layer, limits, gains, deadband, bounds, params, k1, out):
+def _rk4_step(pos, h, active, layer, limits, gains, deadband, bounds, air_params, params,
+              k1, out):
     """One RK4 step from `pos` (whose right-hand side k1 is given) into `out`."""
     m = pos.shape[0]
     goals = np.empty((m, 2))
@@ -121,11 +122,14 @@ def _rk4_step(pos, h, active, layer, limits, gains, deadband, bounds, params, k1
     k3 = np.empty((m, 2))
     k4 = np.empty((m, 2))
     tmp = pos + 0.5 * h * k1
-    _rhs(tmp, active, layer, limits, gains, deadband, bounds, params, k2, goals, masses, losses)
+    _rhs(tmp, active, layer, limits, gains, deadband, bounds,
+         air_params, params, k2, goals, masses, losses)
     tmp = pos + 0.5 * h * k2
-    _rhs(tmp, active, layer, limits, gains, deadband, bounds, params, k3, goals, masses, losses)
+    _rhs(tmp, active, layer, limits, gains, deadband, bounds,
+         air_params, params, k3, goals, masses, losses)
     tmp = pos + h * k3
-    _rhs(tmp, active, layer, limits, gains, deadband, bounds, params, k4, goals, masses, losses)
+    _rhs(tmp, active, layer, limits, gains, deadband, bounds,
+         air_params, params, k4, goals, masses, losses)
     out[:] = pos + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     # Clamp to Q: a saturated step aimed at a centroid on the boundary cannot leave it by more
     # than rounding, but the partition needs its generators inside.
@@ -187,7 +191,19 @@ def _record(row, t, pos, active, layer, vel, goals, masses, losses, union, bound
 def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
               t_final, sample_dt, max_step, first_step, drop_tolerance, drop_from, drop_to,
               union_loss):
-    """Integrate from t = 0 to t_final; sample every sample_dt (plus two rows at a drop).
+    """Both layers under one importance (`params`): see integrate_layers."""
+    return integrate_layers(pos0, active0, layer, limits, gains, deadband, bounds, params,
+                            params, t_final, sample_dt, max_step, first_step, drop_tolerance,
+                            drop_from, drop_to, union_loss)
+
+
+@njit(cache=True)
+def integrate_layers(pos0, active0, layer, limits, gains, deadband, bounds, air_params,
+                     params, t_final, sample_dt, max_step, first_step, drop_tolerance,
+                     drop_from, drop_to, union_loss):
+    """The air layer covers `air_params`, the ground layer (and the loss) `params`.
+
+    Integrate from t = 0 to t_final; sample every sample_dt (plus two rows at a drop).
 
     The step starts at `first_step` and grows by STEP_GROWTH per step up to max_step (the
     largest step that divides sample_dt): agents staged close together move apart on the
@@ -228,7 +244,8 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
     drop_row = -1
     row = 0
 
-    _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals, masses, losses)
+    _rhs(pos, active, layer, limits, gains, deadband, bounds,
+         air_params, params, vel, goals, masses, losses)
     gap = _drop_gap(pos, active, layer, goals, vel, drop_tolerance) if can_drop else np.inf
     if can_drop and gap <= 0.0:  # already on the drop point at t = 0
         _record(row, 0.0, pos, active, layer, vel, goals, masses, losses, union_loss,
@@ -238,7 +255,8 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
         _apply_drop(pos, active, drop_from, drop_to)
         can_drop = False
         drop_row = row
-        _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals, masses,
+        _rhs(pos, active, layer, limits, gains, deadband, bounds,
+             air_params, params, vel, goals, masses,
              losses)
 
     for j in range(n_samples + 1):
@@ -266,10 +284,12 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
             t_cur = t_next if h_use == t_next - t0 else t0 + h_use
             saved[:] = pos
             gap0 = gap
-            _rk4_step(pos, h_use, active, layer, limits, gains, deadband, bounds, params, vel,
+            _rk4_step(pos, h_use, active, layer, limits, gains, deadband, bounds,
+                      air_params, params, vel,
                       nxt)
             pos[:] = nxt
-            _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
+            _rhs(pos, active, layer, limits, gains, deadband, bounds,
+                 air_params, params, vel, goals,
                  masses, losses)
             if not can_drop:
                 continue
@@ -288,12 +308,15 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
                     frac = gap0 / (gap0 - gap)
             h_star = frac * h_use
             pos[:] = saved
-            _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
+            _rhs(pos, active, layer, limits, gains, deadband, bounds,
+                 air_params, params, vel, goals,
                  masses, losses)
-            _rk4_step(pos, h_star, active, layer, limits, gains, deadband, bounds, params,
+            _rk4_step(pos, h_star, active, layer, limits, gains, deadband, bounds,
+                      air_params, params,
                       vel, nxt)
             pos[:] = nxt
-            _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
+            _rhs(pos, active, layer, limits, gains, deadband, bounds,
+                 air_params, params, vel, goals,
                  masses, losses)
             t_drop = t0 + h_star
             _record(row, t_drop, pos, active, layer, vel, goals, masses, losses, union_loss,
@@ -303,7 +326,8 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
             _apply_drop(pos, active, drop_from, drop_to)
             can_drop = False
             gap = np.inf
-            _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
+            _rhs(pos, active, layer, limits, gains, deadband, bounds,
+                 air_params, params, vel, goals,
                  masses, losses)
             drop_row = row
             _record(row, t_drop, pos, active, layer, vel, goals, masses, losses, union_loss,
@@ -312,10 +336,12 @@ def integrate(pos0, active0, layer, limits, gains, deadband, bounds, params,
             row += 1
             rest = h_use - h_star
             if rest > 1e-12:
-                _rk4_step(pos, rest, active, layer, limits, gains, deadband, bounds, params,
+                _rk4_step(pos, rest, active, layer, limits, gains, deadband, bounds,
+                          air_params, params,
                           vel, nxt)
                 pos[:] = nxt
-                _rhs(pos, active, layer, limits, gains, deadband, bounds, params, vel, goals,
+                _rhs(pos, active, layer, limits, gains, deadband, bounds,
+                     air_params, params, vel, goals,
                      masses, losses)
     return (row, out_t, out_pos, out_goal, out_speed, out_active, out_mass, out_loss,
             drop_row)

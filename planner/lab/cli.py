@@ -1,7 +1,7 @@
 """Command line of the planner: `planner simulate` and `planner compare`.
 
     planner simulate --scenario FILE --strategy ground-only|standard|two-layer [--json]
-                     [--out DIR]
+                     [--out DIR] [--adaptive]
     planner compare  --scenario FILE [--json] [--out DIR]
     planner sweep    ... (planner.lab.sweep_cli)
 
@@ -54,6 +54,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="with --out: write the CSV and JSON only, no figures")
     sim = sub.add_parser("simulate", parents=[common], help="simulate one strategy")
     sim.add_argument("--strategy", required=True, choices=STRATEGIES)
+    sim.add_argument("--adaptive", action="store_true",
+                     help="two-layer: estimate the plume from simulated readings of the "
+                          "scenario's truth and cover the estimate (planner.adaptive)")
     sub.add_parser("compare", parents=[common], help="simulate all three strategies")
     add_sweep_parser(sub)
     return p
@@ -133,21 +136,57 @@ def _print_table(title: str, summaries: list[dict[str, Any]]) -> None:
     Console().print(table)
 
 
+def _print_estimate(run: Any) -> None:
+    """The estimate as the console shows it: source, error ellipse, readings above."""
+    if not run.estimates:
+        return
+    e = run.estimates[-1]
+    major, minor, bearing = e["ellipse_2sigma_m"]
+    x, y = e["source_enu"]
+    print(f"estimate: source ({x:.1f}, {y:.1f}) m, 2-sigma ellipse {major:.1f} x {minor:.1f} m "
+          f"along {bearing:.0f} deg, wind from {e['wind_from_deg']:.0f} deg, "
+          f"{100 * e['share_above_threshold']:.0f} % of {e['readings']} readings above the "
+          f"threshold; error {e['source_error_m']:.1f} m, {e['wind_error_deg']:.1f} deg; "
+          f"{len(run.retargets)} re-target(s)")
+
+
 def _run(args: argparse.Namespace) -> int:
+    from planner.adaptive import simulate_adaptive, true_loss_curve, truth_metrics
+    from planner.importance import truth_from_scenario
     from planner.lab.summary import details, summarise
     from planner.strategies import StrategyError, simulate
 
     experiments = load_experiments(args.scenario)
     _check_out_dir(args.out)
     strategies = [args.strategy] if args.command == "simulate" else list(STRATEGIES)
+    adaptive = args.command == "simulate" and args.adaptive
+    if adaptive and args.strategy != "two-layer":
+        raise UsageError("planner simulate: --adaptive needs --strategy two-layer")
     results: dict[str, Any] = {}
     for name, scenario in experiments:
+        runs = []
         try:
-            records = [simulate(scenario, s, drones_sense=args.count_drones_as_sensors)
-                       for s in strategies]
+            if adaptive:
+                runs = [simulate_adaptive(scenario)]
+                records = [runs[0].record]
+            else:
+                records = [simulate(scenario, s, drones_sense=args.count_drones_as_sensors)
+                           for s in strategies]
         except StrategyError as exc:  # a scenario the chosen strategy cannot run
             raise UsageError(f"{args.scenario} ({name}): {exc}") from None
         summaries = [summarise(r) for r in records]
+        truth_phi = truth_from_scenario(scenario)
+        for summary, record in zip(summaries, records, strict=True):
+            true_loss = runs[0].true_loss if runs else true_loss_curve(record, truth_phi)
+            summary["truth"] = truth_metrics(record.t, true_loss)
+        if runs:
+            last = runs[0].estimates[-1] if runs[0].estimates else {}
+            summaries[0]["estimate"] = {
+                "source_error_m": last.get("source_error_m"),
+                "wind_error_deg": last.get("wind_error_deg"),
+                "source_enu": last.get("source_enu"),
+                "wind_from_deg": last.get("wind_from_deg"),
+                "retargets": len(runs[0].retargets)}
         payload: Any = summaries[0] if args.command == "simulate" else {"strategies": summaries}
         results[name] = payload
         if args.out is not None:
@@ -158,6 +197,11 @@ def _run(args: argparse.Namespace) -> int:
                        scenario, figures=not args.no_figures)
         if not args.json:
             _print_table(f"{scenario.name} ({name})", summaries)
+            from planner.importance import describe_shares, from_scenario
+
+            print(describe_shares(from_scenario(scenario)))
+            for r in runs:
+                _print_estimate(r)
     if args.json:
         single = len(results) == 1
         print(json.dumps(next(iter(results.values())) if single else {"experiments": results},

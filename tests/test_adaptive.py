@@ -1,0 +1,59 @@
+"""`planner simulate --adaptive`: the estimator in the offline two-layer loop, metrics on the
+true importance (also for prior-only runs)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from planner import importance, scenario
+from planner.adaptive import simulate_adaptive, true_loss_curve
+from planner.lab import cli
+from planner.strategies import simulate
+
+
+def _short(path: str, t_final: float, **extra) -> scenario.Scenario:
+    data = scenario.read_mapping(path)
+    data["control"] = {**data.get("control", {}), "t_final_s": t_final}
+    data.update(extra)
+    return scenario.from_dict(data, path)
+
+
+def test_truth_equal_to_the_prior_gives_the_same_loss():
+    s = _short("configs/sarasota.yaml", 60.0)
+    record = simulate(s, "two-layer")
+    true = true_loss_curve(record, importance.truth_from_scenario(s))
+    np.testing.assert_allclose(true, record.loss, rtol=1e-12)
+
+
+def test_adaptive_run_records_estimates_and_retargets_drones():
+    s = _short("configs/chlorine_tank.yaml", 80.0)
+    run = simulate_adaptive(s)
+    assert len(run.estimates) == 8  # one per 10 s period
+    assert run.true_loss[0] == pytest.approx(1.0)
+    assert all("source_error_m" in e and "wind_error_deg" in e for e in run.estimates)
+    drop_time = run.record.drop_time_s
+    assert run.retargets, "the truth is 100 m and 30 degrees off: a drone is re-targeted"
+    assert all(drop_time is None or r.t <= drop_time for r in run.retargets)
+    assert all(r.moved_m > s.estimation.replan_m for r in run.retargets[:1])
+
+
+def test_json_adds_truth_and_estimate(tmp_path, capsys):
+    data = scenario.read_mapping("configs/chlorine_tank.yaml")
+    data["control"]["t_final_s"] = 40.0
+    path = tmp_path / "short.yaml"
+    path.write_text(json.dumps(data), encoding="utf-8")
+    assert cli.main(["simulate", "--scenario", str(path), "--strategy", "two-layer",
+                     "--adaptive", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["truth"]) == {"time_to_loss_s", "final_loss"}
+    assert {"source_error_m", "wind_error_deg"} <= set(out["estimate"])
+    assert cli.main(["simulate", "--scenario", str(path), "--strategy", "two-layer",
+                     "--json"]) == 0
+    prior_only = json.loads(capsys.readouterr().out)
+    assert "truth" in prior_only and "estimate" not in prior_only
+    assert cli.main(["simulate", "--scenario", str(path), "--strategy", "standard",
+                     "--adaptive"]) == 2
+    assert "--adaptive needs --strategy two-layer" in capsys.readouterr().err
