@@ -125,7 +125,8 @@ class Wind(_Model):
 
     @model_validator(mode="after")
     def _one_form(self) -> Wind:
-        if self.from_deg is not None and "y0" in self.model_fields_set:
+        # (y0 at its default passes: a dumped and reloaded scenario carries every field)
+        if self.from_deg is not None and self.y0 != Wind.model_fields["y0"].default:
             raise ValueError("y0 is the paper's south-wind form; with from_deg give "
                              "front_upwind_m (the front's distance upwind of the source)")
         return self

@@ -43,8 +43,13 @@ from planner import scenario as scenario_mod
 from planner.scenario import Scenario
 
 STRATEGIES: tuple[str, ...] = ("ground-only", "standard", "two-layer")
+# The plume study's two-layer variants (asked for by name, never in the default): the
+# estimator in the loop (planner.adaptive), and the oracle planned on the truth. Plain
+# "two-layer" is then the prior-only run.
+PLUME_STRATEGIES: tuple[str, ...] = ("adaptive", "oracle")
+ALL_STRATEGIES: tuple[str, ...] = STRATEGIES + PLUME_STRATEGIES
 # Strategies whose result depends on the drones: without one they are ground-only.
-DRONE_STRATEGIES: tuple[str, ...] = ("standard", "two-layer")
+DRONE_STRATEGIES: tuple[str, ...] = ("standard", "two-layer", *PLUME_STRATEGIES)
 
 # Metric columns of a result row, in CSV order (flattened from the simulate --json object).
 METRIC_COLUMNS: tuple[str, ...] = (
@@ -57,6 +62,12 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "trapping_events",
     "sim_wall_time_s",
     "run_wall_time_s",
+    # on the true importance (the scenario's truth; the same as above without one)
+    "true_time_to_18_5_s",
+    "true_final_loss",
+    # the estimate at the end (adaptive runs)
+    "source_error_m",
+    "wind_error_deg",
 )
 
 
@@ -193,12 +204,27 @@ def _parse_sigma(name: str, text: str) -> list[Value]:
     return values
 
 
+def _parse_prior_offset(name: str, text: str) -> list[Value]:
+    values = _floats(name, text)
+    _positive(name, values, 0.0, strict=False)
+    return values
+
+
+def _parse_rate_factor(name: str, text: str) -> list[Value]:
+    values = _floats(name, text)
+    _positive(name, values)
+    return values
+
+
 _PARSERS: dict[str, Callable[[str, str], list[Value]]] = {
     "drone.speed": _parse_drone_speed,
     "team.drones": _parse_drones,
     "team.ground": _parse_ground,
     "staging_distance": _parse_staging,
     "plume.sigma": _parse_sigma,
+    "prior.source_off_m": _parse_prior_offset,
+    "prior.wind_off_deg": _parse_prior_offset,
+    "prior.rate_factor": _parse_rate_factor,
 }
 PARAMETERS: tuple[str, ...] = tuple(_PARSERS)
 
@@ -358,6 +384,8 @@ def vary_scenario(base: Scenario, assignment: dict[str, Value], t_final_s: float
         data["importance"]["sigma_y"] = float(sy)
     if "staging_distance" in assignment:
         _set_staging_distance(data, float(assignment["staging_distance"]))  # type: ignore[arg-type]
+    if any(name.startswith("prior.") for name in assignment):
+        _set_prior_error(data, assignment)
     if t_final_s is not None:
         data["control"]["t_final_s"] = float(t_final_s)
     if not data["agents"]:
@@ -366,6 +394,39 @@ def vary_scenario(base: Scenario, assignment: dict[str, Value], t_final_s: float
         return scenario_mod.from_dict(data, f"{base.name} [{assignment_label(assignment)}]")
     except scenario_mod.ScenarioError as exc:
         raise SweepError(str(exc)) from None
+
+
+def _set_prior_error(data: dict[str, Any], assignment: dict[str, Value]) -> None:
+    """The truth is the base plume; the importance (what the team is told) is off by the
+    prior errors: the source moved crosswind by prior.source_off_m, the wind turned by
+    prior.wind_off_deg (clockwise), every rate times prior.rate_factor."""
+    truth = data.get("truth") or data["importance"]
+    told = json.loads(json.dumps(truth))
+    if not told.get("sources"):
+        told["sources"] = [{"position": list(told["spill"])}]
+    wind = dict(told.get("wind") or {"k": 0.1, "front_upwind_m": 0.0})
+    if wind.get("from_deg") is None:  # the paper's form: the same wind, said the other way
+        wind["from_deg"] = 180.0
+        wind["front_upwind_m"] = float(told["sources"][0]["position"][1]) - float(
+            wind.pop("y0", 20.0))
+    wind.pop("y0", None)
+    told.pop("spill", None)
+    from_deg = float(wind["from_deg"])
+    off = float(assignment.get("prior.source_off_m", 0.0))  # type: ignore[arg-type]
+    cross = math.radians(from_deg + 90.0)  # crosswind: 90 degrees from the wind's bearing
+    xmin, xmax = data["region"]["xmin"], data["region"]["xmax"]
+    ymin, ymax = data["region"]["ymin"], data["region"]["ymax"]
+    for src in told["sources"]:
+        x, y = src["position"]
+        src["position"] = [min(max(x + off * math.sin(cross), xmin), xmax),
+                           min(max(y + off * math.cos(cross), ymin), ymax)]
+        src["rate_gps"] = float(src.get("rate_gps", scenario_mod.DEFAULT_RATE_GPS)) * float(
+            assignment.get("prior.rate_factor", 1.0))  # type: ignore[arg-type]
+    wind["from_deg"] = (from_deg + float(
+        assignment.get("prior.wind_off_deg", 0.0))) % 360.0  # type: ignore[arg-type]
+    told["wind"] = wind
+    data["truth"] = truth
+    data["importance"] = told
 
 
 def check_strategy(varied: Scenario, strategy: str, assignment: dict[str, Value]) -> None:
@@ -431,8 +492,8 @@ def run_key(assignment: dict[str, Value], strategy: str, t_final_s: float | None
 def plan_runs(axes: Sequence[Axis], strategies: Sequence[str],
               t_final_s: float | None = None) -> list[RunSpec]:
     for s in strategies:
-        if s not in STRATEGIES:
-            raise SweepError(f"--strategy {s}: unknown (known: {', '.join(STRATEGIES)})")
+        if s not in ALL_STRATEGIES:
+            raise SweepError(f"--strategy {s}: unknown (known: {', '.join(ALL_STRATEGIES)})")
     grid = itertools.product(*(a.values for a in axes)) if axes else [()]
     names = [a.name for a in axes]
     return [
@@ -475,6 +536,30 @@ def metric_row(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _plume_run(varied: Scenario, strategy: str) -> dict[str, Any]:
+    """A run whose metrics are also taken on the true importance (planner.adaptive)."""
+    from planner import adaptive
+    from planner.importance import truth_from_scenario
+    from planner.strategies import simulate
+
+    truth = truth_from_scenario(varied)
+    out: dict[str, Any] = {}
+    if strategy == "adaptive":
+        run = adaptive.simulate_adaptive(varied)
+        record, true_loss = run.record, run.true_loss
+        last = run.estimates[-1] if run.estimates else {}
+        out["source_error_m"] = last.get("source_error_m")
+        out["wind_error_deg"] = last.get("wind_error_deg")
+    else:
+        planned = adaptive.with_truth_as_importance(varied) if strategy == "oracle" else varied
+        record = simulate(planned, "two-layer" if strategy == "oracle" else strategy)
+        true_loss = adaptive.true_loss_curve(record, truth)
+    metrics = adaptive.truth_metrics(record.t, true_loss)
+    return {**summarise_record(record), **out,
+            "true_time_to_18_5_s": metrics["time_to_loss_s"]["0.185"],
+            "true_final_loss": metrics["final_loss"]}
+
+
 def execute_run(base_json: dict[str, Any], spec: RunSpec) -> dict:
     """Worker entry point: vary, simulate, summarise. Returns one result row.
 
@@ -489,8 +574,9 @@ def execute_run(base_json: dict[str, Any], spec: RunSpec) -> dict:
         base = scenario_mod.from_dict(base_json, "sweep base")
         varied = vary_scenario(base, dict(spec.assignment), spec.t_final_s)
         check_strategy(varied, spec.strategy, dict(spec.assignment))
-        record = simulate(varied, spec.strategy)
-        row.update(summarise_record(record))
+        row.update(_plume_run(varied, spec.strategy) if spec.strategy in PLUME_STRATEGIES
+                   or varied.truth is not None else summarise_record(simulate(varied,
+                                                                              spec.strategy)))
         row["error"] = ""
     except Exception as exc:  # a failed run is a result row, not a crashed sweep
         row.update(dict.fromkeys(METRIC_COLUMNS))
@@ -788,7 +874,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], param_names: Sequence[str]) -
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def sort_key(r: dict[str, Any]) -> tuple:
-        return (*(_sortable(r.get(p)) for p in param_names), STRATEGIES.index(r["strategy"]))
+        return (*(_sortable(r.get(p)) for p in param_names), ALL_STRATEGIES.index(r["strategy"]))
 
     def cell(v: Any, fmt: str) -> str:
         return "n/r" if v is None else format(v, fmt)

@@ -46,8 +46,9 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--strategy",
         action="append",
-        choices=sweep.STRATEGIES,
-        help="strategy to run (repeatable; default: all three)",
+        choices=sweep.ALL_STRATEGIES,
+        help="strategy to run (repeatable; default: the paper's three; adaptive and oracle "
+        "for the plume study)",
     )
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-<scenario>)")
     p.add_argument(
