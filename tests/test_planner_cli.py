@@ -16,7 +16,7 @@ from test_paper_format import APPENDIX
 ROOT = Path(__file__).resolve().parents[1]
 SARASOTA = ROOT / "configs" / "sarasota.yaml"
 CONTRACT_KEYS = {"strategy", "drop_time_s", "time_to_loss_s", "final_loss", "max_speed_mps",
-                 "trapping_events", "wall_time_s"}
+                 "trapping_events", "wall_time_s", "truth"}
 
 SMALL = {
     "name": "small", "incident": "small",
@@ -53,6 +53,9 @@ def check_contract(obj: dict, strategy: str, agents: set[str]) -> None:
     for v in obj["time_to_loss_s"].values():
         assert v is None or isinstance(v, float)
     assert isinstance(obj["final_loss"], float) and 0 < obj["final_loss"] < 1
+    # without a truth section the truth is the importance: the same figures
+    assert obj["truth"]["final_loss"] == pytest.approx(obj["final_loss"], rel=1e-9)
+    assert set(obj["truth"]["time_to_loss_s"]) == {"0.5", "0.185"}
     assert set(obj["max_speed_mps"]) == agents
     for agent, v in obj["max_speed_mps"].items():
         # null only for a sensor that never dropped

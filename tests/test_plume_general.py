@@ -156,3 +156,17 @@ def test_bad_fields_are_one_line_errors(fields, message):
         _with_importance(**fields)
     assert message in str(err.value)
     assert "\n" not in str(err.value)
+
+
+def test_dry_run_prints_and_reports_the_shares(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    report = tmp_path / "report.json"
+    out = subprocess.run([sys.executable, "-m", "gcs.cli", "plan", "--scenario", SARASOTA,
+                          "--dry-run", "--report", str(report)],
+                         capture_output=True, text=True, timeout=600, check=True)
+    assert "plume 1.6 %, attraction 98.4 %" in out.stdout
+    shares = json.loads(report.read_text())["importance_shares"]
+    assert shares["attraction"] == pytest.approx(0.984, abs=5e-4)

@@ -1,0 +1,112 @@
+"""Benchmark of the source-term estimator and of the general (rotated, several-source)
+importance, beside the partition's cost measured in the same run.
+
+    python bench/bench_estimator.py
+
+Prints:
+- one particle-filter update, 1,000 particles and 100 readings (planner.estimation), and
+  its cost per GCS step (ground.replan_period_s = 0.2 s, one update per
+  estimation.period_s), as a ratio to one partition of the Sarasota ground layer;
+- the partition under the paper's fast path, under the general path with one rotated
+  source and with the estimate's mixture, and the general path's accuracy against the
+  independent fine reference (tests/reference_integrator.py).
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+import numpy as np  # noqa: E402
+
+from planner import estimation, importance, integrals, scenario  # noqa: E402
+
+
+def _median(fn, repeats: int) -> float:  # noqa: ANN001
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    sarasota = scenario.load(ROOT / "configs/sarasota.yaml")
+    paper = importance.from_scenario(sarasota)
+    pos = np.array([[262.0, 30.0], [200.0, 50.0], [0.0, 0.0], [-100.0, -100.0]])
+    b = paper.bounds
+    t_paper = _median(lambda: integrals.partition(pos, b, paper), 300)
+
+    tank = scenario.load(ROOT / "configs/chlorine_tank.yaml")
+    rotated = importance.from_scenario(tank)
+    tb = rotated.bounds
+    tpos = np.array([[-150.0, -100.0], [0.0, 0.0], [200.0, 100.0], [-300.0, 200.0]])
+    t_rot = _median(lambda: integrals.partition(tpos, tb, rotated), 300)
+    south = importance.Importance(bounds=tb, spill=(-150.0, -100.0), sigma_x=25,
+                                  sigma_y=150, wind=(0.1, -110.0))
+    t_tank_paper = _median(lambda: integrals.partition(tpos, tb, south), 300)
+
+    prior = estimation.PlumePrior.from_section(tank.importance, tb)
+    truth = estimation.PlumePrior.from_section(tank.true_importance, tb)
+    cfg = tank.estimation.model_copy(update={"particles": 1000})
+    rng = np.random.default_rng(0)
+    x = rng.uniform(tb[0], tb[1], 100)
+    y = rng.uniform(tb[2], tb[3], 100)
+    ppm = estimation.simulate_readings(truth, cfg, x, y, rng)
+
+    def one_update() -> None:
+        estimation.ParticleFilter(prior, cfg, np.random.default_rng(1)).update(x, y, ppm)
+
+    t_init = _median(lambda: estimation.ParticleFilter(prior, cfg, np.random.default_rng(1)),
+                     20)
+    t_update = _median(one_update, 5) - t_init
+    pf = estimation.ParticleFilter(prior, cfg, np.random.default_rng(1))
+    est = pf.update(x, y, ppm)
+    mixture = est.importance()
+    t_mix_build = _median(lambda: est.importance(), 5)
+    t_mix = _median(lambda: integrals.partition(tpos, tb, mixture), 100)
+
+    steps_per_update = tank.estimation.period_s / tank.ground.replan_period_s
+    print(f"partition, Sarasota, paper fast path, 4 agents:   {1e6 * t_paper:9.1f} us  (1.00)")
+    print(f"partition, tank, paper form (from the south):     {1e6 * t_tank_paper:9.1f} us  "
+          f"({t_tank_paper / t_paper:.2f})")
+    print(f"partition, tank, general path, 1 rotated source:  {1e6 * t_rot:9.1f} us  "
+          f"({t_rot / t_paper:.2f})")
+    print(f"partition, tank, estimate ({len(mixture.sources)} plumes):          "
+          f"{1e6 * t_mix:9.1f} us  ({t_mix / t_paper:.2f})")
+    print(f"estimator update, 1000 particles, 100 readings:   {1e3 * t_update:9.2f} ms  "
+          f"({t_update / t_paper:.0f} partitions)")
+    print(f"  estimate -> importance ({len(mixture.sources)} plumes):             "
+          f"{1e3 * t_mix_build:9.2f} ms")
+    per_step = (t_update + t_mix_build) / steps_per_update
+    print(f"  per GCS step (one update per {tank.estimation.period_s:g} s, steps of "
+          f"{tank.ground.replan_period_s:g} s): {1e3 * per_step:9.3f} ms  "
+          f"({per_step / t_mix:.1f}x the estimate's partition)")
+
+    from reference_integrator import polygon_moments
+
+    part = integrals.partition(tpos, tb, rotated)
+    xmin, xmax, ymin, ymax = tb
+    rect = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]])
+    z = polygon_moments(rect, rotated.raw, np.zeros(2), levels=7)[0]
+    worst_m = worst_c = 0.0
+    for i, cell in enumerate(part.cells):
+        m = polygon_moments(cell, rotated.raw, tpos[i], levels=6)
+        worst_m = max(worst_m, abs(part.masses[i] - m[0] / z) / max(m[0] / z, 1e-300))
+        worst_c = max(worst_c, float(np.linalg.norm(part.centroids[i] - m[1:3] / m[0])))
+    print(f"general path vs fine reference (levels 6): masses within {worst_m:.1e} relative, "
+          f"centroids within {worst_c:.1e} m")
+
+
+if __name__ == "__main__":
+    main()
