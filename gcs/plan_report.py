@@ -32,6 +32,9 @@ def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
         "final_loss": float(offline.loss[-1]) if len(offline.loss) else None,
         "air_layer_converged": plan.converged,
     }
+    from planner.importance import from_scenario as importance_of
+
+    report.extra["importance_shares"] = importance_of(scenario).shares
     report.extra["t_final_s"] = options.t_final
     report.extra["speedup"] = options.speedup
     report.stage("planned")

@@ -75,6 +75,9 @@ def execute(options: RunOptions) -> RunReport:
         write_plan_export(options, plan, report)
         report.completed = True
         report.write(options.report_path)
+        from planner.importance import describe_shares, from_scenario
+
+        print(f"gcs plan: {describe_shares(from_scenario(options.scenario))}")
         for line in drop_lines(options.scenario, plan):
             print(line)
         print(f"gcs plan: dry run: plan written; report {options.report_path}")
