@@ -27,7 +27,8 @@ import math
 
 import numpy as np
 
-from planner.importance import (
+from planner.jit import njit
+from planner.phi_layout import (
     B_CX,
     B_CY,
     B_DX,
@@ -56,7 +57,6 @@ from planner.importance import (
     P_XB_START,
     P_Y0,
 )
-from planner.jit import njit
 
 _T5, _W5 = np.polynomial.legendre.leggauss(5)
 _U5 = 0.5 * (_T5 + 1.0)

@@ -37,21 +37,37 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import erf, expit
 
-# Layout of Importance.params (indices into the flat array).
-P_MUX, P_MUY, P_SX, P_SY = 0, 1, 2, 3
-P_HAS_WIND, P_K, P_Y0 = 4, 5, 6
-P_HAS_ATTR, P_D = 7, 8
-P_OFFSET, P_SCALE = 9, 10
-P_HY = 11  # length scale of the plume's y factor (sigma_y, or 1/k with wind if shorter)
-P_NXB, P_XB_START = 12, 13  # x breakpoints of the plume's Gaussian in x
-P_TAB_Y0, P_TAB_H, P_TAB_N, P_TAB_START = 14, 15, 16, 17
-P_W_PLUME, P_W_ATTR = 18, 19  # weights of the plume and attraction terms in the sum
-P_NSRC, P_SRC_START = 20, 21  # general form: number of source blocks and where they begin
-HEADER_SIZE = 22
-# A source block: its frame (crosswind c, downwind d unit vectors), its length, then a
-# paper-form parameter array of that source's plume alone in its own frame.
-B_CX, B_CY, B_DX, B_DY, B_LEN = 0, 1, 2, 3, 4
-BLOCK_HEADER = 5
+from planner.phi_layout import (  # noqa: F401  (the layout is part of this API)
+    B_CX,
+    B_CY,
+    B_DX,
+    B_DY,
+    B_LEN,
+    BLOCK_HEADER,
+    HEADER_SIZE,
+    P_D,
+    P_HAS_ATTR,
+    P_HAS_WIND,
+    P_HY,
+    P_K,
+    P_MUX,
+    P_MUY,
+    P_NSRC,
+    P_NXB,
+    P_OFFSET,
+    P_SCALE,
+    P_SRC_START,
+    P_SX,
+    P_SY,
+    P_TAB_H,
+    P_TAB_N,
+    P_TAB_START,
+    P_TAB_Y0,
+    P_W_ATTR,
+    P_W_PLUME,
+    P_XB_START,
+    P_Y0,
+)
 
 # y antiderivative tables: G_k(y) = int_{ymin}^{y} (t - mu_y)^k g(t) dt, k = 0, 1, 2, with
 # g the plume's y factor (Gaussian times logistic), their derivatives F_k = (y-mu_y)^k g and

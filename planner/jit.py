@@ -22,7 +22,7 @@ from pathlib import Path
 
 _COMPILED = re.compile(r"^\s*(?:(?:from|import) numba\b|from planner\.jit import njit\b)",
                        re.MULTILINE)
-_FROZEN_CONSTANTS = ("importance.py",)
+_FROZEN_CONSTANTS = ("importance.py", "phi_layout.py")
 _DEFAULT_BASE = Path.home() / ".cache" / "hazmat-gcs" / "numba"
 
 
