@@ -314,7 +314,7 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
     port = free_port()
     log = (tmp_path / "gcs.log").open("w")
     proc = subprocess.Popen(
-        [sys.executable, str(HERE / "web_standin_gcs.py"), "plan", "--scenario", str(scenario),
+        [sys.executable, "-m", "gcs.cli", "plan", "--scenario", str(scenario),
          "--speedup", str(SPEEDUP), "--web", f"127.0.0.1:{port}", "--yes",
          "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path / "run"),
          "--report", str(tmp_path / "report.json")],
