@@ -21,6 +21,8 @@ from gcs import mission as _mission
 from gcs.autopilot import Autopilot
 from gcs.vehicle_state import VehicleState
 
+CANCELLED_RETRIES = 2  # whole uploads again after the vehicle cancelled one
+
 
 class Vehicle:
     def __init__(self, link: Any, sysid: int, compid: int, autopilot: Autopilot) -> None:
@@ -77,9 +79,21 @@ class MissionClient:
         self._v = vehicle
 
     def upload(self, items: Sequence[_mission.MissionItem], **kwargs: Any) -> Any:
+        """The mission protocol's upload; again from the start, up to CANCELLED_RETRIES
+        times, when the vehicle itself gave the transfer up (OPERATION_CANCELLED: ArduPilot
+        cancels after 8 s of vehicle time without an item, which a stalled link or a busy
+        GCS can cost at a high speed factor). Any other refusal is final."""
         v = self._v
-        return _mission.upload(v.link, v.sysid, v.compid, items, autopilot=v.autopilot,
-                               **kwargs)
+        cancelled = 0
+        while True:
+            try:
+                return _mission.upload(v.link, v.sysid, v.compid, items,
+                                       autopilot=v.autopilot, **kwargs)
+            except _mission.MissionError as exc:
+                cancelled += 1
+                if exc.result != "MAV_MISSION_OPERATION_CANCELLED" or \
+                        cancelled > CANCELLED_RETRIES:
+                    raise
 
     def download(self, **kwargs: Any) -> list[_mission.MissionItem]:
         v = self._v

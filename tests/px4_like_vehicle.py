@@ -101,6 +101,7 @@ class Px4LikeVehicle:
     cruise_mps: float = 5.0
     climb_mps: float = 3.0
     default_position_hz: float = 4.0
+    cancel_uploads: int = 0  # the first N mission uploads are cancelled, as by a timeout
     # Filled in while running ------------------------------------------------------------
     mission: list[StoredItem] = field(default_factory=list)
     received: list[Any] = field(default_factory=list)  # every message addressed to us
@@ -286,6 +287,10 @@ class Px4LikeVehicle:
     # Mission upload (vehicle side) ----------------------------------------------------
     def _on_mission_count(self, msg: Any, gcs: tuple[int, int]) -> None:
         self._upload_type = getattr(msg, "mission_type", 0)
+        if self.cancel_uploads > 0 and msg.count > 0:
+            self.cancel_uploads -= 1  # gave up waiting for the first item
+            self._ack(gcs, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+            return
         if msg.count == 0:
             self.mission = []
             self._ack(gcs, mavlink.MAV_MISSION_ACCEPTED)

@@ -285,3 +285,23 @@ def test_arducopter_refuses_a_bad_item_with_its_result_name(arducopter):
     with pytest.raises(MissionError) as exc:
         mission.upload(link, sysid, 1, items, autopilot=Autopilot.ARDUPILOT)
     assert exc.value.result == "MAV_MISSION_INVALID_PARAM5_X"
+
+
+def test_a_vehicle_that_cancels_an_upload_gets_it_again_but_not_forever(px4):
+    """OPERATION_CANCELLED means the vehicle gave up waiting (ArduPilot after 8 s of vehicle
+    time): the Vehicle handle starts the upload again, at most CANCELLED_RETRIES times."""
+    from gcs.vehicle import CANCELLED_RETRIES, Vehicle
+
+    link, start = px4
+    v = start(sysid=1, cancel_uploads=CANCELLED_RETRIES)
+    items = build(Autopilot.PX4)
+    with pytest.raises(MissionError, match="OPERATION_CANCELLED"):
+        mission.upload(link, 1, 1, items, autopilot=Autopilot.PX4)  # the bare protocol: once
+    assert v.mission == []
+    v.cancel_uploads = CANCELLED_RETRIES
+    Vehicle(link, 1, 1, Autopilot.PX4).mission.upload(items)
+    assert len(v.mission) == len(items) and v.cancel_uploads == 0
+    v.cancel_uploads = CANCELLED_RETRIES + 1
+    with pytest.raises(MissionError, match="OPERATION_CANCELLED"):
+        Vehicle(link, 1, 1, Autopilot.PX4).mission.upload(items)
+    assert v.cancel_uploads == 0  # it tried exactly 1 + CANCELLED_RETRIES times
