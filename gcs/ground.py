@@ -18,6 +18,11 @@ past its previous accepted sample by at most (wall seconds since that sample +
 POSE_T_SLACK_S) x max(rate, 1), rate being vehicle seconds per wall second. The first pose
 after the robot's liveliness (re)appears is taken whatever its t, as the new reference.
 Every refused sample is counted by key and reason (`rejected()`).
+
+Concentration readings (`hazmat/{incident}/ground/{robot}/reading`, protocol.ground) are
+kept until `take_readings()` hands them on; a reading that does not decode (NaN, negative
+or out-of-range ppm, a bad position) or comes from a robot outside `known_robots` is
+dropped, counted by key and reason, and warned about once per robot and reason.
 """
 
 from __future__ import annotations
@@ -60,6 +65,18 @@ class RobotPose:
 
 
 @dataclass(frozen=True)
+class RobotReading:
+    robot_id: str
+    reading: proto.Reading
+    received_wall: float  # time.time() when the GCS received it
+
+
+# Readings kept between two take_readings() calls at most (a stalled consumer must not grow
+# memory without bound): the oldest go first.
+MAX_PENDING_READINGS = 100_000
+
+
+@dataclass(frozen=True)
 class RobotChange:
     robot_id: str
     alive: bool
@@ -77,6 +94,7 @@ class GroundBridge:
         on_pose: Callable[[RobotPose], None] | None = None,
         clock: Callable[[], float] | None = None,
         rate: float = 1.0,
+        known_robots: set[str] | None = None,
     ) -> None:
         """Join Zenoh and start watching `incident`'s robots.
 
@@ -84,6 +102,7 @@ class GroundBridge:
         every change and every accepted pose. `clock` gives the `t` of goals (seconds of the
         GCS's run clock); by default seconds since the bridge opened. `rate`: vehicle seconds
         per wall second of the robots' clocks (the run's speedup), for the pose t window.
+        `known_robots`: whose readings are taken (None: anyone's).
         """
         self.incident = proto.validate_id(incident, "incident")
         self.origin = origin
@@ -100,6 +119,9 @@ class GroundBridge:
         self._pose_wall: dict[str, float] = {}  # time.monotonic() of the last accepted pose
         self._out_of_window: dict[str, int] = {}  # consecutive t_out_of_window, by robot
         self._rejected: dict[str, dict[str, int]] = {}
+        self._known_robots = None if known_robots is None else set(known_robots)
+        self._readings: list[RobotReading] = []
+        self._readings_warned: set[tuple[str, str]] = set()
         self._send_lock = threading.Lock()
         self._seq_base = time.time_ns() // 1_000_000
         self._seq: dict[str, int] = {}
@@ -116,6 +138,9 @@ class GroundBridge:
             )
             self._token_sub = self._session.liveliness().declare_subscriber(
                 proto.all_tokens_key(self.incident), self._on_token, history=True
+            )
+            self._reading_sub = self._session.declare_subscriber(
+                proto.all_readings_key(self.incident), self._on_reading
             )
             self._command_sub = self._session.declare_subscriber(
                 proto.commands_key(self.incident), self._on_command
@@ -188,6 +213,46 @@ class GroundBridge:
             return
         if self._on_pose_cb is not None:
             self._call_user("on_pose", self._on_pose_cb, latest)
+
+    def _on_reading(self, sample: zenoh.Sample) -> None:
+        received = time.time()
+        key = str(sample.key_expr)
+        try:
+            robot = proto.robot_of_key(key, self.incident, "/reading")
+        except proto.ProtocolError as exc:
+            log.warning("dropped reading on %s: %s", key, exc)
+            self._count(key, "bad_key")
+            return
+        if self._known_robots is not None and robot not in self._known_robots:
+            self._refuse_reading(key, robot, "unknown_robot",
+                                 f"{robot} is neither a scenario robot nor a planned sensor")
+            return
+        try:
+            reading = proto.decode_reading(sample.payload.to_bytes(), self.origin)
+        except proto.ProtocolError as exc:
+            self._refuse_reading(key, robot, exc.reason, str(exc))
+            return
+        with self._lock:
+            self._readings.append(RobotReading(robot, reading, received))
+            if len(self._readings) > MAX_PENDING_READINGS:
+                del self._readings[: len(self._readings) - MAX_PENDING_READINGS]
+
+    def _refuse_reading(self, key: str, robot: str, reason: str, why: str) -> None:
+        """Count a refused reading; warn once per robot and reason."""
+        with self._lock:
+            counts = self._rejected.setdefault(key, {})
+            counts[reason] = counts.get(reason, 0) + 1
+            first = (robot, reason) not in self._readings_warned
+            self._readings_warned.add((robot, reason))
+        if first:
+            log.warning("dropped readings of %s (%s): %s; further ones are counted only",
+                        robot, reason, why)
+
+    def take_readings(self) -> list[RobotReading]:
+        """The readings accepted since the last call, oldest first."""
+        with self._lock:
+            out, self._readings = self._readings, []
+        return out
 
     def set_command_handler(self, handler: Callable[[proto.OperatorCommand], None] | None
                             ) -> None:

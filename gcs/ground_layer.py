@@ -53,7 +53,9 @@ class GroundLayer(RunModule):
         try:
             self.bridge = GroundBridge(self.ctx.scenario.incident, self.ctx.scenario.origin,
                                        settings, clock=self.ctx.now, rate=self.ctx.rate,
-                                       on_change=self._on_robot_change)
+                                       on_change=self._on_robot_change,
+                                       known_robots=None if self._accept_unknown
+                                       else self._known | self._sensors)
         except ZenohConfigError as exc:
             raise RunFailed(str(exc)) from None
         self.ctx.bridge = self.bridge
@@ -166,6 +168,11 @@ class GroundLayer(RunModule):
             if self._throttle.should_emit(rid, goal):
                 self.ctx.emit("ground_goal", rid, at=t, enu=goal)
         self.ctx.console.update_loss(t, step.loss)
+
+    def set_importance(self, importance: Any) -> None:
+        """Cover `importance` from the next tick on (gcs.estimator's live estimate)."""
+        with self._lock:
+            self.coverage.set_importance(importance)
 
     def converged(self) -> bool:
         """Centroidal, with every sensor that can still come in the layer (a drone lost or

@@ -70,6 +70,15 @@ class LiveCoverage:
             self.loss.append(step.loss)
         return step
 
+    def set_importance(self, importance: object) -> None:
+        """Cover `importance` (a planner.importance.Importance: the live estimate) from the
+        next step on; the loss stays continuous (planner.coverage.set_importance)."""
+        self.controller.set_importance(importance)  # type: ignore[arg-type]
+
+    @property
+    def importance(self) -> object:
+        return self.controller.importance
+
     def converged(self, all_drops_joined: bool) -> bool:
         return self.controller.converged(all_drops_joined)
 

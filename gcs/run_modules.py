@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from gcs.console_feed import ConsoleFeed
+from gcs.estimator import LiveEstimator, estimates_live
 from gcs.fence import GeoFence
 from gcs.flight_watch import FlightWatch
 from gcs.geo_outputs import GeoOutputs
@@ -27,6 +28,8 @@ def run_modules(ctx: RunContext, run: Any, saved: Any) -> list[RunModule]:
                GeoFence(ctx), Preflight(ctx),
                RunRecord(ctx, run.ground, saved.record if saved else None)]
     modules += [StatusTextWatch(ctx), OperatorCommands(ctx)]
+    if estimates_live(ctx.scenario):
+        modules.append(LiveEstimator(ctx, run.ground))
     if ctx.options.web is not None:
         modules.append(_web_map(ctx, run.ground))
     return modules

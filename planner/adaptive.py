@@ -94,9 +94,9 @@ def simulate_adaptive(scenario: Scenario, *, sample_dt: float = DEFAULT_SAMPLE_D
     """The two-layer strategy with the estimator in the loop (see the module note)."""
     from planner import importance as importance_mod
     from planner.coverage import normalised
+    from planner.drop_points import air_layer_points
     from planner.dynamics import integrate_layers
     from planner.estimation import ParticleFilter, PlumePrior, simulate_readings
-    from planner.integrals import partition
     from planner.metrics import trapping_events
 
     est_cfg = scenario.estimation
@@ -181,8 +181,8 @@ def simulate_adaptive(scenario: Scenario, *, sample_dt: float = DEFAULT_SAMPLE_D
         flying = [i for i in drone_idx if active[i]]
         if flying and not dropped:
             here = pos[flying]
-            old_goals = partition(here, bounds_t, air_phi).centroids
-            new_goals = partition(here, bounds_t, new_phi).centroids
+            old_goals = air_layer_points(here, bounds_t, air_phi)
+            new_goals = air_layer_points(here, bounds_t, new_phi)
             moved = np.linalg.norm(new_goals - old_goals, axis=1)
             if float(moved.max()) > est_cfg.replan_m:
                 air_phi = new_phi

@@ -94,6 +94,8 @@ class LayerStep:
     # The partition itself (cells, masses, centroids in robot_ids order), for whoever shows
     # or exports the layer; None where a step is built by hand.
     partition: Partition | None = field(default=None, compare=False, repr=False)
+    # The (clipped) positions partitioned, in robot_ids order.
+    positions: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def cells(self) -> tuple[np.ndarray, ...]:
@@ -156,10 +158,28 @@ class CoverageController:
             loss=float(normalised(loss_raw, self.h0)),
             max_goal_distance_m=distance,
             partition=part,
+            positions=pts,
         )
         self._near_since = self.rule.near_since(self._near_since, step.t, distance)
         self.last = step
         return step
+
+    def set_importance(self, importance: Importance) -> None:
+        """Cover `importance` from the next step on (a live estimate replacing the prior).
+
+        The loss stays continuous across the swap: H0 is rescaled by H_new / H_old of the
+        last step's positions, so loss(t) is the chained ratio of H under the importance
+        being covered, 1 at t = 0, and the swap alone moves it by nothing.
+        """
+        from planner.integrals import partition
+
+        last = self.last
+        if last is not None and self.h0 is not None and last.positions is not None:
+            new_raw = partition(last.positions, self.bounds, importance).total_loss
+            if new_raw > 0 and last.loss_raw > 0:
+                self.h0 *= new_raw / last.loss_raw
+        self.importance = importance
+        self._near_since = None  # the goals moved: convergence is judged afresh
 
     def converged(self, all_planned_joined: bool) -> bool:
         """The rule at the last step; `all_planned_joined`: every planned sensor is in."""

@@ -38,6 +38,30 @@ def from_record(record: RunRecord) -> DropPoints:
     return DropPoints(points=points, converged=record.drop_time_s is not None, record=record)
 
 
+def air_layer_points(positions: np.ndarray, bounds: tuple[float, float, float, float],
+                     importance, *, iterations: int = 1,  # noqa: ANN001 (Importance)
+                     tolerance_m: float = 0.5) -> np.ndarray:
+    """The air layer's drop points on `importance`, from the drones at `positions` (n, 2):
+    the centroids of their Voronoi cells, iterated (Lloyd's rule, the fixed point the air
+    layer converges to) up to `iterations` times or until no point moves > tolerance_m.
+
+    One iteration is the re-target rule of the offline adaptive run (planner.adaptive: the
+    goals at the drones' current positions); the live run (gcs.estimator) iterates from the
+    planned drop points to the converged points of the new importance, where a drone flying
+    a waypoint (not the centroid law) would have dropped.
+    """
+    from planner.integrals import partition  # numba: only when planning
+
+    pts = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 2)
+    for _ in range(max(1, iterations)):
+        new = np.asarray(partition(pts, bounds, importance).centroids, dtype=np.float64)
+        moved = float(np.max(np.hypot(*(new - pts).T))) if len(pts) else 0.0
+        pts = new
+        if moved <= tolerance_m:
+            break
+    return pts
+
+
 def drop_points(scenario: Scenario) -> DropPoints:
     """Run the offline two-layer simulation of `scenario` and take the drop points from it."""
     from planner.strategies import simulate  # numba: only when planning

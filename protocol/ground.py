@@ -5,6 +5,7 @@ on what is well formed. Keys:
 
 - `hazmat/{incident}/ground/{robot}/goal`  GCS -> robot
 - `hazmat/{incident}/ground/{robot}/pose`  robot -> GCS
+- `hazmat/{incident}/ground/{robot}/reading`  robot -> GCS: a concentration reading
 - `hazmat/{incident}/ground/{robot}`       liveliness token, held while the robot runs
 - `hazmat/{incident}/events`               GCS -> anyone, the `--events` objects
 - `hazmat/{incident}/commands`             operator -> GCS: hold / resume / rtl / land / abort
@@ -50,6 +51,10 @@ MAX_SEQ_STEP = 10**6
 class ProtocolError(ValueError):
     """A key or payload that breaks the ground protocol; the message is one line."""
 
+    def __init__(self, message: str, reason: str = "malformed") -> None:
+        super().__init__(message)
+        self.reason = reason  # a short word the receiver counts refusals by
+
 
 def validate_id(value: str, what: str = "robot id") -> str:
     if not isinstance(value, str) or not _ID_RE.match(value):
@@ -72,6 +77,14 @@ def goal_key(incident: str, robot: str) -> str:
 
 def pose_key(incident: str, robot: str) -> str:
     return robot_token_key(incident, robot) + "/pose"
+
+
+def reading_key(incident: str, robot: str) -> str:
+    return robot_token_key(incident, robot) + "/reading"
+
+
+def all_readings_key(incident: str) -> str:
+    return all_tokens_key(incident) + "/reading"
 
 
 def events_key(incident: str) -> str:
@@ -275,6 +288,69 @@ def encode_event(event: dict[str, Any]) -> bytes:
         return json.dumps(event, separators=(",", ":"), allow_nan=False).encode()
     except (TypeError, ValueError) as exc:
         raise ProtocolError(f"event is not JSON-serialisable: {exc}") from None
+
+
+# Concentration readings -----------------------------------------------------------------
+
+# Above this a reading is not a field sensor's (the IDLH of chlorine is 10 ppm; pure gas is
+# 10^6 ppm): a bad value.
+MAX_PPM = 1.0e6
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One concentration reading: ppm at a point, at the sender's time `t`, by a sensor of
+    kind `sensor` (free text id, e.g. `pid`, `electrochemical`, `simulated`)."""
+
+    ppm: float
+    enu: tuple[float, float]
+    lat: float
+    lon: float
+    t: float
+    sensor: str
+
+
+def encode_reading(ppm: float, enu: tuple[float, float], lat: float, lon: float, t: float,
+                   sensor: str) -> bytes:
+    if not 0.0 <= float(ppm) <= MAX_PPM:
+        raise ProtocolError(f"ppm = {ppm}: outside [0, {MAX_PPM:g}]")
+    validate_id(sensor, "sensor kind")
+    return (
+        f'{{"ppm":{_num("ppm", ppm)},"lat":{_num("lat", lat)},"lon":{_num("lon", lon)},'
+        f'"enu":[{_num("enu[0]", enu[0])},{_num("enu[1]", enu[1])}],"t":{_num("t", t)},'
+        f'"sensor":"{sensor}"}}'
+    ).encode()
+
+
+def decode_reading(payload: bytes, origin: Origin) -> Reading:
+    """Validate a reading: `ppm`, `t`, `sensor` and a position (enu and/or lat/lon) are
+    required. ProtocolError.reason: `nan_ppm`, `negative_ppm`, `bad_ppm`, `bad_position`
+    or `malformed`."""
+    obj = _object(payload)
+    for name in ("ppm", "t", "sensor"):
+        if name not in obj:
+            raise ProtocolError(f"{name}: missing")
+    ppm = obj["ppm"]
+    if isinstance(ppm, bool) or not isinstance(ppm, int | float):
+        raise ProtocolError(f"ppm = {json.dumps(ppm)[:40]}: expected a number", "bad_ppm")
+    if isinstance(ppm, float) and math.isnan(ppm):
+        raise ProtocolError("ppm = NaN: not a number", "nan_ppm")
+    if ppm < 0:
+        raise ProtocolError(f"ppm = {ppm}: a concentration is never negative", "negative_ppm")
+    try:
+        ppm = _number("ppm", ppm, 0.0, MAX_PPM)
+    except ProtocolError as exc:
+        raise ProtocolError(str(exc), "bad_ppm") from None
+    t = _number("t", obj["t"], -1e12, 1e12)
+    sensor = obj["sensor"]
+    if not isinstance(sensor, str):
+        raise ProtocolError(f"sensor = {json.dumps(sensor)[:40]}: expected a string")
+    validate_id(sensor, "sensor kind")
+    try:
+        enu, lat, lon = _position(obj, origin)
+    except ProtocolError as exc:
+        raise ProtocolError(str(exc), "bad_position") from None
+    return Reading(ppm, enu, lat, lon, t, sensor)
 
 
 # Operator commands -----------------------------------------------------------------------

@@ -5,7 +5,10 @@ its start point; `spawn` adds a dropped sensor where a drone released it; `kill`
 robot vanish (its liveliness token goes, as when a robot dies). Each robot keeps its own
 keys, token and pose publisher; goals come in through one fleet subscriber on
 `hazmat/{incident}/ground/*/goal` and are handed to the robot they are addressed to. Poses go out at
-`scenario.ground.pose_rate_hz` of simulated time.
+`scenario.ground.pose_rate_hz` of simulated time, concentration readings at
+`scenario.estimation.reading_rate_hz`, drawn from the scenario's true plume (`truth`, else its
+importance) with the noise and detection floor of planner.estimation.simulate_readings, the
+readings model of the offline adaptive runs.
 
 With `identities=DIR` (the folder `gcs keys zenoh` writes) every robot is a participant of
 its own instead: it opens its own client session with DIR/<robot>.json5 (its certificate or
@@ -93,6 +96,12 @@ class GroundFleet:
         self._gcs_sub: zenoh.Subscriber | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        from planner.estimation import PlumePrior
+
+        self._truth = PlumePrior.from_section(scenario.true_importance, scenario.region.bounds)
+        self._reading_period_s = 1.0 / scenario.estimation.reading_rate_hz
+        self._next_reading_t: float | None = None
+        self._reading_rng = np.random.default_rng(scenario.estimation.seed + 1)
         self._specs = [
             RobotSpec(a.id, a.type, scenario.start_of(a), a.speed_mps, scenario.gain_of(a))
             for a in scenario.ground_agents
@@ -301,6 +310,22 @@ class GroundFleet:
             if self._pose_listener is not None:
                 self._pose_listener(robot.robot_id, t, time.time())
             robot.publish_pose(la, lo, t)
+        if self._next_reading_t is None:
+            self._next_reading_t = t
+        if t >= self._next_reading_t:
+            self._next_reading_t += self._reading_period_s
+            if self._next_reading_t <= t:  # fell behind: skip, do not burst
+                self._next_reading_t = t + self._reading_period_s
+            self._publish_readings(robots, enu, lat.tolist(), lon.tolist(), t)
+
+    def _publish_readings(self, robots: list[SimGroundRobot], enu: np.ndarray,
+                          lat: list[float], lon: list[float], t: float) -> None:
+        from planner.estimation import simulate_readings
+
+        ppm = simulate_readings(self._truth, self.scenario.estimation, enu[:, 0], enu[:, 1],
+                                self._reading_rng)
+        for robot, c, la, lo in zip(robots, ppm.tolist(), lat, lon, strict=True):
+            robot.publish_reading(c, la, lo, t)
 
 
 # Running in its own process ---------------------------------------------------------

@@ -35,6 +35,8 @@ from protocol import ground as proto
 
 log = logging.getLogger(__name__)
 
+SIMULATED_SENSOR = "simulated"  # the `sensor` kind of a simulated robot's readings
+
 GoalListener = Callable[[str, proto.Goal, float], None]
 
 
@@ -109,6 +111,7 @@ class SimGroundRobot:
         self.deadband_m = deadband_m
         self.goal_key = proto.goal_key(incident, spec.robot_id)
         self.pose_key = proto.pose_key(incident, spec.robot_id)
+        self.reading_key = proto.reading_key(incident, spec.robot_id)
         self.token_key = proto.robot_token_key(incident, spec.robot_id)
         self._incident = incident
         self._goal_listener = goal_listener
@@ -121,6 +124,7 @@ class SimGroundRobot:
         self._subscriber: zenoh.Subscriber | None = None
         self._gcs_sub: zenoh.Subscriber | None = None
         self._publisher: zenoh.Publisher | None = None
+        self._reading_pub: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
 
     # Zenoh ---------------------------------------------------------------------------
@@ -133,6 +137,8 @@ class SimGroundRobot:
         already reach the goal subscriber.
         """
         self._publisher = session.declare_publisher(self.pose_key, encoding="application/json")
+        self._reading_pub = session.declare_publisher(self.reading_key,
+                                                      encoding="application/json")
         if own_goal_subscriber:
             self._subscriber = session.declare_subscriber(self.goal_key, self._on_sample)
             self._gcs_sub = watch_gcs(session, self._incident, lambda _zid: self.reset_seq())
@@ -140,12 +146,14 @@ class SimGroundRobot:
 
     def detach(self) -> None:
         """Drop the token first (others see the robot leave), then the rest."""
-        for entity in (self._token, self._subscriber, self._gcs_sub, self._publisher):
+        for entity in (self._token, self._subscriber, self._gcs_sub, self._publisher,
+                       self._reading_pub):
             if entity is not None:
                 # A closed session has undeclared everything already.
                 with contextlib.suppress(zenoh.ZError):
                     entity.undeclare()
         self._token = self._subscriber = self._gcs_sub = self._publisher = None
+        self._reading_pub = None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self.on_goal_payload(sample.payload.to_bytes(), time.time())
@@ -225,3 +233,14 @@ class SimGroundRobot:
             self._publisher.put(payload)
         except zenoh.ZError as exc:
             log.warning("pose of %s not sent: %s", self.robot_id, exc)
+
+    def publish_reading(self, ppm: float, lat: float, lon: float, t: float) -> None:
+        """A concentration reading where the robot is now (protocol.ground.encode_reading)."""
+        position, _ = self.state()
+        if self._reading_pub is None:
+            return
+        payload = proto.encode_reading(ppm, position, lat, lon, t, SIMULATED_SENSOR)
+        try:
+            self._reading_pub.put(payload)
+        except zenoh.ZError as exc:
+            log.warning("reading of %s not sent: %s", self.robot_id, exc)
