@@ -129,14 +129,14 @@ class LiveEstimator(RunModule):
         with self._lock:
             self.updates += 1
             self.estimates.append({"t": round(t, 3), **fields})
-        self.ctx.emit("estimate", at=t, **fields)
         major, minor, _ = fields["ellipse_2sigma_m"]
-        self.ctx.console.info(
-            f"estimate t={t:.0f}s: source ({fields['source_enu'][0]:.0f}, "
-            f"{fields['source_enu'][1]:.0f}) m +/-{major:.0f}x{minor:.0f} m, "
-            f"{fields['rate_gps']:.2g} g/s, wind from {fields['wind_from_deg']:.0f} deg, "
-            f"{100 * fields['share_above_threshold']:.0f}% of {fields['readings']} readings "
-            "above threshold")
+        # The event's one console line (gcs.console.event_line prints `message`).
+        line = (f"source ({fields['source_enu'][0]:.0f}, {fields['source_enu'][1]:.0f}) m "
+                f"+/-{major:.0f}x{minor:.0f} m (2 sigma), {fields['rate_gps']:.3g} g/s, "
+                f"wind from {fields['wind_from_deg']:.0f} deg, "
+                f"{100 * fields['share_above_threshold']:.0f}% of {fields['readings']} "
+                "readings above threshold")
+        self.ctx.emit("estimate", at=t, message=line, **fields)
         self._retarget(t, phi, estimate.source)
 
     def _truth_loss(self) -> float | None:
@@ -177,9 +177,11 @@ class LiveEstimator(RunModule):
                      "to_enu": [round(c, 2) for c in new_enu], "moved_m": round(moved, 1),
                      "estimate_source_enu": [round(c, 2) for c in source]}
             self._record_retarget(track, entry)
+            fields = {k: v for k, v in entry.items() if k != "t"}
             self.ctx.emit("retarget", track.name, at=t,
-                          reason=f"the estimate moved its drop point {moved:.0f} m "
-                                 f"(> replan_m {self.config.replan_m:g})", **entry)
+                          message=f"drop point moved {moved:.0f} m to ({new_enu[0]:.0f}, "
+                                  f"{new_enu[1]:.0f}) by the estimate (> replan_m "
+                                  f"{self.config.replan_m:g})", **fields)
 
     def _record_retarget(self, track: Any, entry: dict[str, Any]) -> None:
         """The report's planned drop becomes the new one; the history stays beside it."""
