@@ -9,7 +9,11 @@ Prints:
   estimation.period_s), as a ratio to one partition of the Sarasota ground layer;
 - the partition under the paper's fast path, under the general path with one rotated
   source and with the estimate's mixture, and the general path's accuracy against the
-  independent fine reference (tests/reference_integrator.py).
+  independent fine reference (tests/reference_integrator.py);
+- with `--live`: a real `gcs plan` (embedded simulators, the re-target scenario of
+  tests/test_plume_live.py at 20x): the estimator worker's CPU per vehicle second (thread
+  CPU, from the report), beside the ground layer's partitions per vehicle second (one per
+  ground.replan_period_s, timed here on the same scenario's layer).
 """
 
 from __future__ import annotations
@@ -108,5 +112,40 @@ def main() -> None:
           f"centroids within {worst_c:.1e} m")
 
 
+def live() -> None:
+    """The estimator's cost in a live run, per vehicle second, beside the partition's."""
+    import json
+    import subprocess
+    import tempfile
+
+    import yaml
+    from test_plume_live import SCENARIO, _free_port
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "live.yaml"
+        path.write_text(yaml.safe_dump(json.loads(json.dumps(SCENARIO))), encoding="utf-8")
+        argv = [sys.executable, "-m", "gcs.cli", "plan", "--scenario", str(path),
+                "--speedup", "20", "--run-dir", f"{tmp}/run", "--report", f"{tmp}/r.json",
+                "--zenoh-listen", f"tcp/127.0.0.1:{_free_port()}"]
+        env = dict(os.environ, MAVLINK20="1", PYTHONPATH=str(ROOT))
+        subprocess.run(argv, check=True, capture_output=True, timeout=600, env=env,
+                       stdin=subprocess.DEVNULL)
+        report = json.loads(Path(f"{tmp}/r.json").read_text())
+    est = report["estimation"]
+    sc = scenario.Scenario.model_validate(SCENARIO)
+    phi = importance.from_scenario(sc)
+    pos = np.array([sc.start_of(a) for a in sc.ground_agents] + [[25.0, -5.0]], dtype=float)
+    t_part = _median(lambda: integrals.partition(pos, sc.region.bounds, phi), 20)
+    part_per_s = t_part / sc.ground.replan_period_s
+    print(f"live run, estimator worker: {est['cpu_s']:.2f} s CPU over {est['updates']} "
+          f"updates ({est['skipped_periods']} periods skipped), "
+          f"{1e3 * est['cpu_s_per_vehicle_s']:.1f} ms CPU per vehicle second")
+    print(f"  ground-layer partitions ({len(pos)} robots, every "
+          f"{sc.ground.replan_period_s:g} s): {1e3 * part_per_s:.2f} ms per vehicle second "
+          f"(estimator / partition = {est['cpu_s_per_vehicle_s'] / part_per_s:.1f})")
+
+
 if __name__ == "__main__":
     main()
+    if "--live" in sys.argv[1:]:
+        live()
