@@ -211,7 +211,8 @@ class Preflight(RunModule):
         self.results[track.name] = results
         for r in results:
             ctx.emit("preflight", track.name, check=r.check, result=r.result,
-                     evidence=r.evidence, forced=r.result == "fail" and r.check in forced)
+                     evidence=r.evidence, forced=r.result == "fail" and r.check in forced,
+                     message=f"{r.check} {r.result}: {r.evidence}")
         entry = ctx.report.vehicle(track.name)
         if entry is not None:
             entry["preflight"] = [
