@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 import threading
@@ -177,5 +178,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry() -> None:
+    """The console script: main(), then out without the interpreter's finalisation.
+
+    By then every socket and Zenoh session is closed and the output flushed; what is left
+    is zenoh's native threads, which can abort the finalisation ("exception not rethrown",
+    exit -6) when a robot's session is torn down while they unwind.
+    """
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
