@@ -46,6 +46,8 @@ MODES: dict[Autopilot, dict[str, str]] = {
 ACK_WINDOW_S = 1.0  # vehicle seconds for each attempt's COMMAND_ACK or HEARTBEAT
 MIN_ATTEMPT_WALL_S = 0.15  # a busy machine's scheduling, whatever the speedup
 ATTEMPTS = 3
+CONFIRM_S = 2.0  # vehicle seconds to see the new mode in a HEARTBEAT when no ACK came
+MIN_CONFIRM_WALL_S = 0.5
 STALE_COMMAND_S = 60.0  # a command sent longer ago (sender's wall clock) is refused
 ENDS_MISSION = frozenset({"rtl", "land", "abort"})
 
@@ -147,10 +149,16 @@ class OperatorCommands(RunModule):
                                timeout=attempt_s, retries=ATTEMPTS - 1)
         except CommandError:
             ack = None
-        state = v.state()
-        seen = state is not None and state.custom_mode == want
         if ack is not None and ack.accepted:
             return True, f"{mode}: COMMAND_ACK {result_name(ack.result)}"
+        # Every ACK lost (a lossy link, a busy machine): the mode in a HEARTBEAT says it.
+        deadline = time.monotonic() + max(MIN_CONFIRM_WALL_S, CONFIRM_S / rate)
+        while True:
+            state = v.state()
+            seen = state is not None and state.custom_mode == want
+            if seen or (ack is not None and not ack.accepted) or time.monotonic() >= deadline:
+                break
+            time.sleep(0.02)
         if seen:
             return True, f"{mode}: seen in HEARTBEAT"
         if ack is None:
