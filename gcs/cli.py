@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import os
 import signal
 import sys
 import tempfile
@@ -19,13 +18,14 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from gcs.command_cmd import add_command_parser, run_command
-from gcs.errors import Interrupted, RunFailed, UserError
+from gcs.errors import (
+    EXIT_USER_ERROR,
+    Interrupted,
+    UserError,
+    exit_code_of,
+)
 from gcs.keys_cmd import add_keys_parser, run_keys
 from gcs.router_cmd import add_router_parser, run_router
-
-EXIT_OK = 0
-EXIT_RUN_FAILED = 1
-EXIT_USER_ERROR = 2
 
 MAIN_JOB = "gcs plan --scenario configs/sarasota.yaml --speedup 20 --yes"
 
@@ -345,23 +345,8 @@ def _plan_command(args: argparse.Namespace) -> int:
         print(f"gcs plan: {exc}", file=sys.stderr)
         _report_refused_run(args, run_dir, str(exc))
         return EXIT_USER_ERROR
-    try:
-        execute(options)
-    except UserError as exc:
-        print(f"gcs plan: {exc}", file=sys.stderr)
-        return EXIT_USER_ERROR
-    except RunFailed as exc:
-        print(f"gcs plan: run failed: {exc}", file=sys.stderr)
-        return EXIT_RUN_FAILED
-    except KeyboardInterrupt:  # while planning, before any vehicle was touched
-        print("gcs plan: interrupted before the run started", file=sys.stderr)
-        return EXIT_RUN_FAILED
-    except Exception as exc:  # never a traceback for the operator; GCS_DEBUG=1 shows it
-        if os.environ.get("GCS_DEBUG"):
-            raise
-        print(f"gcs plan: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return EXIT_RUN_FAILED
-    return EXIT_OK
+    return exit_code_of(lambda: execute(options),
+                        interrupted="interrupted before the run started")
 
 
 def _stop_on(signame: str):

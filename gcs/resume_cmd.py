@@ -8,16 +8,10 @@ written) or a resumed run that fails (report completed).
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 from pathlib import Path
 from typing import Any
 
-from gcs.errors import RunFailed, UserError
-
-EXIT_OK = 0
-EXIT_RUN_FAILED = 1
-EXIT_USER_ERROR = 2
+from gcs.errors import EXIT_OK, UserError, exit_code_of
 
 # Flags that would change the run being taken over: it has its own, in RUN_DIR/run.json.
 _OWN_SETTINGS = {"scenario": "--scenario", "zenoh_config": "--zenoh-config",
@@ -27,22 +21,8 @@ _OWN_SETTINGS = {"scenario": "--scenario", "zenoh_config": "--zenoh-config",
 
 
 def run_resume(args: argparse.Namespace) -> int:
-    try:
-        return _resume(args)
-    except UserError as exc:
-        print(f"gcs plan: {exc}", file=sys.stderr)
-        return EXIT_USER_ERROR
-    except RunFailed as exc:
-        print(f"gcs plan: run failed: {exc}", file=sys.stderr)
-        return EXIT_RUN_FAILED
-    except KeyboardInterrupt:
-        print("gcs plan: interrupted before the run was taken over", file=sys.stderr)
-        return EXIT_RUN_FAILED
-    except Exception as exc:  # never a traceback for the operator; GCS_DEBUG=1 shows it
-        if os.environ.get("GCS_DEBUG"):
-            raise
-        print(f"gcs plan: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return EXIT_RUN_FAILED
+    return exit_code_of(lambda: _resume(args),
+                        interrupted="interrupted before the run was taken over")
 
 
 def _resume(args: argparse.Namespace) -> int:
