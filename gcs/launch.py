@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -163,27 +164,38 @@ def confirm_arming(ctx: RunContext) -> None:
 
 
 def start(ctx: RunContext) -> None:
-    """Every drone started, in parallel; on any failure the others are stood down."""
+    """Every drone started, one after the other; on any failure the others are stood down.
+
+    Drone i starts flight.start_stagger_s of vehicle time after drone i-1's start was
+    accepted (or failed), so that no two climb out of one point at one moment (their
+    altitudes differ too), however long a drone's arming retries take.
+    """
     stagger_s = ctx.scenario.flight.start_stagger_s
+    done = [threading.Event() for _ in ctx.drones]
+
+    def start_in_turn(i: int) -> str | None:
+        try:
+            if i > 0:
+                done[i - 1].wait()
+                ctx.emit("start_staggered", ctx.drones[i].name, delay_s=round(stagger_s, 3))
+                time.sleep(ctx.wall_s(stagger_s))
+            return _start_one(ctx, ctx.drones[i])
+        finally:
+            done[i].set()
+
     with ThreadPoolExecutor(max_workers=max(1, len(ctx.drones))) as pool:
-        problems = [r for r in pool.map(lambda i: _start_one(ctx, ctx.drones[i], i * stagger_s),
-                                        range(len(ctx.drones))) if r]
+        problems = [r for r in pool.map(start_in_turn, range(len(ctx.drones))) if r]
     if problems:
         abort_launch(ctx)
         raise RunFailed("; ".join(problems))
 
 
-def _start_one(ctx: RunContext, track: DroneTrack, delay_s: float = 0.0) -> str | None:
+def _start_one(ctx: RunContext, track: DroneTrack) -> str | None:
     """ArduPilot: GUIDED, arm (retried), MISSION_START; PX4: MISSION_START arms.
 
     A vehicle without a position estimate yet refuses GUIDED and arming (FAILED or
     TEMPORARILY_REJECTED): that is a reason to wait and retry, until ARM_RETRY_WALL_S.
-    Drone i starts `delay_s` = i * flight.start_stagger_s of vehicle time after the first,
-    so that no two climb out of one point at one moment (their altitudes differ too).
     """
-    if delay_s > 0:
-        ctx.emit("start_staggered", track.name, delay_s=round(delay_s, 3))
-        time.sleep(ctx.wall_s(delay_s))
     deadline = time.monotonic() + ARM_RETRY_WALL_S
     waited = False
     v = track.vehicle
