@@ -395,6 +395,10 @@ def test_console_keys_and_the_ctrl_c_abort_question_on_a_terminal(tmp_path, free
     cooked = termios.tcgetattr(pty.slave)[3]
     assert cooked & termios.ICANON and cooked & termios.ECHO
     incident = two_drone_incident(f"op-pty-{os.getpid()}")
+    # Slower still: typing through a terminal on a loaded machine must not outlast the flight.
+    for agent in incident["agents"][:2]:
+        agent["speed_mps"] = 2
+    incident["control"]["t_final_s"] = 600
     plan = _start_plan(tmp_path, incident, free_port(), stdin=pty.slave, stdout=pty.slave,
                        stderr=pty.slave, preexec_fn=_controlling_terminal, text=False)
     events_path = tmp_path / "run" / "events.jsonl"
