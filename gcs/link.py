@@ -398,10 +398,17 @@ class MavLink:
             if now >= next_heartbeat:
                 with contextlib.suppress(LinkError):
                     self.send_heartbeat()
-                next_heartbeat = now + HEARTBEAT_PERIOD_S
+                next_heartbeat = now + self._heartbeat_period_wall()
                 self._tlog.flush()
             self._check_lost(now)
             self._stop.wait(0.05)
+
+    def _heartbeat_period_wall(self) -> float:
+        """1 Hz of the vehicles' own time: ArduPilot's GCS failsafe (FS_GCS_TIMEOUT, 5 s)
+        counts vehicle seconds, so a SITL at 5x needs 5 heartbeats a wall second."""
+        with self._lock:
+            rates = [v.clock_rate for v in self._vehicles.values() if v.clock_rate]
+        return HEARTBEAT_PERIOD_S / max(1.0, min(50.0, max(rates, default=1.0)))
 
     def _check_lost(self, now: float) -> None:
         lost: list[VehicleState] = []

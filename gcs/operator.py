@@ -38,7 +38,9 @@ from gcs.run_module import DroneTrack, RunModule
 from protocol.ground import OPERATOR_COMMANDS, OperatorCommand
 
 MODES: dict[Autopilot, dict[str, str]] = {
-    Autopilot.ARDUPILOT: {"hold": "LOITER", "resume": "AUTO", "rtl": "RTL", "land": "LAND",
+    # BRAKE, not LOITER: LOITER follows the pilot's throttle stick, and with no pilot (or
+    # SITL's resting stick) an ArduCopter descends in it to the ground (seen on SITL).
+    Autopilot.ARDUPILOT: {"hold": "BRAKE", "resume": "AUTO", "rtl": "RTL", "land": "LAND",
                           "abort": "RTL"},
     Autopilot.PX4: {"hold": "AUTO.LOITER", "resume": "AUTO.MISSION", "rtl": "AUTO.RTL",
                     "land": "AUTO.LAND", "abort": "AUTO.RTL"},

@@ -236,12 +236,12 @@ def test_hold_one_then_all_and_resume_from_another_process_on_the_simulator(tmp_
         one = _gcs_command(*zenoh, "--vehicle", "drone-1", "hold")
         assert one.returncode == 0, one.stdout + one.stderr
         assert one.stdout.splitlines() == [
-            "drone-1: hold acked (LOITER: COMMAND_ACK MAV_RESULT_ACCEPTED)"]
+            "drone-1: hold acked (BRAKE: COMMAND_ACK MAV_RESULT_ACCEPTED)"]
         time.sleep(1.0)  # 10 s of vehicle time with drone-1 held and drone-2 flying on
         both = _gcs_command(*zenoh, "hold")
         assert both.returncode == 0, both.stdout + both.stderr
         assert sorted(both.stdout.splitlines()) == [
-            f"drone-{i}: hold acked (LOITER: COMMAND_ACK MAV_RESULT_ACCEPTED)" for i in (1, 2)]
+            f"drone-{i}: hold acked (BRAKE: COMMAND_ACK MAV_RESULT_ACCEPTED)" for i in (1, 2)]
         time.sleep(0.6)
         resumed = _gcs_command(*zenoh, "resume")
         assert resumed.returncode == 0 and len(resumed.stdout.splitlines()) == 2, resumed.stderr

@@ -341,3 +341,22 @@ def test_ground_speed_rises_no_faster_than_the_accel_limit_and_reaches_the_speed
     assert reached is not None, f"never reached {top} m/s: {max(v for _, v in samples)}"
     # getting there took as long as the limit demands (an instant jump would take ~0 s)
     assert reached[0] - t0 >= (reached[1] - v0) / accel * 0.9
+
+
+def test_loiter_without_a_pilot_descends_and_brake_holds(gcs):
+    """As ArduCopter SITL does: LOITER follows the (resting, bottom) throttle stick, so with
+    no pilot the copter sinks to the ground and disarms there; BRAKE holds its position."""
+    from vehicles_sim.drone import BRAKE, LOITER
+
+    _airborne(gcs, 10.0)
+    gcs.recv("GLOBAL_POSITION_INT", 10.0, lambda m: m.relative_alt > 9_500)
+    assert gcs.set_mode(BRAKE).result == M.MAV_RESULT_ACCEPTED
+    start = gcs.recv("GLOBAL_POSITION_INT").time_boot_ms
+    held = gcs.recv("GLOBAL_POSITION_INT", 10.0, lambda m: m.time_boot_ms > start + 2_000)
+    assert held.relative_alt > 9_000  # still at 10 m after 2 s of vehicle time
+    assert gcs.set_mode(LOITER).result == M.MAV_RESULT_ACCEPTED
+    down = gcs.recv("GLOBAL_POSITION_INT", 30.0, lambda m: m.relative_alt < 500)
+    assert down is not None
+    disarmed = gcs.recv("HEARTBEAT", 30.0,
+                        lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert disarmed.custom_mode == LOITER  # it landed in LOITER, nobody switched modes

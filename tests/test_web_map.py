@@ -364,9 +364,9 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
             hold.click()
             page.wait_for_function(
                 "document.querySelector('[data-card=\"drone-1\"] [data-field=\"mode\"]')"
-                ".textContent === 'LOITER'", timeout=20_000)
+                ".textContent === 'BRAKE'", timeout=20_000)
             status, state = http(base + "api/state")
-            assert next(v for v in state["vehicles"] if v["id"] == "drone-1")["mode"] == "LOITER"
+            assert next(v for v in state["vehicles"] if v["id"] == "drone-1")["mode"] == "BRAKE"
             save_shot(page, tmp_path, "live-map-after-drop.png")
 
             # Abort asks first; cancelled, nothing is sent.
@@ -375,7 +375,7 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
             page.locator("#confirm-cancel").click()
             assert not page.locator("#confirm").is_visible()
             page.wait_for_timeout(500)
-            assert drone_mode(page) == "LOITER"
+            assert drone_mode(page) == "BRAKE"
 
             # Land: the drone comes down where it is and the run ends as usual.
             page.locator('button[data-command="land"][data-vehicle="drone-1"]').click()

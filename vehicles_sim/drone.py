@@ -50,12 +50,12 @@ from vehicles_sim.params import ParamTable, default_params
 M = mavlink
 log = logging.getLogger(__name__)
 
-STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND = 0, 2, 3, 4, 5, 6, 9
+STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
 MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
-              LOITER: "LOITER", RTL: "RTL", LAND: "LAND"}
+              LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
 GUIDED_LIKE = frozenset({AUTO, GUIDED, LOITER, RTL})
 ARMABLE = frozenset({STABILIZE, ALT_HOLD, GUIDED, LOITER})
-NEEDS_POSITION = frozenset({AUTO, GUIDED, LOITER, RTL})
+NEEDS_POSITION = frozenset({AUTO, GUIDED, LOITER, RTL, BRAKE})
 
 DEFAULT_GPS_FIX_DELAY_S = 20.0  # ArduCopter SITL needs about 41 s; kept shorter by default
 DEFAULT_WP_SPEED_MPS = 5.0  # ArduCopter's modest WPNAV_SPEED until DO_CHANGE_SPEED
@@ -343,6 +343,11 @@ class SimDrone:
         elif mode == RTL:
             self._behaviour = ReturnHome(self, self._t)
         elif mode == LAND:
+            self._behaviour = LandHere(self)
+        elif mode == LOITER and not self.landed:
+            # LOITER follows the pilot's sticks, and SITL's throttle rests at the bottom
+            # (RC3 1000): with no pilot it descends where it is until it touches down and
+            # disarms, as real ArduCopter SITL does. Holding without a pilot is BRAKE.
             self._behaviour = LandHere(self)
         else:
             if mode == GUIDED:
