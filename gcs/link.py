@@ -44,6 +44,7 @@ __all__ = ["Inbox", "LinkError", "LinkEvent", "LinkSigning", "MavLink", "Message
            "VehicleNotFound", "mavlink", "parse_url", "statustext"]
 
 HEARTBEAT_PERIOD_S = 1.0
+MIN_HEARTBEAT_PERIOD_S = 0.1
 # A vehicle silent this long is lost; checked every 0.05 s, so it is reported within 3 s.
 LOST_AFTER_S = 2.5
 RECONNECT_PERIOD_S = 1.0
@@ -404,11 +405,13 @@ class MavLink:
             self._stop.wait(0.05)
 
     def _heartbeat_period_wall(self) -> float:
-        """1 Hz of the vehicles' own time: ArduPilot's GCS failsafe (FS_GCS_TIMEOUT, 5 s)
-        counts vehicle seconds, so a SITL at 5x needs 5 heartbeats a wall second."""
+        """At most 2 s of the vehicles' own time between GCS heartbeats (1 s of wall time at
+        1x): ArduPilot's GCS failsafe (FS_GCS_TIMEOUT, 5 s) counts vehicle seconds, so a SITL
+        at 5x flapped it on 1 Hz of wall time. Never faster than 10 Hz."""
         with self._lock:
             rates = [v.clock_rate for v in self._vehicles.values() if v.clock_rate]
-        return HEARTBEAT_PERIOD_S / max(1.0, min(50.0, max(rates, default=1.0)))
+        rate = max(rates, default=1.0)
+        return max(MIN_HEARTBEAT_PERIOD_S, min(HEARTBEAT_PERIOD_S, 2.0 / rate))
 
     def _check_lost(self, now: float) -> None:
         lost: list[VehicleState] = []
