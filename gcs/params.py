@@ -70,6 +70,7 @@ def read_many(link: MavLink, sysid: int, compid: int, names: Iterable[str], *,
     (it has no such parameter, or the link lost every try)."""
     wanted = list(dict.fromkeys(names))
     got: dict[str, tuple[float, int] | None] = {n: None for n in wanted}
+    retries = link.retries_for(sysid, retries)  # more on a link measured lossy
     with link.listen(sysid, compid, "PARAM_VALUE") as inbox:
         for _ in range(retries + 1):
             missing = [n for n in wanted if got[n] is None]
@@ -111,7 +112,7 @@ def set_param(link: MavLink, sysid: int, compid: int, name: str, value: float, *
     wire = encode(value, param_type, autopilot)
     held: float | None = None
     with link.listen(sysid, compid, "PARAM_VALUE") as inbox:
-        for _ in range(retries + 1):
+        for _ in range(link.retries_for(sysid, retries) + 1):
             link.send(mavlink.MAVLink_param_set_message(sysid, compid, name.encode("ascii"),
                                                         wire, param_type))
             deadline = time.monotonic() + _round_s(link, sysid)
