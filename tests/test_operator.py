@@ -259,8 +259,8 @@ def test_hold_one_then_all_and_resume_from_another_process_on_the_simulator(tmp_
 
     tlogs = sorted((tmp_path / "run").glob("link*.tlog"))
     d1, d2 = Flight(tlogs[0], 3), Flight(tlogs[1], 4)
-    loiter, auto = 5, 3
-    sent = d1.sent_mode(loiter)
+    brake, auto = 17, 3  # ArduCopter's hold is BRAKE (a LOITER without a pilot sinks)
+    sent = d1.sent_mode(brake)
     assert d1.ack_delay_s(sent) < 1.0  # acked within a second of vehicle time
     t_hold = d1.vehicle_t(sent)
     speed_before = max(p[4] for p in d1.between(t_hold - 2.0, t_hold))
