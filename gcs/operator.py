@@ -46,10 +46,10 @@ MODES: dict[Autopilot, dict[str, str]] = {
                     "land": "AUTO.LAND", "abort": "AUTO.RTL"},
 }
 ACK_WINDOW_S = 1.0  # vehicle seconds for each attempt's COMMAND_ACK or HEARTBEAT
-MIN_ATTEMPT_WALL_S = 0.15  # a busy machine's scheduling, whatever the speedup
+MIN_ATTEMPT_WALL_S = 0.3  # a busy machine's scheduling, whatever the speedup
 ATTEMPTS = 3
 CONFIRM_S = 2.0  # vehicle seconds to see the new mode in a HEARTBEAT when no ACK came
-MIN_CONFIRM_WALL_S = 0.5
+MIN_CONFIRM_WALL_S = 1.5
 STALE_COMMAND_S = 60.0  # a command sent longer ago (sender's wall clock) is refused
 ENDS_MISSION = frozenset({"rtl", "land", "abort"})
 
