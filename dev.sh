@@ -49,7 +49,9 @@ shift || true
 case "$cmd" in demo|test|bench) "$VENV/bin/python" -m planner.warmup --if-cold ;; esac
 case "$cmd" in
   demo)  exec "$VENV/bin/gcs" plan --scenario configs/sarasota.yaml --speedup 20 --yes "$@" ;;
-  test)  exec "$VENV/bin/python" -m pytest -q -n 2 "$@" ;;
+  # Tests marked serial (a terminal's and an operator's timing) run after the rest, alone.
+  test)  "$VENV/bin/python" -m pytest -q -n 2 -m "not serial" "$@"
+         exec "$VENV/bin/python" -m pytest -q -p no:xdist -m serial "$@" ;;
   bench) for b in bench/bench_*.py; do echo "== $b"; "$VENV/bin/python" "$b" "$@"; done ;;
   fuzz)  FUZZ_EXAMPLES=${FUZZ_EXAMPLES:-2000} exec "$VENV/bin/python" -m pytest -q -n 2 \
            --timeout 3600 tests/test_fuzz_*.py "$@" ;;

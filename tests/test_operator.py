@@ -223,6 +223,7 @@ def _stop(proc: subprocess.Popen) -> None:
 # ArduCopter (the simulator): gcs command from another process -------------------------------
 
 # slow: a two-drone sortie at 10x with commands in flight, ~40 s
+@pytest.mark.serial  # timing of a terminal and of acks: run alone (dev.sh test)
 @pytest.mark.timeout(300)
 def test_hold_one_then_all_and_resume_from_another_process_on_the_simulator(tmp_path,
                                                                             free_port):
@@ -389,6 +390,7 @@ def _controlling_terminal() -> None:
 
 
 # slow: a two-drone sortie at 10x on a pseudo-terminal, ~20 s
+@pytest.mark.serial  # timing of a terminal and of acks: run alone (dev.sh test)
 @pytest.mark.timeout(300)
 def test_console_keys_and_the_ctrl_c_abort_question_on_a_terminal(tmp_path, free_port):
     pty = _Pty()
