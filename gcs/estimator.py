@@ -10,7 +10,9 @@ The posterior predictive importance replaces the one the ground layer covers
 (GroundLayer.set_importance: the live loss stays continuous, planner.coverage). A drone that
 has not dropped yet is re-targeted (gcs.retarget) when the converged air-layer point on the
 new importance (planner.drop_points.air_layer_points, the offline rule iterated from the
-planned points) is more than `estimation.replan_m` from its planned drop.
+planned points) is more than `estimation.replan_m` from its planned drop, once the readings
+have seen the plume (`estimation.retarget_detections` at or above the threshold: a drop is
+one-shot and is not moved on a guess from censored readings alone).
 
 Events: `estimate` each update, `retarget` per re-targeted drone. The report's
 `estimation` holds the estimates, the worker's CPU per vehicle second, skipped periods and,
@@ -137,7 +139,8 @@ class LiveEstimator(RunModule):
                 f"{100 * fields['share_above_threshold']:.0f}% of {fields['readings']} "
                 "readings above threshold")
         self.ctx.emit("estimate", at=t, message=line, **fields)
-        self._retarget(t, phi, estimate.source)
+        if estimate.above_threshold >= self.config.retarget_detections:
+            self._retarget(t, phi, estimate.source)
 
     def _truth_loss(self) -> float | None:
         """H of the ground layer's last positions under the truth, over its first value."""

@@ -5,39 +5,49 @@ particles (n, 5): source x, source y, log rate (g/s), wind from (degrees), log s
 model (9,): sigma crosswind, sigma downwind (at spread 1), logistic k (<= 0: none), front
 upwind (m), wind speed (m/s), noise (ppm, 1 sigma), relative noise, detection threshold
 (ppm), ppm per (g/s per m/s per m^2).
+
+Readings come pooled (planner.estimation.ReadingPool): per spot, the number of readings at or
+above the threshold with the sum and the sum of squares of their ppm, and the number below.
+The Gaussian log-likelihood of k readings r_i of one concentration c needs only those:
+sum (r_i - c)^2 = S2 - 2 c S1 + k c^2, so a sensor that sits still costs one term however
+many readings it sends.
 """
 
 from __future__ import annotations
 
 import math
 
-from planner.jit import njit
+from planner.jit import njit, prange
 
 M_SC, M_SD, M_K, M_FRONT, M_SPEED, M_NOISE, M_REL, M_THRESHOLD, M_PPM = range(9)
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 @njit(cache=True)
-def concentration(sx, sy, log_rate, from_deg, log_spread, x, y, model):
-    """Ground-level ppm at (x, y) from one source (the importance's plume shape, scaled)."""
-    a = math.radians(from_deg)
-    dx = -math.sin(a)
-    dy = -math.cos(a)
+def _plume_at(dx, dy, sc, sd, peak, sx, sy, x, y, model):
+    """ppm at (x, y) of a source at (sx, sy) blowing along (dx, dy), widths sc / sd."""
     ex = x - sx
     ey = y - sy
     down = dx * ex + dy * ey
     cross = dy * ex - dx * ey
-    spread = math.exp(log_spread)
-    sc = model[M_SC] * spread
-    sd = model[M_SD] * spread
     z = 0.5 * ((cross / sc) ** 2 + (down / sd) ** 2)
     if z > 700.0:
         return 0.0
     g = math.exp(-z)
     if model[M_K] > 0.0:
         g /= 1.0 + math.exp(min(700.0, -model[M_K] * (down + model[M_FRONT])))
-    peak = model[M_PPM] * math.exp(log_rate) / (model[M_SPEED] * sc * sc)
     return peak * g
+
+
+@njit(cache=True)
+def concentration(sx, sy, log_rate, from_deg, log_spread, x, y, model):
+    """Ground-level ppm at (x, y) from one source (the importance's plume shape, scaled)."""
+    a = math.radians(from_deg)
+    spread = math.exp(log_spread)
+    sc = model[M_SC] * spread
+    peak = model[M_PPM] * math.exp(log_rate) / (model[M_SPEED] * sc * sc)
+    return _plume_at(-math.sin(a), -math.cos(a), sc, model[M_SD] * spread, peak, sx, sy, x,
+                     y, model)
 
 
 @njit(cache=True)
@@ -48,26 +58,33 @@ def _log_normal_cdf(u):
     return -0.5 * u * u - math.log(-u) - _LOG_SQRT_2PI
 
 
-@njit(cache=True)
-def log_likelihoods(particles, rx, ry, ppm, model, out):
-    """out[i] = sum over readings of log p(reading | particle i); readings below the
-    detection threshold are censored (only 'below the threshold' is used)."""
+@njit(cache=True, parallel=True)
+def log_likelihoods(particles, px, py, n_above, s1, s2, n_below, model, out):
+    """out[i] = sum over the pooled readings of log p(readings | particle i); readings below
+    the detection threshold are censored (only 'below the threshold' is used)."""
     n = particles.shape[0]
-    m = rx.shape[0]
+    m = px.shape[0]
     threshold = model[M_THRESHOLD]
-    noise = model[M_NOISE]
+    noise2 = model[M_NOISE] * model[M_NOISE]
     rel = model[M_REL]
-    for i in range(n):
-        total = 0.0
+    for i in prange(n):
         p = particles[i]
+        a = math.radians(p[3])
+        dx = -math.sin(a)
+        dy = -math.cos(a)
+        spread = math.exp(p[4])
+        sc = model[M_SC] * spread
+        sd = model[M_SD] * spread
+        peak = model[M_PPM] * math.exp(p[2]) / (model[M_SPEED] * sc * sc)
+        total = 0.0
         for j in range(m):
-            c = concentration(p[0], p[1], p[2], p[3], p[4], rx[j], ry[j], model)
-            sigma = math.sqrt(noise * noise + (rel * c) ** 2) + 1e-12
-            if ppm[j] >= threshold:
-                r = (ppm[j] - c) / sigma
-                total += -0.5 * r * r - math.log(sigma) - _LOG_SQRT_2PI
-            else:
-                total += _log_normal_cdf((threshold - c) / sigma)
+            c = _plume_at(dx, dy, sc, sd, peak, p[0], p[1], px[j], py[j], model)
+            var = noise2 + (rel * c) ** 2 + 1e-24
+            if n_above[j] > 0.0:
+                sq = s2[j] - 2.0 * c * s1[j] + n_above[j] * c * c
+                total += -0.5 * sq / var - n_above[j] * (0.5 * math.log(var) + _LOG_SQRT_2PI)
+            if n_below[j] > 0.0:
+                total += n_below[j] * _log_normal_cdf((threshold - c) / math.sqrt(var))
         out[i] = total
 
 

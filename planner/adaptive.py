@@ -6,7 +6,8 @@ plume (the scenario's `truth`, else its importance) with noise and a detection t
 the particle filter (planner.estimation) brings them in, and its posterior becomes the
 importance the ground layer covers for the next period. A drone that has not dropped yet is
 re-targeted (its air layer switched to the new estimate) only when that moves its drop point
-(its air-layer centroid) by more than `estimation.replan_m`.
+(its air-layer centroid) by more than `estimation.replan_m`, and only once the readings have
+seen the plume (`estimation.retarget_detections` at or above the threshold).
 
 Metrics are on the true importance: `true_loss_curve` is H of the sensing agents under the
 truth over H at t = 0 (also for a prior-only run); the estimate's source-position and
@@ -72,6 +73,14 @@ def truth_metrics(t: np.ndarray, true_loss: np.ndarray) -> dict[str, Any]:
 
     return {"time_to_loss_s": {str(lv): time_to_loss(t, true_loss, lv) for lv in LOSS_LEVELS},
             "final_loss": float(true_loss[-1])}
+
+
+def mean_loss(t: np.ndarray, loss: np.ndarray) -> float:
+    """The loss averaged over the run's time (trapezoids): lower means covered sooner."""
+    if len(t) < 2 or t[-1] <= t[0]:
+        return float(loss[-1])
+    area = np.sum(0.5 * (loss[1:] + loss[:-1]) * np.diff(t))
+    return float(area / (t[-1] - t[0]))
 
 
 def with_truth_as_importance(scenario: Scenario) -> Scenario:
@@ -179,7 +188,7 @@ def simulate_adaptive(scenario: Scenario, *, sample_dt: float = DEFAULT_SAMPLE_D
         new_phi = estimate.importance()
         ground_phi = new_phi
         flying = [i for i in drone_idx if active[i]]
-        if flying and not dropped:
+        if flying and not dropped and estimate.above_threshold >= est_cfg.retarget_detections:
             here = pos[flying]
             old_goals = air_layer_points(here, bounds_t, air_phi)
             new_goals = air_layer_points(here, bounds_t, new_phi)

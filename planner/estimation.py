@@ -12,12 +12,16 @@ A reading below the detection threshold is censored: only P(reading < threshold)
 which is what a sensor at its floor tells us (Hutchinson, Oh and Chen 2017, section 4).
 
 Update: the readings' likelihood is brought in by adaptive tempering (the largest step of
-the exponent that keeps the effective sample size at half the particles, Smidl and Hofman
+the exponent that keeps the effective sample size at half the particles; Smidl and Hofman
 2013 use a similar adaptive scheme), each step followed by systematic resampling and a
-Liu-West jitter (shrink towards the mean by a, spread by sqrt(1 - a^2) times the particles'
-standard deviation) and random-walk Metropolis moves on every reading so far (resample-move,
-Gilks and Berzuini 2001), so a burst of informative readings does not collapse the cloud onto
-one wrong particle.
+jitter that keeps the posterior: Metropolis-Hastings moves on every reading so far
+(resample-move, Gilks and Berzuini 2001). The moves are random walks shaped by the cloud's
+covariance (the source and the wind trade off along the plume) and, for a tenth of the
+proposals, fresh draws from the prior, so the cloud can leave a wrong mode: an unmoved
+jitter (Liu-West) and local moves alone let it lock onto a wrong plume direction, with the
+truth's posterior density e^165 times the best particle's (a 400 s closed-loop run).
+Readings are pooled by spot (ReadingPool: exact for repeated readings at one place), so a
+move's cost grows with the spots visited, not with the readings sent.
 
 API: `ParticleFilter(prior, config, rng).update(x, y, ppm) -> Estimate`;
 `Estimate.importance() -> planner.importance.Importance` (the posterior as a mixture of
@@ -27,6 +31,7 @@ API: `ParticleFilter(prior, config, rng).update(x, y, ppm) -> Estimate`;
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,11 +43,16 @@ from planner.scenario import Importance as ImportanceSection
 # ppm per (g/s) / (m/s * m^2): mg/m^3 -> ppm at 25 C for chlorine (molar mass 70.9 g/mol),
 # times 1000 mg/g, over pi.
 PPM_FACTOR = 1000.0 * 24.45 / 70.9 / math.pi
-JITTER_SHRINK = 0.95  # Liu-West a
 MIN_JITTER = np.array([0.5, 0.5, 0.01, 0.25, 0.005])  # m, m, log, degrees, log
 MAX_TEMPER_STEPS = 40
-MOVE_STEPS = 3  # Metropolis moves after each resampling
-MOVE_SCALE = 0.5  # proposal sd / the particles' sd
+ESS_FRACTION = 0.5  # temper so that the effective sample size stays above this share
+MIN_SWEEPS, MAX_SWEEPS = 2, 12  # Metropolis-Hastings sweeps after each resampling
+MOVE_TARGET = 1.5  # accepted moves per particle, on average, before the sweeps stop
+GLOBAL_SHARE = 0.1  # of the proposals, fresh draws from the prior
+POOL_M = 1.0  # readings within this grid cell are pooled (one spot)
+# numba's default (workqueue) threading layer must not run two parallel kernels at once: the
+# live estimator's worker thread and any other caller take turns.
+_KERNEL_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -219,6 +229,48 @@ class Estimate:
             weights=(w.plume, w.attraction, w.offset))
 
 
+class ReadingPool:
+    """Readings pooled by spot (a POOL_M grid): per spot, the count at or above the threshold
+    with the sum and the sum of squares of their ppm, and the count below it. The likelihood
+    of a spot's readings is a function of these alone (planner._estimation_kernels), so a
+    sensor that has sat still for an hour costs what one reading does."""
+
+    def __init__(self, threshold_ppm: float) -> None:
+        self.threshold = threshold_ppm
+        self._index: dict[tuple[int, int], int] = {}
+        self._cols: list[list[float]] = [[], [], [], [], [], []]  # x, y, na, s1, s2, nb
+        self._arrays: tuple[np.ndarray, ...] | None = None
+
+    def __len__(self) -> int:
+        return len(self._cols[0])
+
+    def add(self, x: np.ndarray, y: np.ndarray, ppm: np.ndarray) -> None:
+        xs, ys, na, s1, s2, nb = self._cols
+        above = ppm >= self.threshold
+        for xi, yi, ci, ab in zip(x.tolist(), y.tolist(), ppm.tolist(), above.tolist(),
+                                  strict=True):
+            key = (round(xi / POOL_M), round(yi / POOL_M))
+            k = self._index.get(key)
+            if k is None:
+                k = self._index[key] = len(xs)
+                xs.append(xi)
+                ys.append(yi)
+                for col in (na, s1, s2, nb):
+                    col.append(0.0)
+            if ab:
+                na[k] += 1.0
+                s1[k] += ci
+                s2[k] += ci * ci
+            else:
+                nb[k] += 1.0
+        self._arrays = None
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        if self._arrays is None:
+            self._arrays = tuple(np.array(c, dtype=np.float64) for c in self._cols)
+        return self._arrays
+
+
 class ParticleFilter:
     """Particles over (source x, y, log rate, wind from, log spread); see the module note."""
 
@@ -228,31 +280,55 @@ class ParticleFilter:
         self.config = config
         self.rng = rng
         self.model = prior.model(config)
+        c = config
+        self._prior_mean = np.array([prior.x, prior.y, math.log(prior.rate_gps),
+                                     prior.from_deg, 0.0])
+        self._prior_sd = np.array([c.source_sd_m, c.source_sd_m, c.rate_log_sd,
+                                   c.wind_sd_deg, c.spread_log_sd])
         n = config.particles
-        xmin, xmax, ymin, ymax = prior.bounds
-        parts = np.empty((n, 5))
-        parts[:, 0] = np.clip(prior.x + config.source_sd_m * rng.standard_normal(n), xmin, xmax)
-        parts[:, 1] = np.clip(prior.y + config.source_sd_m * rng.standard_normal(n), ymin, ymax)
-        parts[:, 2] = math.log(prior.rate_gps) + config.rate_log_sd * rng.standard_normal(n)
-        parts[:, 3] = prior.from_deg + config.wind_sd_deg * rng.standard_normal(n)
-        parts[:, 4] = config.spread_log_sd * rng.standard_normal(n)
-        self.particles = parts
+        self.particles = self._draw_prior(n)
         self.weights = np.full(n, 1.0 / n)
         self.readings = 0
         self.above = 0
-        empty = np.zeros(0)
-        self._seen: tuple[np.ndarray, np.ndarray, np.ndarray] = (empty, empty, empty)
+        self.pool = ReadingPool(config.threshold_ppm)
+        self._pool_ll = np.zeros(n)  # log lik of the pooled readings, per particle
+        self.last_moves: dict[str, float] = {}
+
+    def _inside(self, parts: np.ndarray) -> np.ndarray:
+        xmin, xmax, ymin, ymax = self.prior.bounds
+        return ((parts[:, 0] >= xmin) & (parts[:, 0] <= xmax) & (parts[:, 1] >= ymin)
+                & (parts[:, 1] <= ymax))
+
+    def _draw_prior(self, n: int) -> np.ndarray:
+        """n draws of the prior: independent Gaussians, the source truncated to Q."""
+        out = self._prior_mean + self._prior_sd * self.rng.standard_normal((n, 5))
+        for _ in range(100):
+            bad = ~self._inside(out)
+            if not bad.any():
+                break
+            out[bad] = self._prior_mean + self._prior_sd * self.rng.standard_normal(
+                (int(bad.sum()), 5))
+        xmin, xmax, ymin, ymax = self.prior.bounds
+        out[:, 0] = np.clip(out[:, 0], xmin, xmax)
+        out[:, 1] = np.clip(out[:, 1], ymin, ymax)
+        return out
 
     def estimate(self) -> Estimate:
         return Estimate(self.prior, self.particles.copy(), self.weights.copy(), self.readings,
                         self.above, self.config.components)
 
-    def _loglik(self, x: np.ndarray, y: np.ndarray, ppm: np.ndarray) -> np.ndarray:
+    def _loglik(self, parts: np.ndarray, pool: ReadingPool) -> np.ndarray:
         from planner._estimation_kernels import log_likelihoods
 
-        out = np.empty(self.particles.shape[0])
-        log_likelihoods(self.particles, x, y, ppm, self.model, out)
+        out = np.zeros(parts.shape[0])
+        if len(pool):
+            with _KERNEL_LOCK:
+                log_likelihoods(np.ascontiguousarray(parts), *pool.arrays(), self.model, out)
         return out
+
+    def _log_prior(self, parts: np.ndarray) -> np.ndarray:
+        z = (parts - self._prior_mean) / self._prior_sd
+        return np.where(self._inside(parts), -0.5 * np.sum(z * z, axis=1), -np.inf)
 
     def update(self, x: np.ndarray, y: np.ndarray, ppm: np.ndarray) -> Estimate:
         """Bring in readings (ENU metres, ppm); NaN or negative ppm must be dropped before."""
@@ -263,65 +339,81 @@ class ParticleFilter:
             raise ValueError("update: x, y and ppm must have the same length")
         if x.size == 0:
             return self.estimate()
-        old = self._seen
         self.readings += x.size
         self.above += int((ppm >= self.config.threshold_ppm).sum())
+        new = ReadingPool(self.config.threshold_ppm)
+        new.add(x, y, ppm)
         n = self.particles.shape[0]
+        old_ll = self._pool_ll
+        new_ll = self._loglik(self.particles, new)
         beta = 0.0
-        loglik = self._loglik(x, y, ppm)
+        moves = {"steps": 0.0, "sweeps": 0.0, "accepted": 0.0}
         for _ in range(MAX_TEMPER_STEPS):
-            step = self._temper_step(loglik, 1.0 - beta, 0.5 * n)
+            step = self._temper_step(new_ll, 1.0 - beta, ESS_FRACTION * n)
             with np.errstate(divide="ignore"):
-                logw = np.log(self.weights) + step * loglik
+                logw = np.log(self.weights) + step * new_ll
             logw -= logw.max()
             w = np.exp(logw)
             self.weights = w / w.sum()
-            beta += step
+            beta = min(1.0, beta + step)
+            moves["steps"] += 1
             done = beta >= 1.0 - 1e-12
-            if done and 1.0 / np.sum(self.weights**2) >= 0.5 * n:
+            if done and 1.0 / np.sum(self.weights**2) >= ESS_FRACTION * n:
                 break
-            self._resample_and_jitter()
-            loglik = self._move(old, (x, y, ppm), 1.0 if done else beta)
+            if done:
+                beta = 1.0
+            idx = self._resample()
+            old_ll, new_ll = old_ll[idx], new_ll[idx]
+            old_ll, new_ll = self._move(new, old_ll, new_ll, beta, moves)
             if done:
                 break
-        self._seen = tuple(np.concatenate([a, b]) for a, b in zip(old, (x, y, ppm),
-                                                                  strict=True))
+        self.pool.add(x, y, ppm)
+        self._pool_ll = old_ll + new_ll
+        self.last_moves = moves
         return self.estimate()
 
-    def _log_prior(self, parts: np.ndarray) -> np.ndarray:
-        c = self.config
-        p = self.prior
-        z = (((parts[:, 0] - p.x) / c.source_sd_m) ** 2 + ((parts[:, 1] - p.y) / c.source_sd_m) ** 2
-             + ((parts[:, 2] - math.log(p.rate_gps)) / c.rate_log_sd) ** 2
-             + ((parts[:, 3] - p.from_deg) / c.wind_sd_deg) ** 2
-             + (parts[:, 4] / c.spread_log_sd) ** 2)
-        return -0.5 * z
-
-    def _target(self, old, new, beta: float) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
-        """(log prior + log lik of the earlier readings + beta log lik of the new, log lik
-        of the new) for the current particles."""
-        new_ll = self._loglik(*new)
-        old_ll = self._loglik(*old) if old[0].size else 0.0
-        return self._log_prior(self.particles) + old_ll + beta * new_ll, new_ll
-
-    def _move(self, old, new, beta: float) -> np.ndarray:  # noqa: ANN001
-        """Random-walk Metropolis moves at the current tempered target (resample-move), so
-        the resampled duplicates spread out again; returns the new readings' log lik."""
-        target, new_ll = self._target(old, new, beta)
-        sd = np.maximum(np.sqrt(np.var(self.particles, axis=0)), MIN_JITTER)
-        xmin, xmax, ymin, ymax = self.prior.bounds
-        for _ in range(MOVE_STEPS):
-            keep = self.particles
-            prop = keep + MOVE_SCALE * sd * self.rng.standard_normal(keep.shape)
-            inside = ((prop[:, 0] >= xmin) & (prop[:, 0] <= xmax) & (prop[:, 1] >= ymin)
-                      & (prop[:, 1] <= ymax))
-            self.particles = prop
-            t_prop, ll_prop = self._target(old, new, beta)
-            accept = inside & (np.log(self.rng.random(len(prop))) < t_prop - target)
-            self.particles = np.where(accept[:, None], prop, keep)
-            target = np.where(accept, t_prop, target)
-            new_ll = np.where(accept, ll_prop, new_ll)
-        return new_ll
+    def _move(self, new: ReadingPool, old_ll: np.ndarray, new_ll: np.ndarray, beta: float,
+              moves: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Metropolis-Hastings moves at the tempered target prior x L(old) x L(new)^beta,
+        so the resampled duplicates spread out again (resample-move, Gilks and Berzuini
+        2001). Each particle proposes either a random walk shaped by the cloud's covariance
+        (the source and the wind are correlated along the plume) or, with probability
+        GLOBAL_SHARE, a fresh draw from the prior (an independence proposal: its acceptance
+        ratio is the likelihood ratio), which is what lets the cloud leave a wrong mode when
+        readings from another part of Q arrive. Sweeps go on until every particle has moved
+        MOVE_TARGET times on average (at most MAX_SWEEPS)."""
+        n, d = self.particles.shape
+        cov = np.cov(self.particles, rowvar=False) + np.diag(MIN_JITTER**2)
+        chol = np.linalg.cholesky(cov * (2.38**2 / d))
+        log_prior = self._log_prior(self.particles)
+        target = log_prior + old_ll + beta * new_ll
+        accepted = 0.0
+        for sweep in range(MAX_SWEEPS):
+            scale = 1.0 if sweep % 2 == 0 else 0.3  # alternate long and short steps
+            prop = self.particles + scale * self.rng.standard_normal((n, d)) @ chol.T
+            independent = self.rng.random(n) < GLOBAL_SHARE
+            if independent.any():
+                prop[independent] = self._draw_prior(int(independent.sum()))
+            p_old = self._loglik(prop, self.pool)
+            p_new = self._loglik(prop, new)
+            p_prior = self._log_prior(prop)
+            p_target = p_prior + p_old + beta * p_new
+            # An independence proposal from the prior: the prior cancels in the ratio.
+            with np.errstate(invalid="ignore"):
+                log_ratio = np.where(independent, (p_target - p_prior) - (target - log_prior),
+                                     p_target - target)
+                accept = np.isfinite(p_target) & (np.log(self.rng.random(n)) < log_ratio)
+            self.particles = np.where(accept[:, None], prop, self.particles)
+            target = np.where(accept, p_target, target)
+            log_prior = np.where(accept, p_prior, log_prior)
+            old_ll = np.where(accept, p_old, old_ll)
+            new_ll = np.where(accept, p_new, new_ll)
+            accepted += float(accept.mean())
+            moves["sweeps"] += 1
+            if sweep + 1 >= MIN_SWEEPS and accepted >= MOVE_TARGET:
+                break
+        moves["accepted"] += accepted
+        return old_ll, new_ll
 
     def _temper_step(self, loglik: np.ndarray, remaining: float, target: float) -> float:
         """The largest exponent step <= remaining with ESS >= target (bisection)."""
@@ -346,18 +438,11 @@ class ParticleFilter:
                 hi = mid
         return max(lo, 1e-6 * remaining)
 
-    def _resample_and_jitter(self) -> None:
+    def _resample(self) -> np.ndarray:
+        """Systematic resampling to equal weights (the moves then spread the copies)."""
         n = self.particles.shape[0]
         positions = (self.rng.random() + np.arange(n)) / n
         idx = np.minimum(np.searchsorted(np.cumsum(self.weights), positions), n - 1)
-        mean = self.weights @ self.particles
-        var = self.weights @ (self.particles - mean) ** 2
-        sd = np.maximum(np.sqrt(var), MIN_JITTER)
-        a = JITTER_SHRINK
-        parts = a * self.particles[idx] + (1.0 - a) * mean
-        parts += math.sqrt(1.0 - a * a) * sd * self.rng.standard_normal(parts.shape)
-        xmin, xmax, ymin, ymax = self.prior.bounds
-        parts[:, 0] = np.clip(parts[:, 0], xmin, xmax)
-        parts[:, 1] = np.clip(parts[:, 1], ymin, ymax)
-        self.particles = parts
+        self.particles = self.particles[idx]
         self.weights = np.full(n, 1.0 / n)
+        return idx

@@ -51,6 +51,6 @@ def key_cache_dir() -> Path:
 
 CACHE_DIR = key_cache_dir()
 
-from numba import njit  # noqa: E402  (after the cache folder is keyed)
+from numba import njit, prange  # noqa: E402  (after the cache folder is keyed)
 
-__all__ = ["CACHE_DIR", "njit", "sources_key"]
+__all__ = ["CACHE_DIR", "njit", "prange", "sources_key"]

@@ -263,6 +263,9 @@ class Estimation(_Model):
 
     period_s: Annotated[float, Field(gt=0, le=MAX_T_FINAL_S)] = 10.0  # importance update
     replan_m: Distance = 20.0  # re-target a drone when its drop point moves farther
+    # ... and only once the readings have seen the plume: this many at or above the
+    # threshold (a drop is one-shot; a guess from censored readings alone does not move it).
+    retarget_detections: Annotated[int, Field(ge=0, le=10**9)] = 1
     reading_rate_hz: Annotated[float, Field(gt=0, le=100)] = 1.0  # per sensing agent
     noise_ppm: Annotated[float, Field(ge=0, le=1e6)] = 0.05  # additive noise, 1 sigma
     noise_rel: Annotated[float, Field(ge=0, le=10)] = 0.1  # multiplicative noise, 1 sigma

@@ -86,3 +86,64 @@ def test_update_rejects_mismatched_readings():
     pf = estimation.ParticleFilter(prior, s.estimation, np.random.default_rng(0))
     with pytest.raises(ValueError, match="same length"):
         pf.update(np.zeros(3), np.zeros(2), np.zeros(3))
+
+
+def test_pooled_readings_give_the_unpooled_likelihood():
+    """Readings repeated at one spot are pooled into counts and sums: the likelihood is the
+    sum over the single readings (to rounding)."""
+    s = _scenario()
+    prior, truth = _prior_and_truth(s)
+    rng = np.random.default_rng(5)
+    spots_x = np.array([-80.0, -40.0, 10.0, 200.0])
+    spots_y = np.array([-30.0, -20.0, -35.0, 100.0])
+    x = np.repeat(spots_x, 25)
+    y = np.repeat(spots_y, 25)
+    ppm = estimation.simulate_readings(truth, s.estimation, x, y, rng)
+    assert 0 < (ppm >= s.estimation.threshold_ppm).sum() < ppm.size
+    pf = estimation.ParticleFilter(prior, s.estimation, rng)
+    pooled = estimation.ReadingPool(s.estimation.threshold_ppm)
+    pooled.add(x, y, ppm)
+    assert len(pooled) == 4
+    total = pf._loglik(pf.particles, pooled)
+    one_by_one = np.zeros_like(total)
+    for i in range(x.size):
+        single = estimation.ReadingPool(s.estimation.threshold_ppm)
+        single.add(x[i:i + 1], y[i:i + 1], ppm[i:i + 1])
+        one_by_one += pf._loglik(pf.particles, single)
+    np.testing.assert_allclose(total, one_by_one, rtol=1e-9, atol=1e-6)
+
+
+def _log_target(pf, rows: np.ndarray) -> np.ndarray:
+    return pf._log_prior(rows) + pf._loglik(rows, pf.pool)
+
+
+def test_no_better_mode_is_left_without_particles():
+    """The closed loop that once locked the cloud onto a wrong wind (truth's posterior
+    density e^165 times the best particle's): sensors that sit where the coverage sends them,
+    readings every 5 s for 400 s, the prior equal to the truth. Now the truth is typical of
+    the particles: its log posterior is below the best particle's and above the lowest
+    tenth of theirs."""
+    from planner.adaptive import simulate_adaptive
+    from planner.scenario import load
+
+    captured = {}
+    original = estimation.ParticleFilter.__init__
+
+    def keep(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        captured["pf"] = self
+
+    sc = load("configs/plume_study_even.yaml")
+    estimation.ParticleFilter.__init__ = keep
+    try:
+        simulate_adaptive(sc)
+    finally:
+        estimation.ParticleFilter.__init__ = original
+    pf = captured["pf"]
+    truth = estimation.PlumePrior.from_section(sc.true_importance, sc.region.bounds)
+    at_truth = _log_target(pf, np.array([[truth.x, truth.y, np.log(truth.rate_gps),
+                                          truth.from_deg, 0.0]]))[0]
+    particles = _log_target(pf, pf.particles)
+    assert pf.readings > 300 and len(pf.pool) <= pf.readings
+    assert at_truth <= particles.max() + 1.0
+    assert at_truth >= np.quantile(particles, 0.1) - 1.0

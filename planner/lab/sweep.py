@@ -65,6 +65,7 @@ METRIC_COLUMNS: tuple[str, ...] = (
     # on the true importance (the scenario's truth; the same as above without one)
     "true_time_to_18_5_s",
     "true_final_loss",
+    "true_mean_loss",  # the true loss averaged over the run (lower: covered sooner)
     # the estimate at the end (adaptive runs)
     "source_error_m",
     "wind_error_deg",
@@ -210,6 +211,13 @@ def _parse_prior_offset(name: str, text: str) -> list[Value]:
     return values
 
 
+def _parse_seed(name: str, text: str) -> list[Value]:
+    values = _ints(name, text)
+    if any(not 0 <= v <= 2**32 - 1 for v in values):
+        raise SweepError(f"--vary {name}: seeds are integers from 0 to 2^32 - 1")
+    return values
+
+
 def _parse_rate_factor(name: str, text: str) -> list[Value]:
     values = _floats(name, text)
     _positive(name, values)
@@ -225,6 +233,7 @@ _PARSERS: dict[str, Callable[[str, str], list[Value]]] = {
     "prior.source_off_m": _parse_prior_offset,
     "prior.wind_off_deg": _parse_prior_offset,
     "prior.rate_factor": _parse_rate_factor,
+    "estimation.seed": _parse_seed,
 }
 PARAMETERS: tuple[str, ...] = tuple(_PARSERS)
 
@@ -386,6 +395,8 @@ def vary_scenario(base: Scenario, assignment: dict[str, Value], t_final_s: float
         _set_staging_distance(data, float(assignment["staging_distance"]))  # type: ignore[arg-type]
     if any(name.startswith("prior.") for name in assignment):
         _set_prior_error(data, assignment)
+    if "estimation.seed" in assignment:  # the estimator's and the simulated readings' seed
+        data.setdefault("estimation", {})["seed"] = int(assignment["estimation.seed"])  # type: ignore[arg-type]
     if t_final_s is not None:
         data["control"]["t_final_s"] = float(t_final_s)
     if not data["agents"]:
@@ -557,7 +568,8 @@ def _plume_run(varied: Scenario, strategy: str) -> dict[str, Any]:
     metrics = adaptive.truth_metrics(record.t, true_loss)
     return {**summarise_record(record), **out,
             "true_time_to_18_5_s": metrics["time_to_loss_s"]["0.185"],
-            "true_final_loss": metrics["final_loss"]}
+            "true_final_loss": metrics["final_loss"],
+            "true_mean_loss": adaptive.mean_loss(record.t, true_loss)}
 
 
 def execute_run(base_json: dict[str, Any], spec: RunSpec) -> dict:
