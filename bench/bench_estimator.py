@@ -97,26 +97,31 @@ def main() -> None:
           f"{tank.ground.replan_period_s:g} s): {1e3 * per_step:9.3f} ms  "
           f"({per_step / t_mix:.1f}x the estimate's partition)")
 
-    # A long sortie: 10,000 readings already in the filter, then one batch of 100 more;
-    # sensors that sat still (100 spots) against sensors that never read twice in one place.
-    import copy
+    # A long sortie: 100 updates of 100 readings each (10,000 in all), sensors that sit still
+    # (100 spots, pooled) against sensors that never read twice in one place; the updates'
+    # cost over the last 50 (most need no resampling; a resample-move costs more).
+    def sortie(spots: int | None) -> tuple[float, float, int]:
+        srng = np.random.default_rng(2)
+        spx = srng.uniform(tb[0], tb[1], spots or 1)
+        spy = srng.uniform(tb[2], tb[3], spots or 1)
+        lpf = estimation.ParticleFilter(prior, cfg, np.random.default_rng(1))
+        times = []
+        for _ in range(100):
+            if spots is None:
+                bx, by = srng.uniform(tb[0], tb[1], 100), srng.uniform(tb[2], tb[3], 100)
+            else:
+                pick = srng.integers(0, spots, 100)
+                bx, by = spx[pick], spy[pick]
+            bppm = estimation.simulate_readings(truth, cfg, bx, by, srng)
+            t0 = time.perf_counter()
+            lpf.update(bx, by, bppm)
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times[50:]), max(times[50:]), len(lpf.pool)
 
-    def long_update(spots: int) -> float:
-        lrng = np.random.default_rng(2)
-        sx = lrng.uniform(tb[0], tb[1], spots)
-        sy = lrng.uniform(tb[2], tb[3], spots)
-        hx, hy = np.repeat(sx, 10_000 // spots), np.repeat(sy, 10_000 // spots)
-        base = estimation.ParticleFilter(prior, cfg, np.random.default_rng(1))
-        base.pool.add(hx, hy, estimation.simulate_readings(truth, cfg, hx, hy, lrng))
-        base.readings = hx.size
-        base._pool_ll = base._loglik(base.particles, base.pool)
-        return _median(lambda: copy.deepcopy(base).update(x, y, ppm), 3)
-
-    t_still, t_moving = long_update(100), long_update(10_000)
-    print(f"estimator update after 10,000 readings, 100 spots:   {1e3 * t_still:9.1f} ms  "
-          f"({t_still / t_update:.2f}x the first update)")
-    print(f"estimator update after 10,000 readings, 10,000 spots: {1e3 * t_moving:8.1f} ms  "
-          f"({t_moving / t_still:.0f}x the pooled one)")
+    for label, spots in (("100 spots", 100), ("all apart", None)):
+        med, worst, n_spots = sortie(spots)
+        print(f"estimator, a 10,000-reading sortie, {label} ({n_spots} pooled spots): "
+              f"update median {1e3 * med:.1f} ms, max {1e3 * worst:.0f} ms (last 50 of 100)")
 
     from reference_integrator import polygon_moments
 

@@ -2,9 +2,11 @@
 
 Every `estimation.period_s` of vehicle time the readings the GroundBridge took since the last
 update (protocol.ground readings, from simulated or real robots alike) go into the particle
-filter (planner.estimation), on a worker thread: one update costs ~0.6 s for 1,000 particles
-x 100 readings, and the run's loop must not wait for it. A period whose tick finds the
-previous update still running is skipped (its readings wait for the next one; said once).
+filter (planner.estimation), on a worker thread: one update costs ~0.15 s for 1,000
+particles x 100 readings from the prior (a few ms once the estimate has settled, seconds for
+a resample-move over thousands of spots), and the run's loop must not wait for it. A period
+whose tick finds the previous update still running is skipped (its readings wait for the
+next one; said once).
 
 The posterior predictive importance replaces the one the ground layer covers
 (GroundLayer.set_importance: the live loss stays continuous, planner.coverage). A drone that

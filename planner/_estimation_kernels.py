@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from planner.jit import njit, prange
 
 M_SC, M_SD, M_K, M_FRONT, M_SPEED, M_NOISE, M_REL, M_THRESHOLD, M_PPM = range(9)
@@ -58,15 +60,40 @@ def _log_normal_cdf(u):
     return -0.5 * u * u - math.log(-u) - _LOG_SQRT_2PI
 
 
+@njit(cache=True)
+def _spot_term(c, n_above, s1, s2, n_below, threshold, noise2, rel):
+    """log p(one spot's pooled readings | concentration c)."""
+    var = noise2 + (rel * c) ** 2 + 1e-24
+    total = 0.0
+    if n_above > 0.0:
+        sq = s2 - 2.0 * c * s1 + n_above * c * c
+        total += -0.5 * sq / var - n_above * (0.5 * math.log(var) + _LOG_SQRT_2PI)
+    if n_below > 0.0:
+        total += n_below * _log_normal_cdf((threshold - c) / math.sqrt(var))
+    return total
+
+
 @njit(cache=True, parallel=True)
 def log_likelihoods(particles, px, py, n_above, s1, s2, n_below, model, out):
     """out[i] = sum over the pooled readings of log p(readings | particle i); readings below
-    the detection threshold are censored (only 'below the threshold' is used)."""
+    the detection threshold are censored (only 'below the threshold' is used).
+
+    Most spots lie far outside most particles' plumes, where c is 0 to machine precision and
+    a spot's term is the same for every particle: those terms are summed once, and for each
+    particle only the spots its plume reaches (c above 1e-9 of the noise) are corrected, by a
+    cheap distance test before any exp, log or erfc."""
     n = particles.shape[0]
     m = px.shape[0]
     threshold = model[M_THRESHOLD]
     noise2 = model[M_NOISE] * model[M_NOISE]
     rel = model[M_REL]
+    at_zero = 0.0
+    zero_terms = np.empty(m)
+    for j in range(m):
+        zero_terms[j] = _spot_term(0.0, n_above[j], s1[j], s2[j], n_below[j], threshold,
+                                   noise2, rel)
+        at_zero += zero_terms[j]
+    floor = 1e-9 * max(math.sqrt(noise2), 1e-12)
     for i in prange(n):
         p = particles[i]
         a = math.radians(p[3])
@@ -76,15 +103,22 @@ def log_likelihoods(particles, px, py, n_above, s1, s2, n_below, model, out):
         sc = model[M_SC] * spread
         sd = model[M_SD] * spread
         peak = model[M_PPM] * math.exp(p[2]) / (model[M_SPEED] * sc * sc)
-        total = 0.0
+        if peak <= floor:
+            out[i] = at_zero
+            continue
+        z_cut = math.log(peak / floor)  # beyond it c < floor: the spot's term is its zero term
+        total = at_zero
         for j in range(m):
+            ex = px[j] - p[0]
+            ey = py[j] - p[1]
+            down = dx * ex + dy * ey
+            cross = dy * ex - dx * ey
+            z = 0.5 * ((cross / sc) ** 2 + (down / sd) ** 2)
+            if z > z_cut:
+                continue
             c = _plume_at(dx, dy, sc, sd, peak, p[0], p[1], px[j], py[j], model)
-            var = noise2 + (rel * c) ** 2 + 1e-24
-            if n_above[j] > 0.0:
-                sq = s2[j] - 2.0 * c * s1[j] + n_above[j] * c * c
-                total += -0.5 * sq / var - n_above[j] * (0.5 * math.log(var) + _LOG_SQRT_2PI)
-            if n_below[j] > 0.0:
-                total += n_below[j] * _log_normal_cdf((threshold - c) / math.sqrt(var))
+            total += _spot_term(c, n_above[j], s1[j], s2[j], n_below[j], threshold, noise2,
+                                rel) - zero_terms[j]
         out[i] = total
 
 

@@ -59,3 +59,4 @@ def test_study_runs_a_group_and_tabulates_median_and_range(tmp_path):
     text = (out / "table.md").read_text()
     assert label in text and "of 2" in text
     assert (out / "study.png").stat().st_size > 10_000
+    assert (out / "estimate_over_time.png").stat().st_size > 10_000

@@ -9,7 +9,8 @@ Runs `planner sweep` (planner.lab.sweep_cli) once per group of prior errors: pri
 kept in OUT/<group>/results.jsonl (rerunning resumes). Then OUT/table.md gives, per point and
 strategy, the median over seeds and the range of the true final loss, the true loss averaged
 over the run, the time to 18.5 % of the true loss and the estimate's errors, and
-OUT/study.png draws the first two.
+OUT/study.png draws the first two; OUT/estimate_over_time.png the estimate's errors over
+time at the combined point (100 m, 30 degrees), one line per seed.
 """
 
 from __future__ import annotations
@@ -157,6 +158,42 @@ def figure(table: dict[str, dict[str, dict[str, list[float]]]], path: Path, titl
     plt.close(fig)
 
 
+def error_figure(scenario_path: str, path: Path, seeds: int, t_final: float | None,
+                 assignment: dict[str, float]) -> None:
+    """The estimate's source and wind errors over time at one prior error, one line per seed
+    (the sweep rows keep only the final errors)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from planner import adaptive
+    from planner import scenario as scenario_mod
+    from planner.lab import sweep
+
+    base = scenario_mod.load(scenario_path)
+    fig, (ax_s, ax_w) = plt.subplots(1, 2, figsize=(11, 3.8))
+    for seed in range(seeds):
+        varied = sweep.vary_scenario(base, {**assignment, "estimation.seed": seed}, t_final)
+        run = adaptive.simulate_adaptive(varied)
+        t = [e["t"] for e in run.estimates]
+        ax_s.plot(t, [e["source_error_m"] for e in run.estimates], lw=1, label=f"seed {seed}")
+        ax_w.plot(t, [e["wind_error_deg"] for e in run.estimates], lw=1)
+        if run.record.drop_time_s is not None:
+            ax_s.axvline(run.record.drop_time_s, color="#bbbbbb", lw=0.6)
+    ax_s.set_ylabel("source position error, m")
+    ax_w.set_ylabel("wind direction error, deg")
+    for ax in (ax_s, ax_w):
+        ax.set_xlabel("t, s")
+        ax.grid(alpha=0.3)
+    ax_s.legend(fontsize=7)
+    label = ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in assignment.items())
+    fig.suptitle(f"the estimate over time, prior error {label} (grey: drops)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m planner.lab.plume_study")
     p.add_argument("--scenario", required=True, metavar="FILE")
@@ -182,8 +219,13 @@ def main(argv: list[str] | None = None) -> int:
     table = aggregate(load_rows(args.out))
     (args.out / "table.md").write_text(markdown(table), encoding="utf-8")
     figure(table, args.out / "study.png", args.title or Path(args.scenario).stem)
-    print(args.out / "table.md")
-    print(args.out / "study.png")
+    written = [args.out / "table.md", args.out / "study.png"]
+    if not args.group or "both" in args.group:
+        error_figure(args.scenario, args.out / "estimate_over_time.png", args.seeds,
+                     args.t_final, {"prior.source_off_m": 100.0, "prior.wind_off_deg": 30.0})
+        written.append(args.out / "estimate_over_time.png")
+    for path in written:
+        print(path)
     return 0
 
 
