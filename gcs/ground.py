@@ -151,6 +151,22 @@ class GroundBridge:
         except Exception:
             self._session.close()
             raise
+        # The subscriber's history is a query that can miss a token declared while it is in
+        # flight (about 1 in 10 in a tight loop); a second query after the subscriber is up
+        # catches it. Replies go through _on_token, which ignores robots already known.
+        threading.Thread(target=self._query_tokens, name="zenoh-tokens", daemon=True).start()
+
+    def _query_tokens(self) -> None:
+        try:
+            replies = self._session.liveliness().get(proto.all_tokens_key(self.incident),
+                                                     timeout=5.0)
+            for reply in replies:
+                if self._closed:
+                    return
+                if reply.ok is not None:
+                    self._on_token(reply.ok)
+        except Exception as exc:  # a closed session or a refused query: the subscriber stays
+            log.debug("liveliness query: %s", exc)
 
     # Inbound -------------------------------------------------------------------------
     def _on_token(self, sample: zenoh.Sample) -> None:

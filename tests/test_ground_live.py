@@ -243,3 +243,34 @@ def test_a_standalone_robot_with_its_own_subscriber_takes_goals(scenario):
         assert speed == pytest.approx(1.5)
         robot.detach()
         assert wait_until(lambda: "solo" not in bridge.alive(), 1.0)
+
+
+def test_a_token_declared_while_the_bridge_starts_is_seen(scenario):
+    """Robots that declare their token while the bridge is starting are all seen (twelve
+    starts). The subscriber's history was once seen to miss such a token about 1 in 10 in a
+    tight loop; the bridge now also queries the tokens once the subscriber is up. This test
+    did not reproduce the miss without that query here: it guards the behaviour, not the
+    race."""
+    import threading
+
+    port = free_port()
+    with contextlib.closing(open_session(loopback_config(listen=[endpoint(port)]))):
+        for i in range(12):
+            robot = f"ugv-race-{i}"
+            token_holder: list = []
+            with contextlib.closing(open_session(
+                    loopback_config(connect=[endpoint(port)], mode="client"))) as robot_session:
+                declare = threading.Thread(target=lambda s=robot_session, r=robot,
+                                           held=token_holder:
+                                           held.append(s.liveliness().declare_token(
+                                               proto.robot_token_key(scenario.incident, r))))
+                declare.start()
+                bridge = GroundBridge(scenario.incident, scenario.origin,
+                                      loopback_config(connect=[endpoint(port)], mode="client"))
+                try:
+                    declare.join(5.0)
+                    assert bridge.wait_alive({robot}, 5.0), f"race {i}: {robot} not seen"
+                finally:
+                    bridge.close()
+                    for token in token_holder:
+                        token.undeclare()
