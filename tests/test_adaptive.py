@@ -57,3 +57,18 @@ def test_json_adds_truth_and_estimate(tmp_path, capsys):
     assert cli.main(["simulate", "--scenario", str(path), "--strategy", "standard",
                      "--adaptive"]) == 2
     assert "--adaptive needs --strategy two-layer" in capsys.readouterr().err
+
+
+def test_no_drone_is_retargeted_before_the_plume_is_detected():
+    """estimation.retarget_detections: until that many readings are at or above the
+    threshold the drones keep the drop planned on the prior (the ground layer adapts)."""
+    s = _short("configs/chlorine_tank.yaml", 80.0)
+    never = s.model_copy(update={"estimation": s.estimation.model_copy(
+        update={"retarget_detections": 10**9})})
+    run = simulate_adaptive(never)
+    assert run.retargets == []
+    prior_only = simulate(never, "two-layer")
+    assert run.record.drop_time_s == pytest.approx(prior_only.drop_time_s, abs=1e-9)
+    np.testing.assert_allclose([d.position for d in run.record.drops],
+                               [d.position for d in prior_only.drops], atol=1e-6)
+    assert any(e["share_above_threshold"] > 0 for e in run.estimates)  # it did see the plume
