@@ -183,7 +183,10 @@ def check_drone_event_order(events: list[dict], drone: str) -> None:
     assert times == sorted(times), dict(zip(order, times, strict=True))
 
 
-# slow: a whole mission at 40x in subprocesses, ~6 s (longer while numba compiles cold)
+# slow: a whole mission at 40x in subprocesses, ~6 s (longer while numba compiles cold).
+# Serial: its live loss must match the offline one within 2 %, and at 40x beside another
+# worker (load ~5) the ground layer once settled in another local minimum (0.45 vs 0.36).
+@pytest.mark.serial
 @pytest.mark.timeout(300)
 def test_embedded_default_end_to_end(tmp_path, scenario_file):
     from vehicles_sim._drone_gripper import ACTUATION_S
