@@ -398,3 +398,68 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
                 proc.kill()
                 proc.wait()
         log.close()
+
+
+@pytest.mark.timeout(600)
+def test_the_map_shows_the_live_estimate_and_the_retargeted_drop(tmp_path: Path) -> None:
+    """The re-target incident of tests/test_plume_live.py with the map open: the estimated
+    source and its ellipse appear where the estimate events put them, the importance image
+    is drawn again from the estimate, and the re-targeted drop's new point is marked."""
+    need_browser()
+    sys.path.insert(0, str(HERE))
+    from test_plume_live import SCENARIO as RETARGET
+
+    data = json.loads(json.dumps(dict(RETARGET, incident=f"web-estimate-{os.getpid()}")))
+    scenario = tmp_path / "estimate.yaml"
+    scenario.write_text(yaml.safe_dump(data), encoding="utf-8")
+    port = free_port()
+    log = (tmp_path / "gcs.log").open("w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "plan", "--scenario", str(scenario),
+         "--speedup", "10", "--web", f"127.0.0.1:{port}", "--yes",
+         "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path / "run"),
+         "--events", str(tmp_path / "events.jsonl"), "--report", str(tmp_path / "report.json")],
+        stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
+        env=dict(os.environ, MAVLINK20="1"))
+    try:
+        wait_port(port, proc, timeout=240)
+        base = f"http://127.0.0.1:{port}/"
+        first_png = urllib.request.urlopen(base + "api/importance.png").read()
+        with browser_page() as (page, outside):
+            page.goto(base)
+            page.wait_for_selector("[data-retargeted='drone-1']", timeout=180_000)
+            page.wait_for_selector("path.estimate-ellipse", timeout=10_000)
+            shown = page.locator("[data-estimate-t]")
+            assert shown.count() == 1
+            src = page.locator("img.leaflet-image-layer").first.get_attribute("src")
+            assert "?v=" in src
+            page.wait_for_timeout(1500)  # the redrawn importance image loads
+            save_shot(page, tmp_path, "live-map-estimate.png")
+            status, state = http(base + "api/state")
+            est = state["estimate"]
+            assert est is not None and state["importance_version"] >= 1
+            marker_at = (float(shown.get_attribute("data-lat")),
+                         float(shown.get_attribute("data-lon")))
+            # the page shows the estimate the server holds (or the one before it)
+            assert metres_between(marker_at, (est["source"]["lat"], est["source"]["lon"])) < 60
+            drop = next(d for d in state["drops"] if d["vehicle"] == "drone-1")
+            moved = page.locator("[data-retargeted='drone-1']")
+            assert metres_between((float(moved.get_attribute("data-lat")),
+                                   float(moved.get_attribute("data-lon"))),
+                                  (drop["planned"]["lat"], drop["planned"]["lon"])) < 1.0
+            assert outside == [], f"requests left 127.0.0.1: {outside}"
+            version = state["importance_version"]
+            second_png = urllib.request.urlopen(f"{base}api/importance.png?v={version}").read()
+        assert second_png[:8] == b"\x89PNG\r\n\x1a\n" and second_png != first_png
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        log.close()
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    estimates = [e for e in events if e["type"] == "estimate"]
+    assert estimates, (tmp_path / "gcs.log").read_text()[-3000:]

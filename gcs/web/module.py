@@ -22,6 +22,7 @@ from gcs.web.server import COMMANDS, WebServer
 from gcs.web.snapshot import (
     cells_geojson,
     decimate,
+    estimate_layer,
     finite_or_none,
     importance_png,
     safe_copy,
@@ -55,6 +56,8 @@ class WebMap(RunModule):
         self._static_json = json.dumps(static_layer(ctx.scenario, ctx.plan,
                                                     tiles=tiles is not None)).encode()
         self._importance: bytes | None = None
+        self._importance_version = 0  # +1 when the live estimate replaces phi
+        self._estimate: dict[str, Any] | None = None
         self._cells_cache: tuple[Any, dict[str, Any]] | None = None
         self._curve_cache: tuple[int, dict[str, Any]] | None = None
         self.token = address.new_token()
@@ -79,8 +82,15 @@ class WebMap(RunModule):
 
     # Feeding -----------------------------------------------------------------------------
     def _on_event(self, ev: Event) -> None:
-        if ev.get("type") == "statustext":
+        kind = ev.get("type")
+        if kind == "statustext":
             self._statustext_from_log = True
+        elif kind == "estimate":
+            layer = estimate_layer(ev, self.ctx.scenario)
+            with self._lock:
+                self._estimate = layer
+                self._importance = None  # drawn again from the importance now covered
+                self._importance_version += 1
         self._append(ev)
 
     def _append(self, ev: Event) -> None:
@@ -127,9 +137,15 @@ class WebMap(RunModule):
             return self._seq, [ev for s, ev in self._feed if s > seq]
 
     def _importance_bytes(self) -> bytes:
-        if self._importance is None:
-            self._importance = importance_png(self.ctx.scenario)
-        return self._importance
+        with self._lock:
+            png, version = self._importance, self._importance_version
+        if png is None:
+            phi = self._ground.coverage.importance if version else None
+            png = importance_png(self.ctx.scenario, phi_of=phi)
+            with self._lock:
+                if self._importance_version == version:
+                    self._importance = png
+        return png
 
     def state(self, with_events: bool = False) -> dict[str, Any]:
         """The live snapshot: `t`, `loss`, `vehicles`, `drops` in the report's form, and more."""
@@ -150,6 +166,8 @@ class WebMap(RunModule):
         }
         with self._lock:
             out["trails"] = {vid: list(tr) for vid, tr in self._trails.items()}
+            out["estimate"] = self._estimate
+            out["importance_version"] = self._importance_version
             if with_events:
                 out["events"] = [ev for _, ev in list(self._feed)[-RECENT_EVENTS:]]
                 out["event_seq"] = self._seq

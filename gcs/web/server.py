@@ -218,6 +218,7 @@ class WebServer:
         return web.Response(body=self._static(), content_type="application/json")
 
     async def _get_importance(self, _request: web.Request) -> web.Response:
+        # The page asks for it again, with ?v=N, when the live estimate replaces phi.
         return web.Response(body=self._importance_png(), content_type="image/png",
                             headers={"Cache-Control": "max-age=3600"})
 

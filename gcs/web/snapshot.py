@@ -60,8 +60,9 @@ def fence_bounds(scenario: Scenario) -> tuple[float, float, float, float]:
     return (xmin - margin, xmax + margin, ymin - margin, ymax + margin)
 
 
-def importance_png(scenario: Scenario, n: int = IMPORTANCE_GRID) -> bytes:
-    """phi over the region as a translucent heat map (north up), PNG bytes."""
+def importance_png(scenario: Scenario, n: int = IMPORTANCE_GRID, phi_of: Any = None) -> bytes:
+    """phi over the region as a translucent heat map (north up), PNG bytes: the scenario's
+    importance, or `phi_of` (the live estimate's, once there is one)."""
     from matplotlib import colormaps
     from matplotlib.image import imsave
 
@@ -71,8 +72,8 @@ def importance_png(scenario: Scenario, n: int = IMPORTANCE_GRID) -> bytes:
     xs = xmin + (np.arange(n) + 0.5) * (xmax - xmin) / n
     ys = ymax - (np.arange(n) + 0.5) * (ymax - ymin) / n  # row 0 is the north edge
     gx, gy = np.meshgrid(xs, ys)
-    phi = np.asarray(from_scenario(scenario).evaluate(gx.ravel(), gy.ravel()),
-                     dtype=float).reshape(n, n)
+    field = phi_of if phi_of is not None else from_scenario(scenario)
+    phi = np.asarray(field.evaluate(gx.ravel(), gy.ravel()), dtype=float).reshape(n, n)
     # phi has a broad floor (the wind factor) under the plume: shade from its median up, so
     # that the plume, not the floor, is what the eye finds.
     finite = phi[np.isfinite(phi)]
@@ -115,6 +116,32 @@ def static_layer(scenario: Scenario, plan: Any, *, tiles: bool) -> dict[str, Any
         lon, lat = lonlat_of(np.array([staging], dtype=float), scenario)[0]
         out["staging"] = {"lat": lat, "lon": lon}
     return json_safe(out)
+
+
+ELLIPSE_POINTS = 48
+
+
+def estimate_layer(ev: dict[str, Any], scenario: Scenario) -> dict[str, Any] | None:
+    """The live estimate for the map, from an `estimate` event: its source, the source's
+    2-sigma ellipse as a GeoJSON polygon, and the figures the console line gives."""
+    try:
+        sx, sy = (float(c) for c in ev["source_enu"])
+        major, minor, bearing = (float(c) for c in ev["ellipse_2sigma_m"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    b = math.radians(bearing)  # the major axis, clockwise from north
+    u = np.array([math.sin(b), math.cos(b)])
+    v = np.array([math.cos(b), -math.sin(b)])
+    a = np.linspace(0.0, 2.0 * math.pi, ELLIPSE_POINTS, endpoint=False)
+    ring = (np.array([sx, sy]) + np.outer(np.cos(a), u) * max(major, 0.5)
+            + np.outer(np.sin(a), v) * max(minor, 0.5))
+    ring = lonlat_of(np.vstack([ring, ring[:1]]), scenario)
+    lon, lat = lonlat_of(np.array([[sx, sy]]), scenario)[0]
+    keep = ("t", "wind_from_deg", "rate_gps", "share_above_threshold", "readings",
+            "ellipse_2sigma_m", "source_error_m", "wind_error_deg")
+    return json_safe({"source": {"lat": lat, "lon": lon, "enu": [sx, sy]},
+                      "ellipse": polygon_feature(ring, kind="estimate"),
+                      **{k: ev[k] for k in keep if k in ev}})
 
 
 def decimate(t: list[float], values: list[float],

@@ -1,11 +1,13 @@
 // The live incident map. Everything it loads comes from the GCS that served it: no tiles,
 // fonts or scripts from anywhere else. State arrives over the WebSocket (api/ws); the page
-// draws the region, fence, importance field, Voronoi cells, vehicles, trails and drops.
+// draws the region, fence, importance field, Voronoi cells, vehicles, trails, drops and the
+// live estimate of the plume's source.
 "use strict";
 
 const TOKEN = new URLSearchParams(location.search).get("token");
 const withToken = (path) => (TOKEN ? `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(TOKEN)}` : path);
 const COLORS = {
+  estimate: "#6a1b9a",
   idle: "#7b8794", armed: "#e08e00", air: "#1f6feb", dropped: "#8e24aa", landed: "#2e7d32",
   lost: "#d62828", robot: "#00838f", sensor: "#c2185b",
 };
@@ -24,21 +26,26 @@ legend.onAdd = () => {
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="${COLORS.robot}"/></svg> ground robot`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><rect x="-6" y="-6" width="12" height="12" fill="${COLORS.sensor}"/></svg> dropped sensor`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="none" stroke="${COLORS.dropped}" stroke-width="2" stroke-dasharray="4 3"/></svg> planned drop`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="rgba(142,36,170,0.12)" stroke="${COLORS.dropped}" stroke-width="2" stroke-dasharray="3 2"/></svg> re-targeted drop`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><rect x="-5" y="-5" width="10" height="10" transform="rotate(45)" fill="${COLORS.dropped}"/></svg> actual drop`,
     `<svg width="16" height="16"><line x1="0" y1="8" x2="16" y2="8" stroke="${COLORS.lost}" stroke-width="2" stroke-dasharray="5 3"/></svg> fence`,
-    `<span class="swatch"></span> importance (hazard)`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><ellipse rx="8" ry="4" fill="none" stroke="${COLORS.estimate}" stroke-width="2"/><path d="M-3,0 L3,0 M0,-3 L0,3" stroke="${COLORS.estimate}" stroke-width="2"/></svg> estimated source (2σ)`,
+    `<span class="swatch"></span> importance (hazard; the estimate's once there is one)`,
   ].map((x) => `<div>${x}</div>`).join("");
   return div;
 };
 legend.addTo(map);
 const layers = {
   grid: L.layerGroup().addTo(map),
+  estimate: L.layerGroup().addTo(map),
   cells: L.layerGroup().addTo(map),
   trails: L.layerGroup().addTo(map),
   drops: L.layerGroup().addTo(map),
   vehicles: L.layerGroup().addTo(map),
 };
 let staticLayer = null;
+let importanceOverlay = null;
+let importanceShown = 0;
 let lastState = null;
 const markers = {};   // vehicle id -> marker
 const trails = {};    // vehicle id -> polyline
@@ -76,7 +83,7 @@ function drawStatic(s) {
   staticLayer = s;
   document.getElementById("incident").textContent = s.name;
   if (s.tiles) L.tileLayer(withToken(s.tiles), { maxZoom: 22 }).addTo(map).bringToBack();
-  L.imageOverlay(withToken(s.importance.url), s.importance.bounds, { opacity: 1, interactive: false }).addTo(map);
+  importanceOverlay = L.imageOverlay(withToken(s.importance.url), s.importance.bounds, { opacity: 1, interactive: false }).addTo(map);
   L.geoJSON(s.fence, { style: { color: COLORS.lost, weight: 2, dashArray: "8 6", fill: false } }).addTo(map);
   const region = L.geoJSON(s.region, { style: { color: "#1d2733", weight: 2, fill: false } }).addTo(map);
   map.fitBounds(region.getBounds(), { padding: [30, 30] });
@@ -173,6 +180,49 @@ function drawDrops(state) {
     dropMarkers[d.vehicle] = L.marker([d.actual.lat, d.actual.lon], { zIndexOffset: 500,
       icon: L.divIcon({ className: "drop-icon", html, iconSize: [22, 22], iconAnchor: [11, 11] }) })
       .bindTooltip(`drop of ${d.vehicle} at t = ${d.t} s`).addTo(layers.drops);
+  }
+}
+
+// The live source-term estimate: the source, its 2-sigma ellipse, and the importance
+// image drawn again from the estimate the ground layer now covers.
+let estimateShown = null;
+function drawEstimate(state) {
+  if (importanceOverlay && state.importance_version && state.importance_version !== importanceShown) {
+    importanceShown = state.importance_version;
+    importanceOverlay.setUrl(withToken(`${staticLayer.importance.url}?v=${importanceShown}`));
+  }
+  const e = state.estimate;
+  if (!e || (estimateShown && estimateShown.t === e.t)) return;
+  estimateShown = e;
+  layers.estimate.clearLayers();
+  const pct = e.share_above_threshold != null ? `${(100 * e.share_above_threshold).toFixed(0)} %` : "?";
+  const text = `<b>estimated source</b> at t = ${e.t} s<br>` +
+    `2σ ellipse ${e.ellipse_2sigma_m.map((x) => x.toFixed(0)).slice(0, 2).join(" x ")} m<br>` +
+    `wind from ${e.wind_from_deg != null ? e.wind_from_deg.toFixed(0) : "?"}°, ${e.rate_gps != null ? e.rate_gps.toPrecision(3) : "?"} g/s<br>` +
+    `${pct} of ${e.readings} readings above threshold`;
+  L.geoJSON(e.ellipse, { interactive: false, style: { className: "estimate-ellipse", color: COLORS.estimate,
+    weight: 2, fillColor: COLORS.estimate, fillOpacity: 0.08 } }).addTo(layers.estimate);
+  const html = `<div class="estimate" data-estimate-t="${e.t}" data-lat="${e.source.lat}" data-lon="${e.source.lon}">` +
+    `<svg width="20" height="20" viewBox="-10 -10 20 20"><path d="M-8,0 L8,0 M0,-8 L0,8" stroke="${COLORS.estimate}" stroke-width="3"/>` +
+    `<circle r="4" fill="none" stroke="${COLORS.estimate}" stroke-width="2"/></svg></div>`;
+  L.marker([e.source.lat, e.source.lon], { zIndexOffset: 400,
+    icon: L.divIcon({ className: "estimate-icon", html, iconSize: [20, 20], iconAnchor: [10, 10] }) })
+    .bindTooltip(text).addTo(layers.estimate);
+}
+
+// A re-targeted drone's planned drop moves with it (the report's drops[].planned).
+const plannedMarkers = {};
+function drawPlanned(state) {
+  for (const d of state.drops) {
+    if (!d.planned || !(d.retargets && d.retargets.length)) continue;
+    const key = `${d.planned.lat},${d.planned.lon}`;
+    if (plannedMarkers[d.vehicle] && plannedMarkers[d.vehicle]._key === key) continue;
+    if (plannedMarkers[d.vehicle]) plannedMarkers[d.vehicle].remove();
+    const html = `<div class="retargeted" data-retargeted="${d.vehicle}" data-lat="${d.planned.lat}" data-lon="${d.planned.lon}"></div>`;
+    plannedMarkers[d.vehicle] = L.marker([d.planned.lat, d.planned.lon], {
+      icon: L.divIcon({ className: "retarget-icon", html, iconSize: [22, 22], iconAnchor: [11, 11] }) })
+      .bindTooltip(`drop of ${d.vehicle} re-targeted by the estimate (${d.retargets.length}x)`).addTo(layers.drops);
+    plannedMarkers[d.vehicle]._key = key;
   }
 }
 
@@ -387,8 +437,10 @@ function onState(state) {
   lastState = state;
   window.gcsMap.states += 1;
   if (state.events) addEvents(state.events);
+  drawEstimate(state);
   drawCells(state);
   drawVehicles(state);
+  drawPlanned(state);
   drawDrops(state);
   drawPanel(state);
 }
