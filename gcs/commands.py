@@ -216,12 +216,19 @@ HOME_WAIT_S = 10.0  # wall seconds for a vehicle to tell its home altitude
 
 def home_altitude(link: MavLink, vehicle: VehicleState, *, wait_s: float = HOME_WAIT_S,
                   position_after_s: float | None = None) -> float:
-    """The vehicle's own home altitude AMSL (m), waiting at most `wait_s` (wall) for it.
+    """The vehicle's own home altitude AMSL (m): home_position's altitude."""
+    return home_position(link, vehicle, wait_s=wait_s, position_after_s=position_after_s)[2]
+
+
+def home_position(link: MavLink, vehicle: VehicleState, *, wait_s: float = HOME_WAIT_S,
+                  position_after_s: float | None = None) -> tuple[float, float, float]:
+    """The vehicle's own home (lat, lon degrees, alt AMSL m), waiting at most `wait_s`
+    (wall) for it.
 
     HOME_POSITION first (re-requested about once a second of vehicle time, as a lossy link
     can eat it); once `position_after_s` has passed without one, GLOBAL_POSITION_INT's
-    alt - relative_alt, which is the same altitude by definition. CommandError (one line)
-    when neither comes.
+    position with alt - relative_alt (the same altitude by definition; a vehicle that has
+    not taken off stands at its home). CommandError (one line) when neither comes.
     """
     sysid, compid = vehicle.sysid, vehicle.compid
     start = time.monotonic()
@@ -232,10 +239,11 @@ def home_altitude(link: MavLink, vehicle: VehicleState, *, wait_s: float = HOME_
     while True:
         state = link.vehicle(sysid, compid)
         if state.home is not None:
-            return state.home.alt_amsl_m
+            return (state.home.lat, state.home.lon, state.home.alt_amsl_m)
         now = time.monotonic()
         if state.position is not None and now - start >= position_after_s:
-            return state.position.alt_amsl_m - state.position.relative_alt_m
+            p = state.position
+            return (p.lat, p.lon, p.alt_amsl_m - p.relative_alt_m)
         if now >= deadline:
             raise CommandError(f"vehicle {sysid}: no HOME_POSITION or GLOBAL_POSITION_INT "
                                f"within {wait_s:g} s, so its home altitude (for the AMSL "

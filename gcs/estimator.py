@@ -174,19 +174,24 @@ class LiveEstimator(RunModule):
                 continue
             new_enu = (float(new[0]), float(new[1]))
             try:
-                retarget(track, new_enu, self.ctx.scenario)
+                done = retarget(track, new_enu, self.ctx.scenario)
             except RetargetError as exc:
                 self.ctx.emit("retarget_failed", track.name, at=t, reason=str(exc))
                 continue
             entry = {"t": round(t, 3), "from_enu": [round(float(c), 2) for c in old],
                      "to_enu": [round(c, 2) for c in new_enu], "moved_m": round(moved, 1),
-                     "estimate_source_enu": [round(c, 2) for c in source]}
+                     "estimate_source_enu": [round(c, 2) for c in source],
+                     "heading": done.heading}
+            if done.warning:
+                entry["warning"] = done.warning
             self._record_retarget(track, entry)
             fields = {k: v for k, v in entry.items() if k != "t"}
             self.ctx.emit("retarget", track.name, at=t,
                           message=f"drop point moved {moved:.0f} m to ({new_enu[0]:.0f}, "
                                   f"{new_enu[1]:.0f}) by the estimate (> replan_m "
                                   f"{self.config.replan_m:g})", **fields)
+            if done.warning:
+                self.ctx.console.info(f"{track.name}: re-target: {done.warning}")
 
     def _record_retarget(self, track: Any, entry: dict[str, Any]) -> None:
         """The report's planned drop becomes the new one; the history stays beside it."""

@@ -63,22 +63,26 @@ def home_of(scenario: Scenario, agent: Agent) -> Home:
 
 
 def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
-                  home_alt_m: float | None = None) -> list[Any]:
+                  home_alt_m: float | None = None,
+                  home_latlon: tuple[float, float] | None = None) -> list[Any]:
     """The drop mission of one drone, shaped for `autopilot` (gcs.mission items): take off
     to its altitude, set its speed, fly to the drop point, release, return to launch.
 
     `home_alt_m` is the vehicle's own home altitude AMSL (HOME_POSITION) where it is known;
     a PX4 take-off altitude is AMSL, so it must be built from that, not from the scenario
     origin (a vehicle whose home is higher would be sent to take off below the ground).
+    `home_latlon` likewise: PX4 flies to the take-off item's position, so it is the
+    vehicle's home, not the scenario's staging point, where it is known.
     """
     from gcs.mission import drop_mission  # pymavlink: only when missions are built
 
     drone = next(a for a in scenario.drones if a.id == drop.drone_id)
     home = home_of(scenario, drone)
     alt = home.alt_m if home_alt_m is None else home_alt_m
+    lat, lon = (home.lat, home.lon) if home_latlon is None else home_latlon
     return drop_mission(
         autopilot,
-        home=(home.lat, home.lon, alt),
+        home=(lat, lon, alt),
         takeoff_alt_m=drop.altitude_m,
         drop_lat=drop.lat,
         drop_lon=drop.lon,

@@ -6,7 +6,9 @@ on that drone's prepare worker. Every result is a `preflight` event (`check`, `r
 launch unless `gcs plan --force CHECK` names that check.
 
 - gps: GPS_RAW_INT fix_type >= 3 (fail: no 3D fix within the wait);
-- home: HOME_POSITION received (fail: none within the wait);
+- home: HOME_POSITION received (fail: none within the wait); a warn when it is more than
+  STAGING_WARN_M from the drone's start in the scenario (the plan's flight and the ground
+  layer assume that start; the mission itself takes off from the vehicle's home);
 - battery: level >= flight.min_battery_pct (fail: below it, or never reported);
 - payload_release: ArduPilot GRIP_ENABLE = 1 and a SERVOn_FUNCTION = 28; PX4
   PD_GRIPPER_EN = 1 (read with PARAM_REQUEST_READ, gcs.params);
@@ -83,6 +85,7 @@ def run_checks(track: DroneTrack, scenario: Any, *, wait_wall_s: float = WAIT_WA
     names = _ardupilot_params() if ardupilot else _px4_params()
     values = params.read_many(link, sysid, compid, names, autopilot=v.autopilot)
     out = [*_gps_and_home(v, wait_wall_s)]
+    out[1] = _home_near_start(out[1], v, track, scenario)
     out.append(_battery(v, scenario.flight.min_battery_pct))
     servo = None
     if ardupilot:
@@ -141,6 +144,28 @@ def _gps_and_home(v: Any, wait_wall_s: float) -> list[CheckResult]:
                               f"{home.alt_amsl_m:.1f} m AMSL") if home is not None else
                   CheckResult("home", "fail", f"no HOME_POSITION within {wait_wall_s:g} s"))
     return [gps, home_check]
+
+
+STAGING_WARN_M = 50.0
+
+
+def _home_near_start(check: CheckResult, v: Any, track: DroneTrack, scenario: Any
+                     ) -> CheckResult:
+    """The home check, turned into a warn when home is far from the scenario's start."""
+    from planner.geo import latlon_to_enu2
+
+    state = v.state()
+    home = state.home if state is not None else None
+    if check.result != "pass" or home is None:
+        return check
+    start = scenario.start_of(track.agent)
+    east, north = latlon_to_enu2(home.lat, home.lon, scenario.origin)
+    off = ((east - start[0]) ** 2 + (north - start[1]) ** 2) ** 0.5
+    if off <= STAGING_WARN_M:
+        return check
+    return CheckResult("home", "warn", f"{check.evidence}; {off:.0f} m from the drone's start "
+                       f"in the scenario ({start[0]:.0f}, {start[1]:.0f}) m ENU: the plan "
+                       "assumed it starts there")
 
 
 def _battery(v: Any, minimum: float) -> CheckResult:

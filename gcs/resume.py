@@ -57,6 +57,7 @@ class SavedDrone:
     items: list[MissionItem]
     home_alt_m: float | None
     mission_id: int | None
+    home_latlon: tuple[float, float] | None = None
 
 
 @dataclass
@@ -133,7 +134,8 @@ def _saved_run(run_dir: Path, record: dict[str, Any]) -> SavedRun:
         drones[name] = SavedDrone(
             name=name, link=str(d["link"]), sysid=int(d["sysid"]), compid=int(d["compid"]),
             autopilot=Autopilot(d["autopilot"]), items=[MissionItem(**it) for it in d["items"]],
-            home_alt_m=d.get("home_alt_m"), mission_id=d.get("mission_id"))
+            home_alt_m=d.get("home_alt_m"), mission_id=d.get("mission_id"),
+            home_latlon=_latlon(d.get("home_latlon")))
     if not drones:
         raise UserError(f"{flag}: that run had found no drone yet: nothing to resume")
     events = _read_events(Path(options["events"]))
@@ -147,6 +149,13 @@ def _saved_run(run_dir: Path, record: dict[str, Any]) -> SavedRun:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError):
             report = None  # rebuilt from the events
     return SavedRun(run_dir, record, scenario_file, drones, events, report)
+
+
+def _latlon(value: Any) -> tuple[float, float] | None:
+    """A recorded [lat, lon] (the vehicle's home the mission was built on), or None."""
+    if isinstance(value, list) and len(value) == 2:
+        return (float(value[0]), float(value[1]))
+    return None
 
 
 def _read_events(path: Path) -> list[Event]:
@@ -328,6 +337,7 @@ def adopt(ctx: RunContext, saved: SavedRun, track: DroneTrack) -> None:
     track.resumed = True
     track.items = list(drone.items)
     track.home_alt_m = drone.home_alt_m
+    track.home_latlon = drone.home_latlon
     old = saved.events_of(track.name)
     types = {e["type"] for e in old}
     state = v.state()

@@ -40,6 +40,7 @@ class DroneTrack:
     machine: DroneMachine = field(default_factory=DroneMachine)
     items: list[Any] = field(default_factory=list)
     home_alt_m: float | None = None  # the vehicle's own home AMSL, where the mission used it
+    home_latlon: tuple[float, float] | None = None  # and its position, likewise
     boot_map: BootTimeMap = field(default_factory=BootTimeMap)
     found_wall: float = field(default_factory=time.monotonic)
     lock: threading.RLock = field(default_factory=threading.RLock)

@@ -68,6 +68,7 @@ class RunRecord(RunModule):
             entry = self._data["drones"].setdefault(track.name, {})
             entry["items"] = [dataclasses.asdict(item) for item in track.items]
             entry["home_alt_m"] = track.home_alt_m
+            entry["home_latlon"] = list(track.home_latlon) if track.home_latlon else None
             self._write()
 
     def on_message(self, track: DroneTrack, msg: Any) -> None:

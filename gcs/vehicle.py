@@ -121,6 +121,9 @@ class CommandClient:
     def home_altitude(self, **kwargs: Any) -> float:
         return _commands.home_altitude(self._v.link, self._state(), **kwargs)
 
+    def home_position(self, **kwargs: Any) -> tuple[float, float, float]:
+        return _commands.home_position(self._v.link, self._state(), **kwargs)
+
     def gripper(self, *, release: bool, **kwargs: Any) -> _commands.CommandAck:
         v = self._v
         return _commands.gripper(v.link, v.sysid, v.compid, release=release, **kwargs)

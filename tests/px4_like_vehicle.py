@@ -136,6 +136,7 @@ class Px4LikeVehicle:
         self._upload: _Upload | None = None
         self._upload_type = 0
         self._current = 0
+        self.set_current_messages = 0  # MISSION_SET_CURRENT messages obeyed
         self._running = False
         self._hold_until: float | None = None
         self._rtl_commanded = False
@@ -340,7 +341,12 @@ class Px4LikeVehicle:
                 self._ack(gcs, mavlink.MAV_MISSION_ACCEPTED, FENCE)
                 return
             self.mission = [i for i in up.items if i is not None]
-            self._current = 0
+            # PX4 keeps its current index over an upload that marks no item current, and a
+            # running mission reloads the current item (mission_base onMissionUpdate): a
+            # re-targeted drop waypoint is flown to at once, no set-current needed.
+            if self._current >= len(self.mission):
+                self._current = 0
+            self._hold_until = None
             self._ack(gcs, mavlink.MAV_MISSION_ACCEPTED)
             return
         self._request(self.clock.now())
@@ -394,6 +400,16 @@ class Px4LikeVehicle:
         self._param_value(name)
 
     _on_mission_request = _on_mission_request_int
+
+    def _on_mission_set_current(self, msg: Any, gcs: tuple[int, int]) -> None:
+        """The MISSION_SET_CURRENT message (PX4 answers MAV_CMD_DO_SET_MISSION_CURRENT
+        UNSUPPORTED, falling to the else branch of _on_command_long)."""
+        if 0 <= msg.seq < len(self.mission):
+            self._current = msg.seq
+            self._hold_until = None
+            self.set_current_messages += 1
+        self._send(mavlink.MAVLink_mission_current_message(self._current, len(self.mission),
+                                                           0, 0))
 
     def _on_mission_clear_all(self, msg: Any, gcs: tuple[int, int]) -> None:
         self.mission = []

@@ -140,6 +140,30 @@ def test_px4_take_off_is_built_on_the_vehicles_own_home_altitude(tmp_path, scena
     assert report["vehicles"][0]["mission_home_alt_m"] == pytest.approx(home_alt, abs=0.01)
 
 
+# slow: a whole mission at 40x on the PX4-like vehicle, ~6 s
+@pytest.mark.timeout(300)
+def test_px4_takes_off_where_it_stands_not_at_the_scenarios_staging(tmp_path, scenario_file):
+    """PX4 flies to the take-off item's lat/lon first (seen on PX4 SITL: 268 m to the
+    scenario's staging point at cruise speed): the item is built on the vehicle's home,
+    and the home pre-flight check warns that it is far from the planned start."""
+    scenario = from_dict(SMALL_INCIDENT)
+    east, north = scenario.staging
+    lat, lon = enu2_to_latlon((east + 120.0, north + 60.0), scenario.origin)
+    vehicle = Px4LikeVehicle("tcpin:127.0.0.1:0", sysid=3, speedup=SPEEDUP,
+                             home=(lat, lon, scenario.origin.alt_m), cruise_mps=15.0).start()
+    try:
+        proc = run_gcs(tmp_path, scenario_file, "--connect",
+                       f"tcp:127.0.0.1:{vehicle.local_port}", "--yes")
+    finally:
+        vehicle.close()
+    report = check_complete_run(tmp_path, proc)
+    takeoff = vehicle.mission[0]
+    assert takeoff.command == 22
+    assert (takeoff.x, takeoff.y) == (round(lat * 1e7), round(lon * 1e7))
+    (home,) = [c for c in report["vehicles"][0]["preflight"] if c["check"] == "home"]
+    assert home["result"] == "warn" and "134 m from the drone's start" in home["evidence"]
+
+
 class _RefusesToStart(Px4LikeVehicle):
     """Answers MISSION_START IN_PROGRESS, then DENIED 5 s of vehicle time later: by then
     the other drone of the run is in the air."""

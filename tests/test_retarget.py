@@ -1,0 +1,118 @@
+"""Re-targeting a drone already flying to its drop waypoint, on a PX4-like vehicle over real
+MAVLink (UDP loopback).
+
+PX4 (SITL, main of 2025-02) answers MAV_CMD_DO_SET_MISSION_CURRENT with UNSUPPORTED; it keeps
+its current index over an upload and reloads the current item, so the re-target needs no
+set-current there (MISSION_CURRENT confirms it). A vehicle that resets its index on an
+upload gets the MISSION_SET_CURRENT message. Either way the new point is flown to, and the
+track's plan is the new one from the verified upload on.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from px4_like_vehicle import Px4LikeVehicle, mavlink  # noqa: E402
+
+from gcs.autopilot import Autopilot  # noqa: E402
+from gcs.ground_admission import drop_waypoint_seq  # noqa: E402
+from gcs.link import MavLink  # noqa: E402
+from gcs.plan_drops import PlannedDrop, mission_items  # noqa: E402
+from gcs.retarget import retarget  # noqa: E402
+from gcs.run_module import DroneTrack  # noqa: E402
+from gcs.vehicle import Vehicle  # noqa: E402
+from planner.geo import enu2_to_latlon, latlon_to_enu2  # noqa: E402
+from planner.scenario import from_dict  # noqa: E402
+
+SCENARIO = from_dict({
+    "name": "re-target", "incident": "retarget-unit",
+    "origin": {"lat": 27.3380, "lon": -82.5280, "alt_m": 5.0},
+    "region": {"xmin": -300, "xmax": 300, "ymin": -300, "ymax": 300},
+    "importance": {"kind": "plume", "spill": [150.0, 0.0], "sigma_x": 20, "sigma_y": 90,
+                   "wind": {"k": 0.1, "y0": 0}},
+    "staging": [0, 0],
+    "agents": [{"id": "drone-1", "type": "drone", "speed_mps": 4, "sysid": 1,
+                "altitude_m": 10, "payload": {"id": "sensor-1", "speed_mps": 2}},
+               {"id": "ugv-1", "type": "ground_robot", "speed_mps": 2}],
+})
+OLD, NEW = (200.0, 0.0), (0.0, 200.0)
+
+
+class _ResetsOnUpload(Px4LikeVehicle):
+    """An autopilot that stops a changed mission at its first item until it is told where to
+    go on (a set-current)."""
+
+    def _on_mission_item_int(self, msg, gcs):  # type: ignore[no-untyped-def]
+        running = self._running
+        super()._on_mission_item_int(msg, gcs)
+        if self._upload is None and self._upload_type == 0 and running:
+            self._current, self._running = 0, False
+
+    def _on_mission_set_current(self, msg, gcs):  # type: ignore[no-untyped-def]
+        self._running = True
+        super()._on_mission_set_current(msg, gcs)
+
+
+def _drop(enu: tuple[float, float]) -> PlannedDrop:
+    lat, lon = enu2_to_latlon(enu, SCENARIO.origin)
+    return PlannedDrop("drone-1", 1, "sensor-1", 2.0, 1.0, enu, lat, lon, 10.0, 4.0)
+
+
+def _fly_to_drop(cls: type[Px4LikeVehicle]):  # noqa: ANN202
+    link = MavLink.open("udpin:127.0.0.1:0")
+    v = cls(f"udpout:127.0.0.1:{link.local_address[1]}", home=(27.3380, -82.5280, 5.0),
+            speedup=20, cruise_mps=4.0).start()
+    link.wait_vehicle(1, timeout=3.0)
+    vehicle = Vehicle(link, 1, 1, Autopilot.PX4)
+    vehicle.commands.request_streams()
+    track = DroneTrack(SCENARIO.drones[0], _drop(OLD), vehicle)
+    lat, lon, alt = vehicle.commands.home_position()
+    track.home_alt_m, track.home_latlon = alt, (lat, lon)
+    track.items = mission_items(track.drop, SCENARIO, Autopilot.PX4, alt, (lat, lon))
+    vehicle.mission.upload(track.items)
+    vehicle.commands.start_mission()
+    wp = drop_waypoint_seq(track.items)
+    assert link.wait_for(1, "MISSION_CURRENT", lambda m: m.seq == wp, timeout=10.0)
+    time.sleep(0.3)  # some way along the leg to the old point
+    return link, v, vehicle, track, wp
+
+
+def _flies_to(v: Px4LikeVehicle, enu: tuple[float, float], timeout: float) -> float:
+    """The least distance (m) to `enu` the vehicle reaches within `timeout` (wall)."""
+    best = math.inf
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and best > 1.0:
+        lat, lon, _ = v.position()
+        best = min(best, math.dist(latlon_to_enu2(lat, lon, SCENARIO.origin), enu))
+        time.sleep(0.02)
+    return best
+
+
+@pytest.mark.parametrize(("cls", "heading"), [
+    (Px4LikeVehicle, "kept over the upload"),
+    (_ResetsOnUpload, "MISSION_SET_CURRENT"),
+])
+def test_a_drone_on_its_drop_leg_turns_to_the_new_point(cls, heading):
+    link, v, vehicle, track, wp = _fly_to_drop(cls)
+    try:
+        done = retarget(track, NEW, SCENARIO)
+        assert heading in done.heading and done.warning is None
+        assert track.drop.enu == NEW and track.items[wp].x == round(done.drop.lat * 1e7)
+        # Never the command PX4 refuses.
+        sent = [m for m in list(v.received) if m.get_type() == "COMMAND_LONG"]
+        assert all(m.command != mavlink.MAV_CMD_DO_SET_MISSION_CURRENT for m in sent)
+        assert (v.set_current_messages == 1) == (cls is _ResetsOnUpload)
+        assert _flies_to(v, NEW, timeout=10.0) < 1.0
+        # The take-off item was built on the vehicle's home (here the origin).
+        takeoff = vehicle.mission.download()[0]
+        assert takeoff.command == mavlink.MAV_CMD_NAV_TAKEOFF
+        assert (takeoff.x, takeoff.y) == (round(27.3380 * 1e7), round(-82.5280 * 1e7))
+    finally:
+        v.close()
+        link.close()
