@@ -137,6 +137,9 @@ class AutoEngine:
             if self.running:
                 self._finish(t)
         elif self.running:
+            # ArduCopter SITL says so (CRITICAL, once per changed item; once here).
+            self.d.statustext("Auto mission changed, restarted command",
+                              M.MAV_SEVERITY_CRITICAL)
             self._begin(self.current, t)
 
     # Execution ---------------------------------------------------------------------
