@@ -68,6 +68,9 @@ def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Reta
     new = dataclasses.replace(track.drop, enu=(float(enu[0]), float(enu[1])), lat=lat, lon=lon)
     v = track.vehicle
     items = mission_items(new, scenario, v.autopilot, track.home_alt_m, track.home_latlon)
+    # Where it was heading before the upload: an autopilot may reset its index on one.
+    state = v.state()
+    current = state.mission_current if state is not None else None
     try:
         v.mission.upload(items)
         problems = v.mission.verify(items, v.mission.download())
@@ -79,8 +82,6 @@ def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Reta
     with track.lock:
         track.drop = new
         track.items = items
-    state = v.state()
-    current = state.mission_current if state is not None else None
     if wp is None or current is None or current < wp:
         return Retargeted(new, "not needed: the drone reads the new waypoint when it gets there")
     heading, warning = _head_for(v, wp)

@@ -11,7 +11,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -22,6 +21,7 @@ from typing import Any
 
 import pytest
 import yaml
+from process_helpers import interrupt_then_kill
 
 from gcs.events import read_events
 from protocol.mavlink import mavutil
@@ -74,13 +74,7 @@ def vehicles_sim(scenario: Path, port: int, zenoh_port: int, speedup: float = SP
                 time.sleep(0.1)
         yield sim
     finally:
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGINT)
-            try:
-                sim.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                sim.kill()
-                sim.wait()
+        interrupt_then_kill(sim, 10.0)
 
 
 def free_port() -> int:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -19,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from process_helpers import interrupt_then_kill
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_gcs_link_signing import tlog_packets  # noqa: E402
@@ -58,13 +58,7 @@ def vehicles_sim(scenario: Path, port: int, zenoh_port: int, *extra: str, **pope
                 time.sleep(0.1)
         yield sim
     finally:
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGINT)
-            try:
-                sim.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                sim.kill()
-                sim.wait()
+        interrupt_then_kill(sim, 10.0)
 
 
 @pytest.fixture()

@@ -12,7 +12,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -26,6 +25,7 @@ from urllib.parse import urlparse
 
 import pytest
 import yaml
+from process_helpers import interrupt_then_kill
 
 from gcs.web.address import WebAddress, parse_web_address
 from gcs.web.server import WebServer
@@ -390,13 +390,7 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
         assert web["pushes"] > 0 and web["server_cpu_s"] > 0
         assert report["drops"][0]["actual"] is not None
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        interrupt_then_kill(proc, 20.0)
         log.close()
 
 
@@ -452,13 +446,7 @@ def test_the_map_shows_the_live_estimate_and_the_retargeted_drop(tmp_path: Path)
             second_png = urllib.request.urlopen(f"{base}api/importance.png?v={version}").read()
         assert second_png[:8] == b"\x89PNG\r\n\x1a\n" and second_png != first_png
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        interrupt_then_kill(proc, 30.0)
         log.close()
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
     estimates = [e for e in events if e["type"] == "estimate"]

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from process_helpers import interrupt_then_kill
 from zenoh_helpers import free_port, wait_until
 
 from gcs.cli import main as gcs_main
@@ -340,13 +341,7 @@ def test_sarasota_run_completes_through_the_secured_router(tmp_path):
         assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     finally:
         for proc in reversed(procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            interrupt_then_kill(proc, 20.0)
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert report["completed"] is True and report["failures"] == []
     assert report["ground_converged"] is True

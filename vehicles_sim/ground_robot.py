@@ -126,6 +126,9 @@ class SimGroundRobot:
         self._publisher: zenoh.Publisher | None = None
         self._reading_pub: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
+        # A publisher is not to be undeclared while another thread puts on it (PyO3:
+        # "Already borrowed", seen when a robot was killed mid-tick): puts and detach take it.
+        self._io_lock = threading.Lock()
 
     # Zenoh ---------------------------------------------------------------------------
     def attach(self, session: zenoh.Session, *, own_goal_subscriber: bool = True) -> None:
@@ -146,14 +149,15 @@ class SimGroundRobot:
 
     def detach(self) -> None:
         """Drop the token first (others see the robot leave), then the rest."""
-        for entity in (self._token, self._subscriber, self._gcs_sub, self._publisher,
-                       self._reading_pub):
-            if entity is not None:
-                # A closed session has undeclared everything already.
-                with contextlib.suppress(zenoh.ZError):
-                    entity.undeclare()
-        self._token = self._subscriber = self._gcs_sub = self._publisher = None
-        self._reading_pub = None
+        with self._io_lock:
+            for entity in (self._token, self._subscriber, self._gcs_sub, self._publisher,
+                           self._reading_pub):
+                if entity is not None:
+                    # A closed session has undeclared everything already.
+                    with contextlib.suppress(zenoh.ZError):
+                        entity.undeclare()
+            self._token = self._subscriber = self._gcs_sub = self._publisher = None
+            self._reading_pub = None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self.on_goal_payload(sample.payload.to_bytes(), time.time())
@@ -226,21 +230,23 @@ class SimGroundRobot:
 
     def publish_pose(self, lat: float, lon: float, t: float) -> None:
         position, speed = self.state()
-        if self._publisher is None:
-            return
         payload = proto.encode_pose(position, lat, lon, speed, t)
-        try:
-            self._publisher.put(payload)
-        except zenoh.ZError as exc:
-            log.warning("pose of %s not sent: %s", self.robot_id, exc)
+        with self._io_lock:
+            if self._publisher is None:
+                return
+            try:
+                self._publisher.put(payload)
+            except zenoh.ZError as exc:
+                log.warning("pose of %s not sent: %s", self.robot_id, exc)
 
     def publish_reading(self, ppm: float, lat: float, lon: float, t: float) -> None:
         """A concentration reading where the robot is now (protocol.ground.encode_reading)."""
         position, _ = self.state()
-        if self._reading_pub is None:
-            return
         payload = proto.encode_reading(ppm, position, lat, lon, t, SIMULATED_SENSOR)
-        try:
-            self._reading_pub.put(payload)
-        except zenoh.ZError as exc:
-            log.warning("reading of %s not sent: %s", self.robot_id, exc)
+        with self._io_lock:
+            if self._reading_pub is None:
+                return
+            try:
+                self._reading_pub.put(payload)
+            except zenoh.ZError as exc:
+                log.warning("reading of %s not sent: %s", self.robot_id, exc)
