@@ -182,7 +182,12 @@ class GroundLayer(RunModule):
                 and not d.machine.has_dropped}
         sensors = {d.sensor_id for d in self.ctx.plan.drops} - gone
         with self._lock:
-            return self.coverage.converged(sensors <= self.layer)
+            # In the layer is not enough: the last partition must have had them too (a
+            # sensor that has just joined is not covered yet; the run once ended there,
+            # with the three robots' earlier convergence: loss 0.455 against 0.364).
+            last = self.coverage.last
+            partitioned = last is not None and sensors <= set(last.robot_ids)
+            return self.coverage.converged(sensors <= self.layer and partitioned)
 
     @property
     def gone(self) -> bool:

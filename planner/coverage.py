@@ -160,6 +160,8 @@ class CoverageController:
             partition=part,
             positions=pts,
         )
+        if self.last is not None and self.last.robot_ids != ids:
+            self._near_since = None  # a member joined or left: judged afresh
         self._near_since = self.rule.near_since(self._near_since, step.t, distance)
         self.last = step
         return step

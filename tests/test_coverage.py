@@ -75,6 +75,27 @@ def test_controller_normalises_by_its_first_loss_and_converges_on_a_tiny_layer()
     assert ctl.step(7.0, {}) is None
 
 
+def test_a_member_joining_starts_the_hold_again() -> None:
+    """Converged with one agent; a second joins with both on their own centroids: the layer
+    is judged afresh from that step (it was converged for another membership)."""
+    scenario = tiny()
+    rule = ConvergenceRule(0.5, 5.0)
+    search = CoverageController.from_scenario(scenario, rule)
+    pair = {"a": (-50.0, -30.0), "b": (40.0, 20.0)}
+    for _ in range(300):  # Lloyd's iteration to the pair's centroidal layout
+        pair = search.step(0.0, pair).goals
+    assert search.last.max_goal_distance_m < 0.5
+    ctl = CoverageController.from_scenario(scenario, rule)
+    alone = ctl.step(0.0, {"a": (-50.0, -30.0)}).goals
+    for t in np.arange(1.0, 7.01, 1.0):
+        ctl.step(float(t), alone)
+    assert ctl.converged(True)
+    for t in np.arange(8.0, 14.01, 1.0):
+        step = ctl.step(float(t), pair)
+        assert step.max_goal_distance_m < 0.5
+        assert ctl.converged(True) == (t >= 13.0), t
+
+
 def test_offline_record_and_live_controller_agree_on_the_normalised_loss() -> None:
     scenario = tiny(t_final=80.0)  # the layer settles at about 50 s
     record = simulate(scenario, "two-layer")
