@@ -318,12 +318,14 @@ def test_arducopter_start_is_not_repeated_while_heartbeats_are_withheld(withheld
 
         link.subscribe_sent(on_sent)
         commands.start_mission(link, link.vehicle(sysid), arm_retry_until_s=10.0)
-        assert proxy.frames_withheld > 0
         first_start = sent.index(commands.MAV_CMD_MISSION_START)
         assert commands.MAV_CMD_DO_SET_MODE in sent[:first_start]  # GUIDED, before the start
         assert sent[first_start + 1:].count(commands.MAV_CMD_DO_SET_MODE) == 0
         assert sent.count(commands.MAV_CMD_MISSION_START) == 1
         time.sleep(max(0.0, proxy.withhold_until - time.monotonic()) + 0.2)
+        # The window did withhold frames (counted here: at 40x under load the start can
+        # return, on the climb, before the first withheld HEARTBEAT is due).
+        assert proxy.frames_withheld > 0
         after = link.vehicle(sysid)
         assert after.armed and after.mode == "AUTO", (after.armed, after.mode)
     finally:

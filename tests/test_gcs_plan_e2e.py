@@ -178,9 +178,8 @@ def check_drone_event_order(events: list[dict], drone: str) -> None:
 
 
 # slow: a whole mission at 40x in subprocesses, ~6 s (longer while numba compiles cold).
-# Serial: its live loss must match the offline one within 2 %, and at 40x beside another
-# worker (load ~5) the ground layer once settled in another local minimum (0.45 vs 0.36).
-@pytest.mark.serial
+# Its live loss must match the offline one within 2 %: it found the run ending before a
+# just-joined sensor was covered (gcs/ground_layer.py converged), 0.455 against 0.364.
 @pytest.mark.timeout(300)
 def test_embedded_default_end_to_end(tmp_path, scenario_file):
     from vehicles_sim._drone_gripper import ACTUATION_S
