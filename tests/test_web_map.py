@@ -302,6 +302,23 @@ def save_shot(page: Any, tmp_path: Path, name: str) -> Path:
     return path
 
 
+def start_web_gcs(tmp_path: Path, incident: dict, port: int, speedup: float
+                  ) -> tuple[subprocess.Popen, Any]:
+    """`gcs plan --web` on `incident` with the embedded simulators; output in gcs.log, the
+    events and the report in tmp_path. Returns the process and the open log."""
+    scenario = tmp_path / "incident.yaml"
+    scenario.write_text(yaml.safe_dump(incident), encoding="utf-8")
+    log = (tmp_path / "gcs.log").open("w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "plan", "--scenario", str(scenario),
+         "--speedup", str(speedup), "--web", f"127.0.0.1:{port}", "--yes",
+         "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path / "run"),
+         "--events", str(tmp_path / "events.jsonl"), "--report", str(tmp_path / "report.json")],
+        stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
+        env=dict(os.environ, MAVLINK20="1"))
+    return proc, log
+
+
 def drone_mode(page: Any) -> str:
     return page.locator('[data-card="drone-1"] [data-field="mode"]').inner_text()
 
@@ -309,17 +326,8 @@ def drone_mode(page: Any) -> str:
 @pytest.mark.timeout(600)
 def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
     need_browser()
-    scenario = tmp_path / "web.yaml"
-    scenario.write_text(yaml.safe_dump(WEB_INCIDENT), encoding="utf-8")
     port = free_port()
-    log = (tmp_path / "gcs.log").open("w")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "plan", "--scenario", str(scenario),
-         "--speedup", str(SPEEDUP), "--web", f"127.0.0.1:{port}", "--yes",
-         "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path / "run"),
-         "--report", str(tmp_path / "report.json")],
-        stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
-        env=dict(os.environ, MAVLINK20="1"))
+    proc, log = start_web_gcs(tmp_path, WEB_INCIDENT, port, SPEEDUP)
     try:
         wait_port(port, proc, timeout=240)  # the plan (an offline simulation) comes first
         base = f"http://127.0.0.1:{port}/"
@@ -404,17 +412,8 @@ def test_the_map_shows_the_live_estimate_and_the_retargeted_drop(tmp_path: Path)
     from test_plume_live import SCENARIO as RETARGET
 
     data = json.loads(json.dumps(dict(RETARGET, incident=f"web-estimate-{os.getpid()}")))
-    scenario = tmp_path / "estimate.yaml"
-    scenario.write_text(yaml.safe_dump(data), encoding="utf-8")
     port = free_port()
-    log = (tmp_path / "gcs.log").open("w")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "plan", "--scenario", str(scenario),
-         "--speedup", "10", "--web", f"127.0.0.1:{port}", "--yes",
-         "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path / "run"),
-         "--events", str(tmp_path / "events.jsonl"), "--report", str(tmp_path / "report.json")],
-        stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
-        env=dict(os.environ, MAVLINK20="1"))
+    proc, log = start_web_gcs(tmp_path, data, port, 10)
     try:
         wait_port(port, proc, timeout=240)
         base = f"http://127.0.0.1:{port}/"

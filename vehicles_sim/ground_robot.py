@@ -230,23 +230,21 @@ class SimGroundRobot:
 
     def publish_pose(self, lat: float, lon: float, t: float) -> None:
         position, speed = self.state()
-        payload = proto.encode_pose(position, lat, lon, speed, t)
-        with self._io_lock:
-            if self._publisher is None:
-                return
-            try:
-                self._publisher.put(payload)
-            except zenoh.ZError as exc:
-                log.warning("pose of %s not sent: %s", self.robot_id, exc)
+        self._put("_publisher", proto.encode_pose(position, lat, lon, speed, t), "pose")
 
     def publish_reading(self, ppm: float, lat: float, lon: float, t: float) -> None:
         """A concentration reading where the robot is now (protocol.ground.encode_reading)."""
         position, _ = self.state()
-        payload = proto.encode_reading(ppm, position, lat, lon, t, SIMULATED_SENSOR)
+        self._put("_reading_pub",
+                  proto.encode_reading(ppm, position, lat, lon, t, SIMULATED_SENSOR), "reading")
+
+    def _put(self, publisher: str, payload: bytes, what: str) -> None:
+        """Put on one of this robot's publishers unless it has been detached."""
         with self._io_lock:
-            if self._reading_pub is None:
+            pub = getattr(self, publisher)
+            if pub is None:
                 return
             try:
-                self._reading_pub.put(payload)
+                pub.put(payload)
             except zenoh.ZError as exc:
-                log.warning("reading of %s not sent: %s", self.robot_id, exc)
+                log.warning("%s of %s not sent: %s", what, self.robot_id, exc)
