@@ -214,12 +214,6 @@ def request_streams(link: MavLink, sysid: int, compid: int,
 HOME_WAIT_S = 10.0  # wall seconds for a vehicle to tell its home altitude
 
 
-def home_altitude(link: MavLink, vehicle: VehicleState, *, wait_s: float = HOME_WAIT_S,
-                  position_after_s: float | None = None) -> float:
-    """The vehicle's own home altitude AMSL (m): home_position's altitude."""
-    return home_position(link, vehicle, wait_s=wait_s, position_after_s=position_after_s)[2]
-
-
 def home_position(link: MavLink, vehicle: VehicleState, *, wait_s: float = HOME_WAIT_S,
                   position_after_s: float | None = None) -> tuple[float, float, float]:
     """The vehicle's own home (lat, lon degrees, alt AMSL m), waiting at most `wait_s`

@@ -141,7 +141,7 @@ class LiveEstimator(RunModule):
                 f"{100 * fields['share_above_threshold']:.0f}% of {fields['readings']} "
                 "readings above threshold")
         self.ctx.emit("estimate", at=t, message=line, **fields)
-        if estimate.above_threshold >= self.config.retarget_detections:
+        if estimate.may_move_drops(self.config):
             self._retarget(t, phi, estimate.source)
 
     def _truth_loss(self) -> float | None:
@@ -184,14 +184,13 @@ class LiveEstimator(RunModule):
                      "heading": done.heading}
             if done.warning:
                 entry["warning"] = done.warning
+                self.ctx.console.info(f"{track.name}: re-target: {done.warning}")
             self._record_retarget(track, entry)
             fields = {k: v for k, v in entry.items() if k != "t"}
             self.ctx.emit("retarget", track.name, at=t,
                           message=f"drop point moved {moved:.0f} m to ({new_enu[0]:.0f}, "
                                   f"{new_enu[1]:.0f}) by the estimate (> replan_m "
                                   f"{self.config.replan_m:g})", **fields)
-            if done.warning:
-                self.ctx.console.info(f"{track.name}: re-target: {done.warning}")
 
     def _record_retarget(self, track: Any, entry: dict[str, Any]) -> None:
         """The report's planned drop becomes the new one; the history stays beside it."""

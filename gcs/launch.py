@@ -120,16 +120,14 @@ def _prepare_one(ctx: RunContext, track: DroneTrack) -> str | None:
         v.commands.request_streams()
         if track.drop is None:
             return f"{name}: no planned drop"
-        home_alt = home_latlon = None
         if rules(v.autopilot).takeoff_amsl:
             # An AMSL take-off altitude is only right above the vehicle's own home, and PX4
             # flies to the take-off item's lat/lon first (seen on PX4 SITL: 268 m to the
             # scenario's staging point): both come from the vehicle's home.
-            lat, lon, home_alt = v.commands.home_position()
-            home_latlon = (lat, lon)
-            track.home_alt_m, track.home_latlon = home_alt, home_latlon
-        track.items = mission_items(track.drop, ctx.scenario, v.autopilot, home_alt,
-                                    home_latlon)
+            lat, lon, track.home_alt_m = v.commands.home_position()
+            track.home_latlon = (lat, lon)
+        track.items = mission_items(track.drop, ctx.scenario, v.autopilot, track.home_alt_m,
+                                    track.home_latlon)
         v.mission.upload(track.items)
         ctx.emit("mission_uploaded", name, items=len(track.items))
         back = v.mission.download()

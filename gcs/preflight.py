@@ -29,6 +29,7 @@ operator's eye knows whether a payload is in it. PX4 reports no gripper state ov
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -84,8 +85,8 @@ def run_checks(track: DroneTrack, scenario: Any, *, wait_wall_s: float = WAIT_WA
     ardupilot = v.autopilot is Autopilot.ARDUPILOT
     names = _ardupilot_params() if ardupilot else _px4_params()
     values = params.read_many(link, sysid, compid, names, autopilot=v.autopilot)
-    out = [*_gps_and_home(v, wait_wall_s)]
-    out[1] = _home_near_start(out[1], v, track, scenario)
+    gps, home = _gps_and_home(v, wait_wall_s)
+    out = [gps, _home_near_start(home, v, track, scenario)]
     out.append(_battery(v, scenario.flight.min_battery_pct))
     servo = None
     if ardupilot:
@@ -159,8 +160,7 @@ def _home_near_start(check: CheckResult, v: Any, track: DroneTrack, scenario: An
     if check.result != "pass" or home is None:
         return check
     start = scenario.start_of(track.agent)
-    east, north = latlon_to_enu2(home.lat, home.lon, scenario.origin)
-    off = ((east - start[0]) ** 2 + (north - start[1]) ** 2) ** 0.5
+    off = math.dist(latlon_to_enu2(home.lat, home.lon, scenario.origin), start)
     if off <= STAGING_WARN_M:
         return check
     return CheckResult("home", "warn", f"{check.evidence}; {off:.0f} m from the drone's start "

@@ -118,9 +118,6 @@ class CommandClient:
         v = self._v
         return _commands.request_streams(v.link, v.sysid, v.compid, **kwargs)
 
-    def home_altitude(self, **kwargs: Any) -> float:
-        return _commands.home_altitude(self._v.link, self._state(), **kwargs)
-
     def home_position(self, **kwargs: Any) -> tuple[float, float, float]:
         return _commands.home_position(self._v.link, self._state(), **kwargs)
 

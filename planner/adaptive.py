@@ -188,7 +188,7 @@ def simulate_adaptive(scenario: Scenario, *, sample_dt: float = DEFAULT_SAMPLE_D
         new_phi = estimate.importance()
         ground_phi = new_phi
         flying = [i for i in drone_idx if active[i]]
-        if flying and not dropped and estimate.above_threshold >= est_cfg.retarget_detections:
+        if flying and not dropped and estimate.may_move_drops(est_cfg):
             here = pos[flying]
             old_goals = air_layer_points(here, bounds_t, air_phi)
             new_goals = air_layer_points(here, bounds_t, new_phi)

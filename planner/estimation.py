@@ -183,6 +183,12 @@ class Estimate:
     def wind_error_deg(self, truth: PlumePrior) -> float:
         return float(abs(_angle_diff(self.wind_from_deg, truth.from_deg)))
 
+    def may_move_drops(self, config: Estimation) -> bool:
+        """Whether the readings have seen the plume enough to move a drop point (a drop is
+        one-shot: censored readings alone never move it): estimation.retarget_detections
+        readings at or above the threshold."""
+        return self.above_threshold >= config.retarget_detections
+
     def summary(self, truth: PlumePrior | None = None) -> dict[str, float | list[float]]:
         major, minor, bearing = self.ellipse()
         out: dict[str, float | list[float]] = {
@@ -355,13 +361,13 @@ class ParticleFilter:
             logw -= logw.max()
             w = np.exp(logw)
             self.weights = w / w.sum()
-            beta = min(1.0, beta + step)
+            beta += step
             moves["steps"] += 1
             done = beta >= 1.0 - 1e-12
-            if done and 1.0 / np.sum(self.weights**2) >= ESS_FRACTION * n:
-                break
             if done:
                 beta = 1.0
+                if 1.0 / np.sum(self.weights**2) >= ESS_FRACTION * n:
+                    break
             idx = self._resample()
             old_ll, new_ll = old_ll[idx], new_ll[idx]
             old_ll, new_ll = self._move(new, old_ll, new_ll, beta, moves)

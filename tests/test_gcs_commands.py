@@ -215,26 +215,29 @@ class _NoHomePosition(Px4LikeVehicle):
             super()._on_command_long(msg, gcs)
 
 
-def test_home_altitude_from_home_position(px4):
+def test_home_position_from_home_position(px4):
     link, start = px4
     start(sysid=11, home=(27.3, -82.5, 60.0), default_position_hz=0.0)
-    assert commands.home_altitude(link, link.vehicle(11), wait_s=3.0) == pytest.approx(60.0)
+    home = commands.home_position(link, link.vehicle(11), wait_s=3.0)
+    assert home == pytest.approx((27.3, -82.5, 60.0))
 
 
-def test_home_altitude_from_global_position_without_home_position(px4):
+def test_home_position_from_global_position_without_home_position(px4):
     link, start = px4
     v = start(_NoHomePosition, sysid=12, home=(27.3, -82.5, 60.0))
     v.up = 2.0  # alt - relative_alt is home, wherever the vehicle is
-    alt = commands.home_altitude(link, link.vehicle(12), wait_s=3.0, position_after_s=0.3)
+    lat, lon, alt = commands.home_position(link, link.vehicle(12), wait_s=3.0,
+                                           position_after_s=0.3)
     assert alt == pytest.approx(60.0, abs=0.01)
+    assert (lat, lon) == pytest.approx((27.3, -82.5), abs=1e-6)  # standing over its home
 
 
-def test_home_altitude_unknown_is_a_one_line_error(px4):
+def test_home_position_unknown_is_a_one_line_error(px4):
     link, start = px4
     start(_NoHomePosition, sysid=13, default_position_hz=0.0)
     t0 = time.monotonic()
     with pytest.raises(CommandError, match="vehicle 13: no HOME_POSITION or GLOBAL_POSITION_INT"):
-        commands.home_altitude(link, link.vehicle(13), wait_s=0.5)
+        commands.home_position(link, link.vehicle(13), wait_s=0.5)
     assert time.monotonic() - t0 < 2.0
 
 
