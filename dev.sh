@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One entry point for a fresh clone: makes .venv, installs, and runs.
 #   ./dev.sh demo    the main job: `gcs plan` on configs/sarasota.yaml with the embedded simulators
-#   ./dev.sh test    the whole test suite (what CI runs)
+#   ./dev.sh test    the test suite (what CI runs); --all adds the extended tests
 #   ./dev.sh bench   the benchmarks in bench/
 #   ./dev.sh fuzz    the fuzz properties (tests/test_fuzz_*.py) with many more examples
 #                    (FUZZ_EXAMPLES, default 2000 here; CI runs them with 30)
@@ -77,11 +77,15 @@ case "$cmd" in
   demo)  exec "$VENV/bin/gcs" plan --scenario configs/sarasota.yaml --speedup 20 --yes "$@" ;;
   # Tests marked serial (a terminal's and an operator's timing) run after the rest, alone.
   # loadgroup: tests that read one shared sortie (tests/support/sorties.py) share a worker.
-  test)  status=0
-         "$VENV/bin/python" -m pytest -q -n 2 --dist loadgroup -m "not serial" "$@" || status=$?
+  # --all adds the tests marked extended (further sorties and load cases of paths the default
+  # suite already flies: ~10 more minutes on 2 cores); CI runs the default suite.
+  test)  status=0 tier="not extended"
+         if [ "${1:-}" = --all ]; then tier="extended or not extended"; shift; fi
+         "$VENV/bin/python" -m pytest -q -n 2 --dist loadgroup -m "($tier) and not serial" "$@" ||
+           status=$?
          chromium_done
          [ "$status" = 0 ] || exit "$status"
-         exec "$VENV/bin/python" -m pytest -q -p no:xdist -m serial "$@" ;;
+         exec "$VENV/bin/python" -m pytest -q -p no:xdist -m "($tier) and serial" "$@" ;;
   bench) for b in bench/bench_*.py; do echo "== $b"; "$VENV/bin/python" "$b" "$@"; done ;;
   fuzz)  FUZZ_EXAMPLES=${FUZZ_EXAMPLES:-2000} exec "$VENV/bin/python" -m pytest -q -n 2 \
            --timeout 3600 tests/test_fuzz_*.py "$@" ;;

@@ -74,6 +74,7 @@ def test_no_drone_is_retargeted_before_the_plume_is_detected():
     assert any(e["share_above_threshold"] > 0 for e in run.estimates)  # it did see the plume
 
 
+@pytest.mark.extended
 def test_json_estimate_on_the_dispersion_model(tmp_path, capsys):
     data = scenario.read_mapping("configs/sarasota_chlorine.yaml")
     data["control"]["t_final_s"] = 30.0

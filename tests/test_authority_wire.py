@@ -129,6 +129,7 @@ def gcs_sent(tlog: Path) -> dict[str, int]:
 
 
 # slow: a flight at 10x disarmed by the neighbour, ~15 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_disarm_in_flight_from_the_gcss_own_identity_is_an_alarm(tmp_path):
     scenario = write_scenario(tmp_path, speed_mps=3)
@@ -175,6 +176,7 @@ def test_a_disarm_in_flight_from_the_gcss_own_identity_is_an_alarm(tmp_path):
 
 
 # slow: a flight at 10x whose mission the neighbour replaces, ~20 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_mission_replaced_by_another_process_is_an_alarm_and_compared(tmp_path):
     scenario = write_scenario(tmp_path, speed_mps=3)
@@ -229,6 +231,7 @@ def test_a_mission_replaced_by_another_process_is_an_alarm_and_compared(tmp_path
 
 
 # slow: a run killed in flight and a plain `gcs plan` refused against its drone, ~20 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_plain_plan_against_an_airborne_drone_uploads_nothing(tmp_path):
     scenario = write_scenario(tmp_path, speed_mps=1)  # ~150 s of flight: 15 s of wall

@@ -117,6 +117,7 @@ def _log_target(pf, rows: np.ndarray) -> np.ndarray:
     return pf._log_prior(rows) + pf._loglik(rows, pf.pool)
 
 
+@pytest.mark.extended
 def test_no_better_mode_is_left_without_particles():
     """The closed loop that once locked the cloud onto a wrong wind (truth's posterior
     density e^165 times the best particle's): sensors that sit where the coverage sends them,

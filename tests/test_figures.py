@@ -143,6 +143,7 @@ def short_runs(sarasota: Scenario) -> tuple[Scenario, list[RunRecord]]:
 # Synthetic record ------------------------------------------------------------------------
 
 
+@pytest.mark.extended
 def test_run_figures_from_a_synthetic_record(tmp_path, sarasota, synthetic):
     written = figures.write_run_figures(synthetic, sarasota, tmp_path, animation=False)
     names = sorted(p.name for p in written)
@@ -211,6 +212,7 @@ def test_frame_samples_keep_the_drop_and_the_end(synthetic):
 
 
 # ~10 PNGs of real runs: about 5 s on an idle machine.
+@pytest.mark.extended
 @pytest.mark.timeout(120)
 def test_comparison_and_run_figures_from_real_runs(tmp_path, short_runs):
     short, records = short_runs

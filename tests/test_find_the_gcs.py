@@ -53,6 +53,7 @@ def test_without_a_gcs_the_command_says_where_it_looked(tmp_path, free_port):
 
 
 # slow: an embedded sortie at 10x, held from another process, ~20 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_gcs_command_finds_a_gcs_whose_zenoh_port_moved(tmp_path, free_port):
     env = _env(tmp_path)

@@ -87,6 +87,7 @@ def test_dry_run_prints_each_drop_with_its_altitude_band_and_the_fence(tmp_path)
 
 
 # slow: one sortie's preparation against a vehicles-sim process, ~5 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -161,6 +162,7 @@ def test_the_px4_like_vehicle_takes_the_fence_and_byte_encoded_parameters():
 
 
 # slow: a sortie at 40x after a 10 s discovery wait, ~20 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -188,6 +190,7 @@ def test_a_two_drone_scenario_with_one_drone_missing_flies_the_other(tmp_path):
 
 
 # slow: a 10 s discovery wait, nothing flies
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(120)
@@ -206,6 +209,7 @@ def test_require_all_restores_all_or_nothing(tmp_path):
 
 
 # slow: two embedded drones at 40x, ~15 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)

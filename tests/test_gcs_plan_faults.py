@@ -38,6 +38,7 @@ def _one_error_line(proc: subprocess.CompletedProcess[str]) -> str:
     return lines[0]
 
 
+@pytest.mark.extended
 def test_port_with_nothing_behind_it(tmp_path, scenario_file):
     port = free_port()
     proc = run_gcs(tmp_path, scenario_file, "--connect", f"tcp:127.0.0.1:{port}", "--yes")
@@ -247,6 +248,7 @@ def test_ctrl_c_ends_cleanly_with_the_report(tmp_path, scenario_file):
 
 
 # slow: a mission at 40x whose vehicle dies in flight, ~10 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -327,6 +329,7 @@ def test_real_endpoint_asks_before_arming_and_a_no_arms_nothing(tmp_path, scenar
 
 
 # slow: a whole mission on a vehicles-sim at 40x watched by a GCS told 20x, ~5 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -387,6 +390,7 @@ class _Mavlink1OnlyVehicle:
 
 
 # slow: waits out the GCS's 10 s for a MAVLink 2 HEARTBEAT
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(120)

@@ -22,6 +22,7 @@ from tests.support.ports import free_port
 
 
 # slow: a whole mission at 40x with a robot killed after the drop, ~8 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -70,6 +71,7 @@ def test_a_lost_robot_leaves_the_layer_and_the_others_repartition(tmp_path):
 # slow: a mission at 20x through a UDP proxy dropping 20 % each way, ~10 s. At 20x, not
 # 40x: retried commands take wall seconds, and ArduPilot disarms 10 s of vehicle time after
 # an arm without take-off.
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -97,6 +99,7 @@ def test_lossy_link_uploads_and_reports_the_drop_once(tmp_path):
 
 
 # slow: a whole mission at 40x, ~6 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -130,6 +133,7 @@ def test_a_release_whose_lines_are_lost_is_still_reported_once(tmp_path, monkeyp
 
 
 # slow: a two-drone mission at 40x over one UDP link, ~5 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)

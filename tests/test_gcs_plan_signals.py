@@ -28,6 +28,7 @@ def start_embedded(tmp_path: Path, scenario: Path) -> subprocess.Popen[str]:
 
 
 # slow: part of a mission at 40x, ~4 s each
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -66,6 +67,7 @@ def test_a_stop_signal_ends_the_run_with_its_record(tmp_path, scenario_file, sig
 
 
 # slow: part of a mission at 40x, ~4 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_ctrl_c_ends_a_run_started_with_sigint_ignored(tmp_path, scenario_file):  # noqa: F811
     """A shell starts a background job (`cmd &` without job control, as CI scripts do) with

@@ -82,6 +82,7 @@ def test_embedded_sortie_flies_signed(tmp_path, scenario_file, key_file):
     check_signed_run(tmp_path, proc, key_file, setup=False)
 
 
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.timeout(300)
 def test_embedded_sortie_with_setup_signing(tmp_path, scenario_file, key_file):
@@ -92,6 +93,7 @@ def test_embedded_sortie_with_setup_signing(tmp_path, scenario_file, key_file):
     assert setup["vehicle"] == "drone-1" and setup["sysid"] == 3
 
 
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.timeout(300)
 def test_connect_to_a_signed_vehicles_sim(tmp_path, scenario_file, key_file):
@@ -104,6 +106,7 @@ def test_connect_to_a_signed_vehicles_sim(tmp_path, scenario_file, key_file):
     check_signed_run(tmp_path, proc, key_file, setup=False)
 
 
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.timeout(300)
 def test_connect_with_setup_signing_to_an_unsigned_vehicles_sim(tmp_path, scenario_file,
@@ -117,6 +120,7 @@ def test_connect_with_setup_signing_to_an_unsigned_vehicles_sim(tmp_path, scenar
     check_signed_run(tmp_path, proc, key_file, setup=True)
 
 
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.timeout(120)
 def test_a_vehicle_without_the_key_is_named_and_nothing_flies(tmp_path, scenario_file,
@@ -161,6 +165,7 @@ def test_setup_signing_is_refused_while_armed(tmp_path, scenario_file, key_file)
     assert "is armed" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.extended
 def test_flag_errors_are_one_line(tmp_path, scenario_file):
     env = dict(os.environ, MAVLINK20="1")
     bad = tmp_path / "bad.key"

@@ -63,6 +63,7 @@ def _wait_for_a_client(drones: DroneFleet, gcs, timeout: float = 120.0) -> None:
 
 
 # slow: 3 s before the fix, then a whole mission at 40x, ~15 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_gcs_connected_from_power_up_keeps_its_positions_and_believes_the_drop(tmp_path):
     scenario = from_dict(SMALL_INCIDENT)

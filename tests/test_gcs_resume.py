@@ -132,6 +132,7 @@ def check_taken_over(run_dir: Path, before: list[dict],
 
 
 # slow: two runs against one vehicles-sim at 40x, ~25 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -151,6 +152,7 @@ def test_resume_after_takeoff_counts_the_drop_made_while_no_gcs_watched(tmp_path
 
 
 # slow: two runs against one vehicles-sim at 40x, ~25 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -172,6 +174,7 @@ def test_resume_after_the_drop_keeps_it_and_does_not_count_it_again(tmp_path, sc
 
 
 # slow: two runs against one vehicles-sim at 40x, ~25 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_copied_run_folder_resumes_into_itself(tmp_path, scenario):
     import shutil
@@ -189,6 +192,7 @@ def test_a_copied_run_folder_resumes_into_itself(tmp_path, scenario):
 
 
 # slow: a run and a refused resume against two vehicles-sim processes at 40x, ~20 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)

@@ -38,6 +38,7 @@ class FakeRobot:
 
 
 # slow: a whole mission at 40x, ~10 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)

@@ -127,6 +127,7 @@ def test_plume_without_attraction_or_offset():
     _compare(imp, [[262.0, 30.0], [271.0, 60.0], [230.0, -60.0], [200.0, 150.0]])
 
 
+@pytest.mark.extended
 def test_normalised_terms_reading(sarasota):
     """Plume and attraction each normalised to 1 before the sum (planner.importance)."""
     imp = importance.Importance(bounds=sarasota.bounds, spill=sarasota.spill,

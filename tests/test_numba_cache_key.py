@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SNIPPET = """
 import os, numpy as np
 from planner import control
@@ -25,6 +27,7 @@ def _run(cache: Path, cwd: Path) -> str:
     return out.stdout.strip()
 
 
+@pytest.mark.extended
 def test_cache_folder_follows_the_sources(tmp_path: Path) -> None:
     repo = Path(__file__).resolve().parents[1]
     keyed = Path(_run(tmp_path / "cache", repo))
@@ -58,6 +61,7 @@ def test_importing_the_method_leaves_the_environment_alone() -> None:
     assert out.stdout.strip() == "True"
 
 
+@pytest.mark.extended
 def test_warmup_fills_the_cache_and_then_returns_at_once() -> None:
     # The suite's own cache: ./dev.sh test warms it before pytest starts, so this costs
     # nothing there; run alone on a cold cache it compiles once (about 30 s).

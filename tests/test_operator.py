@@ -282,6 +282,7 @@ def fast_drone_incident(incident: str) -> dict:
 
 
 # slow: one sortie at 10x with a hold and a resume in mid-cruise, ~25 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_resume_flies_the_plans_speed_again_on_the_simulator(tmp_path, free_port):
     """ArduCopter re-enters AUTO at WPNAV_SPEED (the mission's DO_CHANGE_SPEED is behind it):
@@ -328,6 +329,7 @@ def test_resume_flies_the_plans_speed_again_on_the_simulator(tmp_path, free_port
 # PX4: hold, resume and abort --------------------------------------------------------------
 
 # slow: a sortie on the PX4-like vehicle at 10x with commands in flight, ~25 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)
@@ -439,6 +441,7 @@ def _controlling_terminal() -> None:
 
 
 # slow: a two-drone sortie at 10x on a pseudo-terminal, ~20 s
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.serial  # timing of a terminal and of acks: run alone (dev.sh test)
@@ -487,6 +490,7 @@ def test_console_keys_and_the_ctrl_c_abort_question_on_a_terminal(tmp_path, free
         ("drone-1", True, "ctrl-c"), ("drone-2", True, "ctrl-c")}
 
 
+@pytest.mark.extended
 def test_ctrl_c_without_a_terminal_does_not_ask(tmp_path, free_port):
     """Off a terminal the run stops at once on SIGINT, and says what the drones do."""
     incident = two_drone_incident(f"op-noterm-{os.getpid()}", n_drones=1)

@@ -23,6 +23,7 @@ from tests.support.incidents import TRUE_SOURCE, retarget_incident
 from tests.support.ports import free_port
 
 
+@pytest.mark.extended
 @pytest.mark.e2e
 def test_live_run_retargets_a_drone_onto_the_estimated_plume(tmp_path: Path) -> None:
     scenario = tmp_path / "live.yaml"

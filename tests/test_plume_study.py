@@ -41,6 +41,7 @@ def test_the_seed_axis_sets_the_estimators_seed(base):
     assert sweep.vary_scenario(base, {"estimation.seed": 7}).estimation.seed == 7
 
 
+@pytest.mark.extended
 def test_study_runs_a_group_and_tabulates_median_and_range(tmp_path):
     out = tmp_path / "study"
     code = plume_study.main(["--scenario", BASE, "--out", str(out), "--seeds", "2",

@@ -47,6 +47,7 @@ def test_an_unsigned_link_is_refused_before_anything_is_uploaded(tmp_path):
 
 
 # slow: a whole signed mission at 40x, ~10 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_signed_link_flies_with_require_signing(tmp_path):
     key = tmp_path / "fleet.key"

@@ -45,6 +45,7 @@ def run_plan(tmp: Path, scenario: Path, port: int) -> dict:
     return report
 
 
+@pytest.mark.extended
 def test_mixed_fleet_sortie_ends_at_the_loss_of_the_all_hazmat_fleet(tmp_path):
     data = yaml.safe_load(MIXED.read_text())
     assert [r["id"] for r in data["ground"]["robots"]] == ["ugv-2", "ugv-3"]

@@ -106,6 +106,7 @@ def gcs_failsafe_on_the_pad(original):  # type: ignore[no-untyped-def]
 
 
 # slow: a refused sortie at 10x in another process, ~15 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_failsafe_disarm_on_the_pad_fails_the_run_at_once_with_its_reason(
         tmp_path, free_port, monkeypatch):

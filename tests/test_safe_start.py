@@ -46,6 +46,7 @@ def test_dry_run_warns_once_that_the_origin_looks_swapped(tmp_path):
 
 
 # slow: one vehicle-sim process and a refused `gcs plan --connect` at 10x, ~20 s
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_swapped_origin_is_refused_before_arming_against_vehicles_at_the_real_place(
         tmp_path, free_port):

@@ -208,6 +208,7 @@ def test_no_drones_on_the_command_line_is_exit_2_before_any_run(capsys, tmp_path
 # Running ---------------------------------------------------------------------------------
 
 
+@pytest.mark.extended
 def test_local_sweep_on_a_tiny_grid(tmp_path):
     # In a subprocess, as users run it: the workers fork from a process with no threads
     # (a pytest-xdist worker has some).
@@ -276,6 +277,7 @@ def test_failed_dask_start_leaves_out_untouched_and_blocks_nothing(tmp_path, cap
 
 
 # Starting a LocalCluster (scheduler + one worker process) takes a few seconds.
+@pytest.mark.extended
 @pytest.mark.timeout(120)
 def test_dask_local_cluster_sweep(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
@@ -407,6 +409,7 @@ def test_out_that_cannot_be_written_is_a_user_error(tmp_path, capsys, out):
 
 
 # Two sweep subprocesses (20 runs of 150 s in all): several seconds.
+@pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
     out = tmp_path / "resume"

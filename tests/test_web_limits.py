@@ -144,6 +144,7 @@ class IdleCrowd:
         self._thread.join(timeout=10.0)
 
 
+@pytest.mark.extended
 @pytest.mark.timeout(600)
 def test_1100_idle_connections_under_ulimit_1024_spare_run_json_and_the_log(tmp_path) -> None:
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)

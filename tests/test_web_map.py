@@ -264,6 +264,7 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
         log.close()
 
 
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.timeout(600)
 def test_the_map_shows_the_live_estimate_and_the_retargeted_drop(tmp_path: Path) -> None:

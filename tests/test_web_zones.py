@@ -48,6 +48,7 @@ def _state(base: str, token: str) -> dict:
         return json.loads(r.read())
 
 
+@pytest.mark.extended
 @pytest.mark.timeout(600)
 def test_the_map_draws_the_zones_and_the_report_keeps_them(tmp_path: Path) -> None:
     need_browser()

@@ -98,6 +98,7 @@ class GoalTimes:
         return gaps[len(gaps) // 2], gaps[-1]
 
 
+@pytest.mark.extended
 @pytest.mark.timeout(600)
 def test_a_10000_id_pose_flood_leaves_the_loop_and_memory_as_they_were(tmp_path):
     root = Path(__file__).parent.parent

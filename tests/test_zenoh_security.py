@@ -335,6 +335,7 @@ def test_gcs_router_serves_until_sigterm_and_rejects_a_bad_file(tmp_path):
 
 
 # slow: the Sarasota mission at 60x through `gcs router`, robots each with their own identity
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.timeout(300)

@@ -23,6 +23,7 @@ def incident() -> scenario.Scenario:
     return scenario.from_dict(d)
 
 
+@pytest.mark.extended
 def test_the_footprints_shrink_as_readings_accrue(incident: scenario.Scenario) -> None:
     prior = estimation.prior_of(incident)
     truth = estimation.truth_of(incident)
