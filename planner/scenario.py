@@ -68,6 +68,8 @@ MAX_FILE_BYTES = 1 << 20
 MAX_DEPTH = 32
 MAX_INT_DIGITS = 18
 MAX_TEXT = 10_000  # name and description characters
+MAX_NO_FLY_ZONES = 32
+MAX_ZONE_VERTICES = 100  # AC_Fence stores a few hundred fence points in all
 
 Coord = Annotated[float, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
 Point = tuple[Coord, Coord]
@@ -346,6 +348,93 @@ class Flight(_Model):
     start_stagger_s: Annotated[float, Field(ge=0, le=MAX_STAGGER_S)] = 3.0  # vehicle time
     # A vehicle whose home is farther from its start in the scenario is refused (pre-flight).
     max_home_distance_m: Annotated[float, Field(gt=0, le=MAX_COORD_M)] = 1000.0
+    # The clearance drops and routes keep from every no-fly zone (planner.no_fly).
+    no_fly_margin_m: Annotated[float, Field(ge=0, le=MAX_DISTANCE_M)] = 10.0
+
+
+Latitude = Annotated[float, Field(ge=-90, le=90)]
+Longitude = Annotated[float, Field(ge=-180, le=180)]
+LatLon = tuple[Latitude, Longitude]
+
+
+class NoFlyZone(_Model):
+    """Airspace no drone may enter: a polygon or a circle, in ENU metres or WGS84 (exactly
+    one of polygon_enu, polygon, center_enu, center; a center needs radius_m). Uploaded as
+    exclusion fences; drops and routes keep flight.no_fly_margin_m from it (planner.no_fly)."""
+
+    name: Annotated[str, Field(min_length=1, max_length=64)]
+    polygon_enu: Annotated[list[Point], Field(min_length=3, max_length=MAX_ZONE_VERTICES)] \
+        | None = None
+    polygon: Annotated[list[LatLon], Field(min_length=3, max_length=MAX_ZONE_VERTICES)] \
+        | None = None
+    center_enu: Point | None = None
+    center: LatLon | None = None
+    radius_m: Annotated[float, Field(gt=0, le=MAX_REGION_SIDE_M)] | None = None
+
+    @field_validator("polygon_enu", "polygon")
+    @classmethod
+    def _open_ring(cls, vertices: list[Any] | None) -> list[Any] | None:
+        # A closed ring as QGC and GeoJSON write it: the repeated first vertex is dropped.
+        if vertices is not None and len(vertices) > 3 and vertices[0] == vertices[-1]:
+            return vertices[:-1]
+        return vertices
+
+    @model_validator(mode="after")
+    def _one_shape(self) -> NoFlyZone:
+        given = [f for f in ("polygon_enu", "polygon", "center_enu", "center")
+                 if getattr(self, f) is not None]
+        if len(given) != 1:
+            raise ValueError(f"zone {self.name!r}: give exactly one of polygon_enu, polygon, "
+                             f"center_enu, center (got {', '.join(given) or 'none'})")
+        if given[0].startswith("center") and self.radius_m is None:
+            raise ValueError(f"zone {self.name!r}: a circle needs radius_m")
+        if given[0].startswith("polygon"):
+            if self.radius_m is not None:
+                raise ValueError(f"zone {self.name!r}: radius_m is only for a circle")
+            self._check_polygon(given[0], getattr(self, given[0]))
+        return self
+
+    def zone(self, origin: Origin) -> Any:
+        """The zone in both frames (a planner.airspace.Zone) around `origin`."""
+        import pymap3d
+
+        from planner.airspace import Zone  # shapely: only for scenarios with zones
+
+        def to_latlon(p: tuple[float, float]) -> tuple[float, float]:
+            lat, lon, _ = pymap3d.enu2geodetic(p[0], p[1], 0.0, origin.lat, origin.lon,
+                                               origin.alt_m)
+            return float(lat), float(lon)
+
+        def to_enu(p: tuple[float, float]) -> tuple[float, float]:
+            e, n, _ = pymap3d.geodetic2enu(p[0], p[1], origin.alt_m, origin.lat, origin.lon,
+                                           origin.alt_m)
+            return float(e), float(n)
+
+        if self.polygon_enu is not None:
+            enu = tuple((float(x), float(y)) for x, y in self.polygon_enu)
+            return Zone(self.name, enu, tuple(to_latlon(p) for p in enu))
+        if self.polygon is not None:
+            ll = tuple((float(a), float(b)) for a, b in self.polygon)
+            return Zone(self.name, tuple(to_enu(p) for p in ll), ll)
+        radius = float(self.radius_m or 0.0)
+        if self.center_enu is not None:
+            c = (float(self.center_enu[0]), float(self.center_enu[1]))
+            return Zone(self.name, center_enu=c, center_latlon=to_latlon(c), radius_m=radius)
+        assert self.center is not None  # _one_shape: exactly one form
+        ll_c = (float(self.center[0]), float(self.center[1]))
+        return Zone(self.name, center_enu=to_enu(ll_c), center_latlon=ll_c, radius_m=radius)
+
+    def _check_polygon(self, field: str, vertices: list[tuple[float, float]]) -> None:
+        from shapely.geometry import Polygon  # shapely: only for scenarios with zones
+        from shapely.validation import explain_validity
+
+        pts = list(vertices)
+        poly = Polygon(pts)
+        if len(set(pts)) < 3 or poly.convex_hull.area == 0:
+            raise ValueError(f"zone {self.name!r}: {field} encloses no area")
+        if not poly.is_valid:
+            raise ValueError(f"zone {self.name!r}: {field} is not a simple polygon "
+                             f"({explain_validity(poly)})")
 
 
 class MapOrigin(_Model):
@@ -465,6 +554,8 @@ class Scenario(_Model):
     estimation: Estimation = Estimation()
     # What is released (units of the readings, levels of concern for the zones).
     chemical: Chemical | None = None
+    # Airspace closed to the drones (uploaded as exclusion fences).
+    no_fly: Annotated[list[NoFlyZone], Field(max_length=MAX_NO_FLY_ZONES)] = []
 
     @field_validator("agents")
     @classmethod
@@ -505,12 +596,35 @@ class Scenario(_Model):
         if len(sysids) != len(set(sysids)):
             raise ValueError(f"drone sysids {sysids} are not unique")
         self._check_ground_robots()
+        self._check_no_fly()
         ceiling = self.flight.max_altitude_m
         for d in self.drones:
             if d.altitude_m > ceiling:
                 raise ValueError(f"agent {d.id!r} altitude_m {d.altitude_m:g} is above "
                                  f"flight.max_altitude_m ({ceiling:g} m above home)")
         return self
+
+    def _check_no_fly(self) -> None:
+        """Unique zone names; the staging point and every drone's start at least
+        flight.no_fly_margin_m outside every zone (a drone takes off there)."""
+        if not self.no_fly:
+            return
+        from planner.airspace import zone_at  # shapely: only for scenarios with zones
+
+        names = [z.name for z in self.no_fly]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ValueError(f"no_fly[{i}].name {name!r} is used twice")
+        zone_list = [z.zone(self.origin) for z in self.no_fly]
+        margin = self.flight.no_fly_margin_m
+        places = [("staging", self.staging)] + [
+            (f"agent {d.id!r} start", d.start) for d in self.drones if d.start is not None]
+        for what, p in places:
+            z = zone_at(p, zone_list, margin)
+            if z is not None:
+                raise ValueError(f"{what} {list(p)} lies within flight.no_fly_margin_m "
+                                 f"({margin:g} m) of no-fly zone {z.name!r}: a drone takes "
+                                 "off there")
 
     def _check_ground_robots(self) -> None:
         names = {a.id for a in self.ground_agents} | {self.payload_id(d) for d in self.drones}

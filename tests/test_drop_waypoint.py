@@ -87,3 +87,22 @@ def test_the_rule_reads_seq_not_list_position():
     assert drop_waypoint_seq(list(reversed(items))) == 3
     shifted = [replace(it, seq=it.seq + 10) for it in items]
     assert drop_waypoint_seq(shifted) == 13
+
+
+def test_route_turns_round_no_fly_zones_leave_the_drop_at_its_waypoint():
+    # Two turns on the way out and two on the way back (planner.no_fly's route): the drop is
+    # still the waypoint right before the release, on either autopilot.
+    out = [(27.3305, -82.5405), (27.3308, -82.5408)]
+    for autopilot in (Autopilot.ARDUPILOT, Autopilot.PX4):
+        items = drop_mission(autopilot, home=HOME, takeoff_alt_m=30.0, drop_lat=27.331,
+                             drop_lon=-82.541, drop_alt_m=30.0, speed_mps=8.0,
+                             via_out=out, via_back=out[::-1])
+        wp = drop_waypoint_seq(items)
+        assert wp is not None
+        assert (items[wp].lat, items[wp].lon) == (27.331, -82.541)
+        assert items[wp + 1].command == mavlink.MAV_CMD_DO_GRIPPER
+        turns = [it for it in items if it.command == mavlink.MAV_CMD_NAV_WAYPOINT
+                 and it.frame == RELATIVE and it.seq != wp]
+        assert [(t.lat, t.lon) for t in turns] == [*out, *out[::-1]]
+        assert all(t.seq < wp for t in turns[:2]) and all(t.seq > wp + 1 for t in turns[2:])
+        assert items[-1].command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH

@@ -61,11 +61,16 @@ def mission_result_name(result: int) -> str:
 def drop_mission(autopilot: Autopilot, *, home: tuple[float, float, float],
                  takeoff_alt_m: float, drop_lat: float, drop_lon: float, drop_alt_m: float,
                  speed_mps: float, gripper_instance: int = 1, hold_s: float = 0.0,
-                 acceptance_radius_m: float = 0.0) -> list[MissionItem]:
+                 acceptance_radius_m: float = 0.0,
+                 via_out: Sequence[tuple[float, float]] = (),
+                 via_back: Sequence[tuple[float, float]] = ()) -> list[MissionItem]:
     """Take off, set the speed, fly to the drop point, release the payload, return.
 
     `home` is (lat, lon, alt AMSL m); altitudes `takeoff_alt_m` and `drop_alt_m` are above
-    home. Shaped for the autopilot: ArduPilot gets a seq 0 home item; PX4 gets none, DO and
+    home. `via_out` / `via_back` are (lat, lon) turns of a route round no-fly zones: NAV
+    waypoints at the drop altitude before the drop waypoint and after the release (RTL flies
+    straight home, so the way back needs its own turns).
+    Shaped for the autopilot: ArduPilot gets a seq 0 home item; PX4 gets none, DO and
     RTL items in MAV_FRAME_MISSION and a take-off altitude AMSL.
     """
     r = rules(autopilot)
@@ -80,11 +85,18 @@ def drop_mission(autopilot: Autopilot, *, home: tuple[float, float, float],
     body.append(takeoff)
     body.append(_do_item(r.do_frame, MAV_CMD_DO_CHANGE_SPEED,
                          param1=SPEED_TYPE_GROUND, param2=speed_mps, param3=-1.0))
+
+    def turn(lat: float, lon: float) -> MissionItem:
+        return MissionItem.at(0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT, lat, lon,
+                              drop_alt_m, param2=acceptance_radius_m)
+
+    body.extend(turn(lat, lon) for lat, lon in via_out)
     body.append(MissionItem.at(0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT,
                                drop_lat, drop_lon, drop_alt_m, param1=hold_s,
                                param2=acceptance_radius_m))
     body.append(_do_item(r.do_frame, MAV_CMD_DO_GRIPPER,
                          param1=float(gripper_instance), param2=GRIPPER_RELEASE))
+    body.extend(turn(lat, lon) for lat, lon in via_back)
     body.append(_do_item(r.rtl_frame, MAV_CMD_NAV_RETURN_TO_LAUNCH))
     items: list[MissionItem] = []
     if r.home_item:

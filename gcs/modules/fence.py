@@ -3,8 +3,12 @@
 The inclusion polygon is the scenario region grown by `flight.fence_margin_m` on every side,
 as WGS84 vertices; it goes up with the mission protocol as MAV_MISSION_TYPE_FENCE (one
 MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION item per vertex, param1 = the vertex count, as
-ArduPilot 4.0+ and PX4 both take it), is read back and compared, and is then switched on
-with parameters, each set and read back:
+ArduPilot 4.0+ and PX4 both take it). The scenario's no-fly zones follow in the same list
+as exclusion fences: a polygon as MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION items (param1 =
+its vertex count), a circle as one MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION item (param1 = the
+radius in metres). The whole list is read back and compared, and the fence is then switched
+on with parameters, each set and read back (on ArduPilot FENCE_TYPE's polygon bit covers
+the inclusion polygon and every exclusion zone alike: AC_PolyFence_loader::breached):
 
 - ArduPilot (AC_Fence): FENCE_TYPE = 5 (bit 0 max altitude, bit 2 polygons; no circle round
   home, whose 300 m default would cut a large region), FENCE_ALT_MAX (m), FENCE_ACTION = 1
@@ -27,8 +31,12 @@ from gcs.mavlink.autopilot import Autopilot
 from gcs.mavlink.link import LinkError
 from gcs.mavlink.mission import MissionError, MissionItem
 from gcs.plan.fence_plan import fence_polygon
+from planner import no_fly
+from planner.no_fly import Zone
 from planner.scenario import Scenario
 from protocol.mission_item import (
+    MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+    MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
     MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
     MAV_FRAME_GLOBAL,
     MAV_FRAME_GLOBAL_INT,
@@ -40,14 +48,31 @@ FENCE_TYPE_POLYGON = 4
 FENCE_ACTION_RTL = 1
 PX4_GF_ACTION_RETURN = 3
 VERTEX_TOLERANCE_DEG = 2e-7  # degE7 rounding on the way there and back
+# ArduPilot before 4.5 stored a circle's radius in whole metres (CIRCLE_EXCLUSION_INT).
+RADIUS_TOLERANCE_M = 1.0
 
 
-def fence_items(polygon: list[tuple[float, float]]) -> list[MissionItem]:
+def _fence_item(command: int, lat: float, lon: float, param1: float) -> MissionItem:
+    return replace(MissionItem.at(0, MAV_FRAME_GLOBAL, command, lat, lon, 0.0, param1=param1),
+                   mission_type=MISSION_TYPE_FENCE)
+
+
+def fence_items(polygon: list[tuple[float, float]],
+                zones: list[Zone] | tuple[Zone, ...] = ()) -> list[MissionItem]:
+    """The inclusion polygon, then one exclusion fence per no-fly zone, numbered from 0."""
     n = len(polygon)
-    return [replace(MissionItem.at(i, MAV_FRAME_GLOBAL,
-                                   MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, lat, lon, 0.0,
-                                   param1=float(n)), mission_type=MISSION_TYPE_FENCE)
-            for i, (lat, lon) in enumerate(polygon)]
+    items = [_fence_item(MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, lat, lon, float(n))
+             for lat, lon in polygon]
+    for zone in zones:
+        if zone.center_latlon is not None:
+            lat, lon = zone.center_latlon
+            items.append(_fence_item(MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, lat, lon,
+                                     float(zone.radius_m)))
+            continue
+        k = len(zone.vertices_latlon)
+        items.extend(_fence_item(MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, lat, lon,
+                                 float(k)) for lat, lon in zone.vertices_latlon)
+    return [replace(item, seq=i) for i, item in enumerate(items)]
 
 
 def verify(uploaded: list[MissionItem], downloaded: list[MissionItem]) -> list[str]:
@@ -57,18 +82,27 @@ def verify(uploaded: list[MissionItem], downloaded: list[MissionItem]) -> list[s
         return [f"{len(uploaded)} fence items uploaded, {len(downloaded)} read back"]
     out: list[str] = []
     for up, down in zip(uploaded, downloaded, strict=True):
-        if down.command != up.command:
-            out.append(f"fence item {up.seq}: command {down.command}, expected {up.command}")
-        elif down.frame not in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
-            out.append(f"fence item {up.seq}: frame {down.frame}")
-        elif round(down.param1) != round(up.param1):
-            out.append(f"fence item {up.seq}: vertex count {down.param1:g}, "
-                       f"uploaded {up.param1:g}")
-        elif (abs(down.lat - up.lat) > VERTEX_TOLERANCE_DEG
-              or abs(down.lon - up.lon) > VERTEX_TOLERANCE_DEG):
-            out.append(f"fence item {up.seq}: vertex {down.lat:.7f}, {down.lon:.7f}, "
-                       f"uploaded {up.lat:.7f}, {up.lon:.7f}")
+        problem = _item_difference(up, down)
+        if problem:
+            out.append(f"fence item {up.seq}: {problem}")
     return out
+
+
+def _item_difference(up: MissionItem, down: MissionItem) -> str | None:
+    if down.command != up.command:
+        return f"command {down.command}, expected {up.command}"
+    if down.frame not in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
+        return f"frame {down.frame}"
+    if up.command == MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION:
+        if abs(down.param1 - up.param1) > RADIUS_TOLERANCE_M:
+            return f"radius {down.param1:g} m, uploaded {up.param1:g} m"
+    elif round(down.param1) != round(up.param1):
+        return f"vertex count {down.param1:g}, uploaded {up.param1:g}"
+    if (abs(down.lat - up.lat) > VERTEX_TOLERANCE_DEG
+            or abs(down.lon - up.lon) > VERTEX_TOLERANCE_DEG):
+        return (f"vertex {down.lat:.7f}, {down.lon:.7f}, "
+                f"uploaded {up.lat:.7f}, {up.lon:.7f}")
+    return None
 
 
 def enable_params(autopilot: Autopilot, max_altitude_m: float) -> list[tuple[str, float]]:
@@ -90,19 +124,27 @@ class FenceOutcome:
     max_altitude_m: float
     params: dict[str, float] = field(default_factory=dict)
     error: str | None = None
+    exclusions: list[Zone] = field(default_factory=list)  # the no-fly zones, in upload order
+    items: int = 0  # fence items uploaded and read back
 
     def as_dict(self) -> dict[str, Any]:
-        return {"polygon": [[round(a, 7), round(b, 7)] for a, b in self.vertices],
-                "max_altitude_m": self.max_altitude_m, "params": dict(self.params),
-                "installed": self.error is None, **({"error": self.error} if self.error else {})}
+        out: dict[str, Any] = {
+            "polygon": [[round(a, 7), round(b, 7)] for a, b in self.vertices],
+            "max_altitude_m": self.max_altitude_m, "params": dict(self.params),
+            "installed": self.error is None, **({"error": self.error} if self.error else {})}
+        if self.exclusions:
+            out["exclusions"] = [z.as_dict() for z in self.exclusions]
+            out["items"] = self.items
+        return out
 
 
 def install(vehicle: Any, scenario: Scenario) -> FenceOutcome:
     """Upload, read back, compare and enable the fence on one vehicle."""
     polygon = fence_polygon(scenario)
     ceiling = scenario.flight.max_altitude_m
-    outcome = FenceOutcome(polygon, ceiling)
-    items = fence_items(polygon)
+    zones = no_fly.zones(scenario)
+    items = fence_items(polygon, zones)
+    outcome = FenceOutcome(polygon, ceiling, exclusions=zones, items=len(items))
     try:
         vehicle.mission.upload(items, mission_type=MISSION_TYPE_FENCE)
         back = vehicle.mission.download(mission_type=MISSION_TYPE_FENCE)
@@ -137,7 +179,8 @@ class GeoFence(RunModule):
             entry["fence"] = outcome.as_dict()
         if outcome.error is None:
             ctx.emit("fence_installed", track.name, vertices=len(outcome.vertices),
-                     max_altitude_m=outcome.max_altitude_m, params=outcome.params)
+                     max_altitude_m=outcome.max_altitude_m, params=outcome.params,
+                     exclusions=len(outcome.exclusions))
             return
         forced = "fence" in ctx.options.force
         ctx.emit("fence_failed", track.name, message=outcome.error, forced=forced)

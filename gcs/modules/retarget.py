@@ -24,8 +24,9 @@ from typing import Any
 from gcs.core.module import DroneTrack
 from gcs.mavlink import commands, mission
 from gcs.mavlink.autopilot import Autopilot
-from gcs.plan.air_plan import PlannedDrop, drop_waypoint_seq, mission_items
+from gcs.plan.air_plan import PlannedDrop, drop_waypoint_seq, mission_items, place_drop
 from planner.geo import enu2_to_latlon
+from planner.no_fly import NoFlyError
 from protocol.mavlink import mavlink
 
 
@@ -63,10 +64,15 @@ def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Reta
     track.drop and track.items. RetargetError (the old plan stays) when the new mission
     is not on board; once it is, the plan is the new one whatever follows."""
     assert track.drop is not None
-    lat, lon = enu2_to_latlon(enu, scenario.origin)
-    new = dataclasses.replace(track.drop, enu=(float(enu[0]), float(enu[1])), lat=lat, lon=lon)
-    v = track.vehicle
-    items = mission_items(new, scenario, v.autopilot, track.home_alt_m, track.home_latlon)
+    try:  # a goal in a no-fly zone moves out of it, and the route goes round them
+        enu, note = place_drop(scenario, track.drop.drone_id, enu)
+        lat, lon = enu2_to_latlon(enu, scenario.origin)
+        new = dataclasses.replace(track.drop, enu=(float(enu[0]), float(enu[1])), lat=lat,
+                                  lon=lon, no_fly_note=note)
+        v = track.vehicle
+        items = mission_items(new, scenario, v.autopilot, track.home_alt_m, track.home_latlon)
+    except NoFlyError as exc:
+        raise RetargetError(str(exc)) from None
     # Where it was heading before the upload: an autopilot may reset its index on one.
     state = v.state()
     current = state.mission_current if state is not None else None

@@ -4,6 +4,14 @@ The drop points come from planner.drop_points: the converged air-layer centroids
 drones' own Voronoi layer (paper section 7, phase 1) in the offline two-layer simulation. Here
 they become missions: converted from ENU to WGS84 around the scenario origin, with each
 drone's sensor, altitude and speed.
+
+No-fly zones (scenario `no_fly`, planner.no_fly): a drop goal inside one (or within
+flight.no_fly_margin_m of it) moves to the nearest admissible point, said in the drop's
+`no_fly_note`; the mission flies the shortest route that keeps the margin, from the drone's
+planned start to the drop and back, its turns NAV waypoints at the drop altitude before the
+drop waypoint and after the release. The route starts at the planned start, not the
+vehicle's reported home: the plan, the .plan file and the flown mission are the same, and
+pre-flight refuses a vehicle far from its planned start.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from planner import no_fly
 from planner.drop_points import DropPoints, drop_points
 from planner.geo import enu2_to_latlon
 from planner.record import RunRecord
@@ -44,6 +53,7 @@ class PlannedDrop:
     lon: float
     altitude_m: float  # flight altitude above home at the release
     cruise_speed_mps: float
+    no_fly_note: str | None = None  # the goal was in a no-fly zone: where it moved and why
 
 
 @dataclass(frozen=True)
@@ -61,6 +71,39 @@ def home_of(scenario: Scenario, agent: Agent) -> Home:
     enu = scenario.start_of(agent)
     lat, lon = enu2_to_latlon(enu, scenario.origin)
     return Home(agent.id, (float(enu[0]), float(enu[1])), lat, lon, scenario.origin.alt_m)
+
+
+def fence_box(scenario: Scenario) -> tuple[float, float, float, float]:
+    """The inclusion fence in ENU (region grown by flight.fence_margin_m): the route's box."""
+    r, m = scenario.region, scenario.flight.fence_margin_m
+    return (r.xmin - m, r.xmax + m, r.ymin - m, r.ymax + m)
+
+
+@dataclass(frozen=True)
+class Route:
+    """A drone's way round the no-fly zones, ENU turns strictly between its ends."""
+
+    out: list[tuple[float, float]]  # planned start -> drop
+    back: list[tuple[float, float]]  # drop -> planned start
+
+    def latlon(self, scenario: Scenario) -> tuple[list[tuple[float, float]],
+                                                  list[tuple[float, float]]]:
+        o = scenario.origin
+        return ([enu2_to_latlon(p, o) for p in self.out],
+                [enu2_to_latlon(p, o) for p in self.back])
+
+
+def drop_route(drop: PlannedDrop, scenario: Scenario) -> Route:
+    """The route of `drop`'s drone (no turns without zones); no_fly.NoFlyError without one."""
+    zone_list = no_fly.zones(scenario)
+    if not zone_list:
+        return Route([], [])
+    drone = next(a for a in scenario.drones if a.id == drop.drone_id)
+    start = scenario.start_of(drone)
+    margin, fence = scenario.flight.no_fly_margin_m, fence_box(scenario)
+    out = no_fly.route(start, drop.enu, zone_list, margin, fence, what=f"{drop.drone_id} route")
+    # The way back is the way out reversed: the shortest path is the same both ways.
+    return Route(out, out[::-1])
 
 
 def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
@@ -81,6 +124,7 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
     home = home_of(scenario, drone)
     alt = home.alt_m if home_alt_m is None else home_alt_m
     lat, lon = (home.lat, home.lon) if home_latlon is None else home_latlon
+    via_out, via_back = drop_route(drop, scenario).latlon(scenario)
     return drop_mission(
         autopilot,
         home=(lat, lon, alt),
@@ -91,6 +135,8 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
         speed_mps=drop.cruise_speed_mps,
         hold_s=scenario.flight.hold_s,
         acceptance_radius_m=scenario.flight.acceptance_radius_m,
+        via_out=via_out,
+        via_back=via_back,
     )
 
 
@@ -112,11 +158,30 @@ def drop_waypoint_seq(items: Sequence[Any]) -> int | None:
     return max(navs) if navs else None
 
 
+def place_drop(scenario: Scenario, drone_id: str, goal: tuple[float, float]
+               ) -> tuple[tuple[float, float], str | None]:
+    """Where a drop goal may go: itself, or the nearest admissible point out of a no-fly
+    zone, with the note saying so (no_fly.NoFlyError when the region has none)."""
+    zone_list = no_fly.zones(scenario)
+    if not zone_list:
+        return (float(goal[0]), float(goal[1])), None
+    placed = no_fly.admissible_drop(goal, zone_list, scenario.flight.no_fly_margin_m,
+                                    scenario.region.bounds, drone_id)
+    return placed.enu, (placed.note(drone_id, goal) if placed.zone else None)
+
+
 def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
+    """The drops at the method's points (moved out of no-fly zones, routed round them);
+    UserError for a drop the zones refuse (no admissible point, no route)."""
+    from gcs.errors import UserError
+
     centroids = points.points
     drops: list[PlannedDrop] = []
     for drone in scenario.drones:
-        enu = centroids[drone.id]
+        try:
+            enu, note = place_drop(scenario, drone.id, centroids[drone.id])
+        except no_fly.NoFlyError as exc:
+            raise UserError(f"scenario no_fly: {exc}") from None
         lat, lon = enu2_to_latlon(enu, scenario.origin)
         payload = scenario.payload_of(drone)
         drops.append(
@@ -131,8 +196,13 @@ def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
                 lon=lon,
                 altitude_m=scenario.flight_altitude_of(drone),
                 cruise_speed_mps=drone.speed_mps,
+                no_fly_note=note,
             )
         )
+        try:
+            drop_route(drops[-1], scenario)
+        except no_fly.NoFlyError as exc:
+            raise UserError(f"scenario no_fly: {exc}: drop refused") from None
     homes = {a.id: home_of(scenario, a) for a in scenario.agents}
     return AirPlan(drops=drops, homes=homes, offline=points.record,
                    converged=points.converged)

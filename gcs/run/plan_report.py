@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from gcs.core.options import RunOptions
 from gcs.output.report import THRESHOLDS, RunReport, threshold_key
-from gcs.plan.air_plan import AirPlan
+from gcs.plan.air_plan import AirPlan, drop_route
+from planner import no_fly
 
 
 def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
@@ -16,6 +17,14 @@ def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
         report.add_planned_drop(
             drop.drone_id, drop.sensor_id, drop.lat, drop.lon, drop.enu, drop.altitude_m
         )
+    zone_list = no_fly.zones(scenario)
+    if zone_list:
+        report.extra["no_fly"] = [z.as_dict() for z in zone_list]
+        for entry, drop in zip(report.drops, plan.drops, strict=True):
+            out = drop_route(drop, scenario).out
+            entry["planned"]["route_enu"] = [[round(x, 2), round(y, 2)] for x, y in out]
+            if drop.no_fly_note:
+                entry["planned"]["no_fly_note"] = drop.no_fly_note
     for agent in scenario.agents:
         sysid = scenario.sysid_of(agent) if agent.type == "drone" else None
         report.add_vehicle(agent.id, agent.type, sysid, plan.homes[agent.id].as_dict())

@@ -18,7 +18,9 @@ when all is well.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from protocol import mission_item as mi
 from protocol.mavlink import mavlink
@@ -30,6 +32,11 @@ from vehicles_sim.param_table import ParamTable
 M = mavlink
 TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON, TYPE_ALT_MIN = 1, 2, 4, 8
 VERTEX_INCLUSION = mi.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+VERTEX_EXCLUSION = mi.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+CIRCLE_INCLUSION = mi.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
+CIRCLE_EXCLUSION = mi.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+# AP's LOCATION_SCALING_FACTOR: metres per 1e-7 degree of latitude (Location::get_distance).
+METRES_PER_DEGE7 = 0.011131884502145034
 _NAMES = ((TYPE_ALT_MAX, "Max Alt"), (TYPE_CIRCLE, "Circle"), (TYPE_POLYGON, "Polygon"),
           (TYPE_ALT_MIN, "Min Alt"))
 
@@ -54,6 +61,64 @@ def inside(polygon: list[tuple[float, float]], lat: float, lon: float) -> bool:
     return hit
 
 
+@dataclass(frozen=True)
+class FenceShapes:
+    """The fence list as AC_PolyFence_loader loads it: polygons as (lat, lon) vertices,
+    circles as (lat, lon, radius m), each kept or excluded."""
+
+    inclusion_polygons: tuple[tuple[tuple[float, float], ...], ...] = ()
+    exclusion_polygons: tuple[tuple[tuple[float, float], ...], ...] = ()
+    inclusion_circles: tuple[tuple[float, float, float], ...] = ()
+    exclusion_circles: tuple[tuple[float, float, float], ...] = ()
+
+    @property
+    def any(self) -> bool:
+        return bool(self.inclusion_polygons or self.exclusion_polygons
+                    or self.inclusion_circles or self.exclusion_circles)
+
+    def breached(self, lat: float, lon: float) -> bool:
+        """Outside an inclusion shape or inside an exclusion one."""
+        if any(not inside(p, lat, lon) for p in self.inclusion_polygons):
+            return True
+        if any(_distance_m(lat, lon, c[0], c[1]) > c[2] for c in self.inclusion_circles):
+            return True
+        if any(inside(p, lat, lon) for p in self.exclusion_polygons):
+            return True
+        return any(_distance_m(lat, lon, c[0], c[1]) < c[2] for c in self.exclusion_circles)
+
+
+def _distance_m(lat: float, lon: float, lat2: float, lon2: float) -> float:
+    """Location::get_distance: flat earth, longitude scaled by the cosine of the latitude."""
+    d_lat = (lat2 - lat) * 1e7
+    d_lon = (lon2 - lon) * 1e7 * math.cos(math.radians((lat + lat2) / 2))
+    return math.hypot(d_lat, d_lon) * METRES_PER_DEGE7
+
+
+def shapes_of(items: list[MissionItem]) -> FenceShapes:
+    """Group the fence list into shapes: a polygon is the run of param1 vertex items of one
+    command (a run cut short is ignored, as a loader refusing it would)."""
+    inc_p: list[tuple[tuple[float, float], ...]] = []
+    exc_p: list[tuple[tuple[float, float], ...]] = []
+    inc_c: list[tuple[float, float, float]] = []
+    exc_c: list[tuple[float, float, float]] = []
+    i = 0
+    while i < len(items):
+        it = items[i]
+        if it.command in (VERTEX_INCLUSION, VERTEX_EXCLUSION):
+            n = max(1, int(round(it.param1)))
+            run = items[i:i + n]
+            if len(run) == n >= 3 and all(r.command == it.command for r in run):
+                poly = tuple((r.x / 1e7, r.y / 1e7) for r in run)
+                (inc_p if it.command == VERTEX_INCLUSION else exc_p).append(poly)
+            i += n
+            continue
+        if it.command in (CIRCLE_INCLUSION, CIRCLE_EXCLUSION):
+            circle = (it.x / 1e7, it.y / 1e7, float(it.param1))
+            (inc_c if it.command == CIRCLE_INCLUSION else exc_c).append(circle)
+        i += 1
+    return FenceShapes(tuple(inc_p), tuple(exc_p), tuple(inc_c), tuple(exc_c))
+
+
 class Fence:
     """AC_Fence over the parameters, the uploaded fence list and the copter's position.
 
@@ -70,17 +135,27 @@ class Fence:
         self._position = position
         self._say = say
         self.breaches = 0
+        self._shapes_key: tuple[MissionItem, ...] | None = None
+        self._shapes = FenceShapes()
 
     def _param(self, name: str) -> float:
         return self._params.get(name)
 
+    def shapes(self) -> FenceShapes:
+        items = self._fence_items()
+        key = tuple(items)
+        if key != self._shapes_key:  # regrouped only when the fence list changes
+            self._shapes_key, self._shapes = key, shapes_of(items)
+        return self._shapes
+
     def polygon(self) -> list[tuple[float, float]]:
-        return [(it.x / 1e7, it.y / 1e7) for it in self._fence_items()
-                if it.command == VERTEX_INCLUSION]
+        """The first inclusion polygon ([] without one)."""
+        polygons = self.shapes().inclusion_polygons
+        return list(polygons[0]) if polygons else []
 
     def present(self) -> int:
         mask = TYPE_CIRCLE | TYPE_ALT_MIN | TYPE_ALT_MAX
-        if len(self.polygon()) >= 3:
+        if self.shapes().any:
             mask |= TYPE_POLYGON
         return int(self._param("FENCE_TYPE")) & mask
 
@@ -102,7 +177,7 @@ class Fence:
             found |= TYPE_ALT_MAX
         if fences & TYPE_POLYGON:
             lat, lon, _ = self._position.position_geodetic()
-            if not inside(self.polygon(), lat, lon):
+            if self.shapes().breached(lat, lon):
                 found |= TYPE_POLYGON
         return found
 
