@@ -66,7 +66,7 @@ class Zone:
             return Point(self.center_enu).buffer(self.radius_m + margin_m,
                                                  quad_segs=CIRCLE_SEGMENTS)
         poly = Polygon(self.vertices_enu)
-        return poly.buffer(margin_m, quad_segs=CIRCLE_SEGMENTS) if margin_m > 0 else poly
+        return poly.buffer(margin_m, quad_segs=CIRCLE_SEGMENTS) if margin_m else poly
 
     def nodes(self, margin_m: float) -> list[XY]:
         """Visibility-graph nodes: the vertices of the zone grown a little beyond the margin,
