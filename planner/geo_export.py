@@ -9,6 +9,9 @@ Every feature has `properties.kind`:
 
   region         the rectangle Q
   fence          Q grown by flight.fence_margin_m, when the scenario has one
+  no_fly         a no-fly zone (name, shape polygon or circle; a circle as its 64-gon, with
+                 center and radius_m)
+  route          a drone's planned way round the no-fly zones (vehicle), where it turns
   cell           an agent's bounded Voronoi cell (agent, layer, mass)
   drop_planned   a drone's planned drop point (vehicle, sensor)
   drop_actual    where it released (vehicle, sensor, t, error_m)
@@ -61,8 +64,10 @@ STYLE: dict[str, dict[str, str]] = {
     "start": {"marker-color": "#7f7f7f"},
     "spill": {"marker-color": "#9467bd"},
     "iso": {"stroke": "#9467bd"},
+    "no_fly": {"stroke": "#b10026", "fill": "#b10026"},
+    "route": {"stroke": "#ff7f0e"},
 }
-FILL_OPACITY = {"region": 0.0, "fence": 0.0, "cell": 0.15}
+FILL_OPACITY = {"region": 0.0, "fence": 0.0, "cell": 0.15, "no_fly": 0.3}
 
 
 # Coordinates ---------------------------------------------------------------------------------
@@ -264,13 +269,42 @@ def iso_features(scenario: Scenario, importance: Any = None, *,
     return out
 
 
+def no_fly_features(scenario: Scenario) -> list[Feature]:
+    """The scenario's no-fly zones, one Polygon each (a circle as its inscribed 64-gon)."""
+    from planner.no_fly import zones  # shapely: only for scenarios with zones
+
+    out: list[Feature] = []
+    for z in zones(scenario):
+        vertices = np.asarray(z.shape().exterior.coords, dtype=float)[:-1]
+        extra: dict[str, Any] = {}
+        if z.center_latlon is not None:
+            extra = {"center": [round(z.center_latlon[1], COORD_DIGITS),
+                                round(z.center_latlon[0], COORD_DIGITS)],
+                     "radius_m": z.radius_m}
+        f = polygon_feature(vertices, scenario, "no_fly", name=z.name,
+                            shape="circle" if z.is_circle else "polygon", **extra)
+        if f is not None:
+            out.append(f)
+    return out
+
+
+def route_feature(points: Sequence[Sequence[float]], scenario: Scenario, vehicle: str
+                  ) -> Feature:
+    """A drone's planned route (ENU points, start to drop) as a LineString."""
+    return feature({"type": "LineString", "coordinates": lonlat(points, scenario)}, "route",
+                   name=f"{vehicle} route", vehicle=vehicle)
+
+
 def scenario_features(scenario: Scenario, importance: Any = None, *,
                       iso: bool = True) -> list[Feature]:
-    """What the scenario alone gives: region, fence, staging, spill, phi's iso-lines."""
+    """What the scenario alone gives: region, fence, no-fly zones, staging, spill, phi's
+    iso-lines."""
     out = [region_feature(scenario)]
     fence = fence_feature(scenario)
     if fence is not None:
         out.append(fence)
+    if scenario.no_fly:
+        out += no_fly_features(scenario)
     out.append(point_feature(scenario.staging, scenario, "staging", name="staging"))
     out.append(point_feature(scenario.importance.spill, scenario, "spill", name="spill"))
     if iso:

@@ -17,6 +17,7 @@ from shapely.geometry import shape
 from gcs.app.cli import main
 from tests.support.geo_checks import check_geojson, check_kml, local_projection
 from tests.support.incidents import small_incident, write_yaml
+from tests.support.plan_files import read_plan_items
 
 # the dry runs' incident; the flown run is tests/support/sorties.py's
 SMALL_INCIDENT = small_incident(name="geo export live incident", incident="gcs-geo-export")
@@ -91,3 +92,48 @@ def test_flown_run_exports_cells_drops_and_paths(embedded_sortie):
     assert math.dist(start_m.coords[0], release_m.coords[0]) < 5.0
     assert {f["properties"]["agent"] for f in by_kind["position"]} == VEHICLES
     check_kml(tmp_path / "run.kml", checked["fc"])
+
+
+SCHOOL = {"name": "school", "polygon_enu": [[-30, -70], [0, -70], [0, -20], [-30, -20]]}
+TANK = {"name": "tank farm", "center_enu": [40, 60], "radius_m": 20}
+
+
+def test_a_dry_run_with_no_fly_zones_routes_round_them_in_every_output(tmp_path, capsys):
+    # The school lies across the straight line from the staging point [-80, -80] to the drop.
+    scenario_file = write_yaml(tmp_path / "zones.yaml",
+                               {**SMALL_INCIDENT, "no_fly": [SCHOOL, TANK]})
+    code = main(["plan", "--scenario", str(scenario_file), "--dry-run",
+                 "--run-dir", str(tmp_path / "run"), "--report", str(tmp_path / "report.json"),
+                 "--plan-out", str(tmp_path / "m.plan"),
+                 "--geojson", str(tmp_path / "plan.geojson"), "--kml", str(tmp_path / "plan.kml")])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "via 2 turns round no-fly zones" in out.out
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert [z["name"] for z in report["no_fly"]] == ["school", "tank farm"]
+    (drop,) = report["drops"]
+    turns = drop["planned"]["route_enu"]
+    assert len(turns) == 2
+
+    # The .plan: QGC's geoFence holds the zones as exclusions; the mission flies the turns.
+    doc = json.loads((tmp_path / "m.plan").read_text())
+    fence = doc["geoFence"]
+    assert [p["inclusion"] for p in fence["polygons"]] == [True, False]
+    assert len(fence["polygons"][1]["polygon"]) == 4
+    (circle,) = fence["circles"]
+    assert circle["inclusion"] is False and circle["circle"]["radius"] == 20.0
+    waypoints = [it for it in read_plan_items(doc) if it.command == 16]
+    assert len(waypoints) == 2 * len(turns) + 1  # out, the drop, back
+
+    # GeoJSON and KML: each zone a polygon, the route a line that clears them.
+    checked = check_geojson(tmp_path / "plan.geojson", cells=False)
+    by_kind = checked["by_kind"]
+    zones = {f["properties"]["name"]: f for f in by_kind["no_fly"]}
+    assert zones.keys() == {"school", "tank farm"}
+    assert zones["tank farm"]["properties"]["shape"] == "circle"
+    (route,) = by_kind["route"]
+    project = local_projection(checked["fc"]["origin"])
+    line = project(shape(route["geometry"]))
+    school = project(shape(zones["school"]["geometry"]))
+    assert line.distance(school) >= 9.9  # flight.no_fly_margin_m, 10 m by default
+    check_kml(tmp_path / "plan.kml", checked["fc"])

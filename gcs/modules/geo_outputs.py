@@ -27,10 +27,15 @@ def wants_export(options: Any) -> bool:
 
 
 def drop_features(drops: list[dict[str, Any]], scenario: Any) -> list[Feature]:
-    """The report's drops (planned and, where flown, actual) as Point features."""
+    """The report's drops (planned and, where flown, actual) as Point features, and the
+    route round the no-fly zones (start, turns, drop) where the plan has one."""
     out = []
+    starts = {a.id: scenario.start_of(a) for a in scenario.drones}
     for d in drops:
         planned, actual = d.get("planned"), d.get("actual")
+        if planned and planned.get("route_enu") and d["vehicle"] in starts:
+            points = [starts[d["vehicle"]], *planned["route_enu"], planned["enu"]]
+            out.append(geo_export.route_feature(points, scenario, d["vehicle"]))
         if planned:
             out.append(geo_export.point_feature(
                 planned["enu"], scenario, "drop_planned", name=f"{d['vehicle']} planned drop",

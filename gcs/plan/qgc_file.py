@@ -83,18 +83,31 @@ def plan_document(
     cruise_speed: float = 15.0,
     hover_speed: float = 5.0,
     geofence: Sequence[tuple[float, float]] = (),
+    no_fly: Sequence[Any] = (),
 ) -> dict[str, Any]:
     """The whole `.plan` object for one vehicle's mission; `geofence` is the inclusion
-    polygon's (lat, lon) vertices (gcs.plan.fence_plan), as QGC's geoFence holds one."""
-    polygons = []
+    polygon's (lat, lon) vertices (gcs.plan.fence_plan), as QGC's geoFence holds one;
+    `no_fly` the scenario's zones (planner.no_fly.Zone), as QGC's exclusion polygons
+    ("inclusion": false) and circles (center [lat, lon], radius in metres)."""
+    polygons: list[dict[str, Any]] = []
+    circles: list[dict[str, Any]] = []
     if geofence:
         polygons.append({"inclusion": True, "version": 1,
                          "polygon": [[float(a), float(b)] for a, b in geofence]})
+    for zone in no_fly:
+        if zone.center_latlon is not None:
+            lat, lon = zone.center_latlon
+            circles.append({"circle": {"center": [float(lat), float(lon)],
+                                       "radius": float(zone.radius_m)},
+                            "inclusion": False, "version": 1})
+        else:
+            polygons.append({"inclusion": False, "version": 1,
+                             "polygon": [[float(a), float(b)] for a, b in zone.vertices_latlon]})
     return {
         "fileType": "Plan",
         "version": 1,
         "groundStation": "QGroundControl",
-        "geoFence": {"circles": [], "polygons": polygons, "version": 2},
+        "geoFence": {"circles": circles, "polygons": polygons, "version": 2},
         "rallyPoints": {"points": [], "version": 2},
         "mission": {
             "version": 2,
@@ -150,6 +163,7 @@ def write_mission_plans(
     from gcs.mavlink.autopilot import Autopilot, rules
     from gcs.plan.air_plan import mission_items
     from gcs.plan.fence_plan import fence_polygon
+    from planner.no_fly import zones
 
     firmware = {Autopilot.ARDUPILOT: MAV_AUTOPILOT_ARDUPILOTMEGA, Autopilot.PX4: MAV_AUTOPILOT_PX4}
     paths = plan_paths(path, [d.drone_id for d in plan.drops])
@@ -165,6 +179,7 @@ def write_mission_plans(
             cruise_speed=drop.cruise_speed_mps,
             hover_speed=drop.cruise_speed_mps,  # a multicopter's mission speed in QGC
             geofence=fence_polygon(scenario),
+            no_fly=zones(scenario),
         )
         write_plan(paths[drop.drone_id], doc)
     return paths
