@@ -30,6 +30,7 @@ from tests.support.process_helpers import interrupt_then_kill
 from tests.support.web_stand_in import (
     http,
     stand_in_server,
+    static_with_no_fly,
 )
 
 HERE = Path(__file__).parent
@@ -128,10 +129,22 @@ def test_commands_are_json_from_this_origin_and_abort_is_confirmed() -> None:
         assert sent == [("abort", "drone-1"), ("hold", None)]
 
 
-def test_the_page_greys_the_commands_without_an_operator() -> None:
-    with stand_in_server() as server, browser_page() as (page, outside):
+def test_the_page_greys_the_commands_without_an_operator_and_draws_no_fly_zones() -> None:
+    with stand_in_server(static=static_with_no_fly()) as server, \
+            browser_page() as (page, outside):
         page.goto(f"http://127.0.0.1:{server.port}/")
         page.wait_for_selector('[data-card="drone-1"]')
+        # The no-fly zones (a square school, a circular tank farm) and the drone's route.
+        page.wait_for_selector("path.no-fly")
+        zones = page.eval_on_selector_all("path.no-fly", "els => els.map(e => ({"
+                                          "stroke: e.getAttribute('stroke'), "
+                                          "fill: e.getAttribute('fill'), "
+                                          "d: e.getAttribute('d')}))")
+        assert len(zones) == 2 and all(z["stroke"] == "#b10026" == z["fill"] for z in zones)
+        corners = sorted(z["d"].count("L") + 1 for z in zones)  # Leaflet thins the 64-gon
+        assert corners[0] == 4 and corners[1] > 8
+        assert page.locator("path.route").count() == 1
+        assert "no-fly zone" in page.locator(".map-legend").inner_text()
         buttons = page.locator('button[data-command][data-vehicle="drone-1"]')
         assert buttons.count() == 5
         assert all(buttons.nth(i).is_disabled() for i in range(5))

@@ -38,6 +38,24 @@ STATIC = {"name": "Stand-in incident", "incident": "stand-in",
           "planned_drops": [], "offline_loss": {"t": [0, 10], "loss": [1, 0.5]},
           "tiles": None}
 STATIC["fence"] = STATIC["region"]
+
+
+def static_with_no_fly() -> dict[str, Any]:
+    """STATIC with the no-fly layers the real snapshot gives for the small incident with a
+    school across its drone's way and a circular tank farm (a drop planned at [8.4, 2.4])."""
+    from gcs.modules.web.snapshot import json_safe, no_fly_layers
+    from gcs.plan.air_plan import plan_from_drop_points
+    from planner.drop_points import DropPoints
+    from planner.scenario import from_dict
+    from tests.support.incidents import small_incident
+
+    zones = [{"name": "school", "polygon_enu": [[-30, -70], [0, -70], [0, -20], [-30, -20]]},
+             {"name": "tank farm", "center_enu": [40, 60], "radius_m": 20}]
+    scenario = from_dict(small_incident(no_fly=zones))
+    plan = plan_from_drop_points(scenario, DropPoints({"drone-1": (8.4, 2.4)}, True, None))
+    return {**STATIC, **json_safe(no_fly_layers(scenario, plan))}
+
+
 ONE_PIXEL_PNG = bytes.fromhex(
     "89504e470d0a1a0a0000000d4948445200000001000000010806000000"
     "1f15c4890000000d49444154789c6360000002000001e221bc330000000049454e44ae426082")
@@ -57,15 +75,15 @@ def stand_in_state(with_events: bool = False) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def stand_in_server(token: str | None = None, commands: list | None = None
-                    ) -> Iterator[WebServer]:
+def stand_in_server(token: str | None = None, commands: list | None = None,
+                    static: dict[str, Any] | None = None) -> Iterator[WebServer]:
     def command(name: str, vehicle: str | None) -> tuple[int, dict[str, Any]]:
         if commands is not None:
             commands.append((name, vehicle))
         return 200, {"results": []}
 
     server = WebServer(host="127.0.0.1", port=0, token=token,
-                       static=lambda: json.dumps(STATIC).encode(),
+                       static=lambda: json.dumps(static or STATIC).encode(),
                        importance_png=lambda: ONE_PIXEL_PNG, state=stand_in_state,
                        events_since=lambda seq: (seq, []), command=command)
     server.start()

@@ -1,7 +1,8 @@
 """What the live map shows, as JSON: the fixed layer once, the live state at every push.
 
-`static_layer` (computed once): the region and fence as GeoJSON, the importance field as a
-PNG with its lat/lon bounds, the planned drops and the offline loss curve. `live_state` (at
+`static_layer` (computed once): the region, fence and no-fly zones as GeoJSON, the
+importance field as a PNG with its lat/lon bounds, the planned drops with their routes round
+the zones, and the offline loss curve. `live_state` (at
 the push rate): `t`, `loss`, `vehicles` and `drops` in the report's form (each vehicle's
 report entry with its live fields added), the ground layer's Voronoi cells as GeoJSON, the
 trails and the loss curve. Coordinates go out as GeoJSON [lon, lat]; ENU points are
@@ -115,7 +116,31 @@ def static_layer(scenario: Scenario, plan: Any, *, tiles: bool) -> dict[str, Any
     if staging is not None:
         lon, lat = lonlat_of(np.array([staging], dtype=float), scenario)[0]
         out["staging"] = {"lat": lat, "lon": lon}
+    if getattr(scenario, "no_fly", None):
+        out.update(no_fly_layers(scenario, plan))
     return json_safe(out)
+
+
+def no_fly_layers(scenario: Scenario, plan: Any) -> dict[str, Any]:
+    """The no-fly zones (a FeatureCollection, a circle as its 64-gon) and each drone's route
+    round them ([lat, lon] points from its start to its drop; only drones that turn)."""
+    from gcs.plan.air_plan import drop_route
+    from planner.no_fly import zones
+
+    features = []
+    for z in zones(scenario):
+        ring = lonlat_of(np.asarray(z.shape().exterior.coords, dtype=float), scenario)
+        features.append(polygon_feature(ring, kind="no_fly", name=z.name,
+                                        shape="circle" if z.is_circle else "polygon"))
+    routes = []
+    for d in plan.drops:
+        turns = drop_route(d, scenario).out
+        if not turns:
+            continue
+        start = plan.homes[d.drone_id].enu
+        path = lonlat_of(np.array([start, *turns, d.enu], dtype=float), scenario)
+        routes.append({"vehicle": d.drone_id, "path": [[lat, lon] for lon, lat in path]})
+    return {"no_fly": {"type": "FeatureCollection", "features": features}, "routes": routes}
 
 
 ELLIPSE_POINTS = 48

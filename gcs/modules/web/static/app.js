@@ -11,6 +11,7 @@ const COLORS = {
   idle: "#7b8794", armed: "#e08e00", air: "#1f6feb", dropped: "#8e24aa", landed: "#2e7d32",
   lost: "#d62828", robot: "#00838f", sensor: "#c2185b",
 };
+const NO_FLY = "#b10026";
 const COMMAND_LABELS = { hold: "Hold", resume: "Resume", rtl: "Return", land: "Land", abort: "Abort" };
 const ALARM_EVENTS = new Set(["lost", "link_lost", "robot_lost", "rejected_release", "error", "aborted", "level_exceeded"]);
 const STALE_LINK_S = 3;
@@ -29,6 +30,7 @@ legend.onAdd = () => {
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="rgba(142,36,170,0.12)" stroke="${COLORS.dropped}" stroke-width="2" stroke-dasharray="3 2"/></svg> re-targeted drop`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><rect x="-5" y="-5" width="10" height="10" transform="rotate(45)" fill="${COLORS.dropped}"/></svg> actual drop`,
     `<svg width="16" height="16"><line x1="0" y1="8" x2="16" y2="8" stroke="${COLORS.lost}" stroke-width="2" stroke-dasharray="5 3"/></svg> fence`,
+    `<svg width="16" height="16"><rect x="1" y="3" width="14" height="10" fill="rgba(177,0,38,0.3)" stroke="${NO_FLY}" stroke-width="2"/></svg> no-fly zone (with the route round it)`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><ellipse rx="8" ry="4" fill="none" stroke="${COLORS.estimate}" stroke-width="2"/><path d="M-3,0 L3,0 M0,-3 L0,3" stroke="${COLORS.estimate}" stroke-width="2"/></svg> estimated source (2σ)`,
     `<svg width="16" height="16"><rect x="1" y="3" width="14" height="10" fill="rgba(214,39,40,0.35)" stroke="#d62728" stroke-width="2"/></svg> threat zone, p ≥ 0.5 (red / orange / yellow: highest level down)`,
     `<svg width="16" height="16"><rect x="1" y="3" width="14" height="10" fill="none" stroke="#ff7f0e" stroke-width="2" stroke-dasharray="4 3"/></svg> threat zone, p ≥ 0.05`,
@@ -91,6 +93,15 @@ function drawStatic(s) {
   L.geoJSON(s.fence, { style: { color: COLORS.lost, weight: 2, dashArray: "8 6", fill: false } }).addTo(map);
   const region = L.geoJSON(s.region, { style: { color: "#1d2733", weight: 2, fill: false } }).addTo(map);
   map.fitBounds(region.getBounds(), { padding: [30, 30] });
+  // No-fly zones and the planned routes round them (once the map has a view: Leaflet clips to it).
+  if (s.no_fly) {
+    L.geoJSON(s.no_fly, { style: { className: "no-fly", color: NO_FLY, weight: 2, fillColor: NO_FLY, fillOpacity: 0.3 },
+      onEachFeature: (f, layer) => layer.bindTooltip(`no-fly zone: ${f.properties.name}`) }).addTo(map);
+  }
+  for (const r of s.routes || []) {
+    L.polyline(r.path, { className: "route", color: COLORS.dropped, weight: 2, dashArray: "6 4", interactive: true })
+      .bindTooltip(`route of ${r.vehicle} round the no-fly zones`).addTo(map);
+  }
   if (s.staging) {
     L.circleMarker([s.staging.lat, s.staging.lon], { radius: 6, color: "#1d2733", weight: 2, fillColor: "#fff", fillOpacity: 1 })
       .bindTooltip("staging").addTo(map);
