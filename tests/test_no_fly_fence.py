@@ -3,7 +3,8 @@
 AC_Fence's words and action.
 
 The upload runs over real MAVLink bytes on loopback TCP to the simulator's fence store; the
-breaches run on a manual clock through the direct link (real bytes, no socket).
+breaches run on a manual clock through the direct link (real bytes, no socket); one
+embedded `gcs plan` run flies the route round the zones with the fence on.
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ from gcs.plan.fence_plan import fence_polygon
 from planner import no_fly
 from planner.geo import enu2_to_latlon, latlon_to_enu2
 from planner.scenario import NoFlyZone
+from tests.support.events import read_events
+from tests.support.gcs_runs import check_complete_run, run_gcs
+from tests.support.incidents import small_incident, write_yaml
 from tests.support.sim_drone_kit import M, SimBench, small_scenario
 from vehicles_sim.drone_fleet import DroneFleet
 
@@ -138,3 +142,32 @@ def test_flying_through_a_zone_breaches_the_polygon_fence_and_returns(target, zo
         finally:
             gcs.close()
 
+
+
+# slow: a whole mission at 40x in subprocesses, ~10 s
+@pytest.mark.e2e
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_an_embedded_run_flies_round_the_school_with_the_exclusion_fence_on(tmp_path):
+    # The school lies across the straight line from the staging point to the drop
+    # (tests/test_gcs_geo_export.py's dry run: 2 turns each way).
+    school = {"name": "school", "polygon_enu": [[-30, -70], [0, -70], [0, -20], [-30, -20]]}
+    tank = {"name": "tank farm", "center_enu": [40, 60], "radius_m": 20}
+    scenario = write_yaml(tmp_path / "zones.yaml", small_incident(
+        incident="gcs-no-fly-e2e", no_fly=[school, tank]))
+    proc = run_gcs(tmp_path, scenario, "--plan-out", str(tmp_path / "drop.plan"))
+    report = check_complete_run(tmp_path, proc)
+    events = read_events(tmp_path / "events.jsonl")
+    (installed,) = [e for e in events if e["type"] == "fence_installed"]
+    assert installed["exclusions"] == 2
+    (vehicle,) = [v for v in report["vehicles"] if v["id"] == "drone-1"]
+    assert [z["name"] for z in vehicle["fence"]["exclusions"]] == ["school", "tank farm"]
+    assert vehicle["fence"]["items"] == 4 + 4 + 1
+    # ArduPilot's shape: home 0, take-off 1, speed 2, turns 3-4, drop 5, release 6,
+    # turns 7-8, RTL 9: every turn reached, and never a breach on the way.
+    reached = {e["seq"] for e in events if e["type"] == "waypoint_reached"}
+    assert {3, 4, 5, 7, 8} <= reached
+    texts = [e["text"] for e in events if e["type"] == "statustext"]
+    assert not [t for t in texts if "fence" in t.lower()], texts
+    (drop,) = report["drops"]
+    assert len(drop["planned"]["route_enu"]) == 2
