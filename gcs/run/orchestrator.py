@@ -124,6 +124,9 @@ class LiveRun:
                 resume.resume_tracks(ctx, self.saved)
                 self._start_ticking()
             else:
+                for drop in ctx.plan.drops:  # a drop moved out of a no-fly zone is said
+                    if drop.no_fly_note:
+                        ctx.emit("warning", drop.drone_id, message=drop.no_fly_note)
                 self._start_ticking()  # the ground layer moves from t = 0, as in the paper
                 self._connect(ctx.simulated.urls or options.connect)
                 self._launch()
