@@ -140,21 +140,34 @@ def route(start: Sequence[float], goal: Sequence[float], zone_list: Sequence[Zon
           what: str = "route") -> list[XY]:
     """The waypoints strictly between `start` and `goal` of the shortest path that enters no
     zone grown by `margin_m` and whose turns lie inside `fence_box` (xmin, xmax, ymin, ymax)
-    less FENCE_INSET_M; [] for the straight line. NoFlyError when no such path exists."""
+    less FENCE_INSET_M; [] for the straight line. NoFlyError when no such path exists, or
+    when the goal lies within the margin or the start inside a zone.
+
+    A start within the margin (a drone in flight, re-targeted where it cut a corner) leaves
+    on an edge that keeps 90 % of the clearance it has; every other edge keeps the margin."""
     a = (float(start[0]), float(start[1]))
     b = (float(goal[0]), float(goal[1]))
     if not zone_list:
         return []
     obstacle = unary_union([z.grown(margin_m) for z in zone_list])
     shapely.prepare(obstacle)
-    for name, p in (("start", a), ("goal", b)):
-        if obstacle.relate_pattern(Point(p), "T********"):
-            z = zone_at(p, zone_list, margin_m)
-            raise NoFlyError(f"{what}: the {name} [{p[0]:.1f}, {p[1]:.1f}] lies within "
-                             f"{margin_m:g} m of no-fly zone {z.name if z else '?'!r}")
+    if obstacle.relate_pattern(Point(b), "T********"):
+        z = zone_at(b, zone_list, margin_m)
+        raise NoFlyError(f"{what}: the goal [{b[0]:.1f}, {b[1]:.1f}] lies within "
+                         f"{margin_m:g} m of no-fly zone {z.name if z else '?'!r}")
+    from_start = obstacle
+    if obstacle.relate_pattern(Point(a), "T********"):
+        inside = zone_at(a, zone_list)
+        if inside is not None:
+            raise NoFlyError(f"{what}: the start [{a[0]:.1f}, {a[1]:.1f}] lies in no-fly "
+                             f"zone {inside.name!r}")
+        clearance = min(Point(a).distance(z.shape()) for z in zone_list)
+        from_start = unary_union([z.grown(0.9 * clearance) for z in zone_list])
+        shapely.prepare(from_start)
 
     def clear(p: XY, q: XY) -> bool:
-        return not obstacle.relate_pattern(LineString([p, q]), "T********")
+        near = from_start if a in (p, q) else obstacle
+        return not near.relate_pattern(LineString([p, q]), "T********")
 
     if clear(a, b):
         return []

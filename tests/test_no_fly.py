@@ -183,3 +183,19 @@ def test_the_sarasota_no_fly_config_puts_the_school_between_staging_and_drop():
                          (r.xmin - m, r.xmax + m, r.ymin - m, r.ymax + m))
     assert turns
     assert no_fly.path_clearance_m([scenario.staging, *turns, drop], zones) >= 9.9
+
+
+def test_a_start_within_the_margin_leaves_it_and_a_start_inside_a_zone_is_refused():
+    # A drone in flight that cut a corner: 4 m from the school's west edge (margin 10 m).
+    zones = no_fly.zones(_scenario(SCHOOL))
+    box = (-120.0, 120.0, -120.0, 120.0)
+    start = (-34.0, -45.0)
+    turns = no_fly.route(start, (50.0, 0.0), zones, 10.0, box)
+    assert turns
+    school = zones[0].shape()
+    assert LineString([start, turns[0]]).distance(school) >= 0.9 * 4.0 - 1e-6
+    assert LineString([turns[0], *turns[1:], (50.0, 0.0)]).distance(school) >= 9.9
+    with pytest.raises(no_fly.NoFlyError, match="the start .* lies in no-fly zone 'school'"):
+        no_fly.route((-10.0, -45.0), (50.0, 0.0), zones, 10.0, box)
+    with pytest.raises(no_fly.NoFlyError, match="the goal .* within 10 m of no-fly zone"):
+        no_fly.route((-80.0, -80.0), (5.0, -45.0), zones, 10.0, box)

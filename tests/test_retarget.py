@@ -10,19 +10,28 @@ track's plan is the new one from the verified upload on.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
 import pytest
+from shapely.geometry import LineString
 
 from gcs.core.module import DroneTrack
 from gcs.mavlink.autopilot import Autopilot
 from gcs.mavlink.link import MavLink
 from gcs.mavlink.vehicle import Vehicle
 from gcs.modules.retarget import retarget
-from gcs.plan.air_plan import PlannedDrop, drop_waypoint_seq, mission_items
+from gcs.plan.air_plan import (
+    PlannedDrop,
+    drop_route,
+    drop_waypoint_seq,
+    first_leg_seq,
+    mission_items,
+)
+from planner import no_fly
 from planner.geo import enu2_to_latlon, latlon_to_enu2
-from planner.scenario import from_dict
+from planner.scenario import NoFlyZone, from_dict
 from tests.support.px4_like_vehicle import Px4LikeVehicle, mavlink
 
 SCENARIO = from_dict({
@@ -108,6 +117,43 @@ def test_a_drone_on_its_drop_leg_turns_to_the_new_point(cls, heading):
         takeoff = vehicle.mission.download()[0]
         assert takeoff.command == mavlink.MAV_CMD_NAV_TAKEOFF
         assert (takeoff.x, takeoff.y) == (round(27.3380 * 1e7), round(-82.5280 * 1e7))
+    finally:
+        v.close()
+        link.close()
+
+
+def test_a_drone_re_targeted_across_a_no_fly_zone_flies_round_it_from_where_it_is():
+    # The school lies across the way north to the new point. From the drone's start the
+    # short way round is west of it; from where the drone is (60 m east, flying to the old
+    # point) it is east: the new route starts there, not behind the drone.
+    zone = NoFlyZone(name="school", polygon_enu=[(-10, 80), (30, 80), (30, 120), (-10, 120)])
+    scenario = SCENARIO.model_copy(update={"no_fly": [zone]})
+    school = no_fly.zones(scenario)[0].shape()
+    link, v, vehicle, track, wp = _fly_to_drop(Px4LikeVehicle)
+    try:
+        deadline = time.monotonic() + 10.0
+        while latlon_to_enu2(*v.position()[:2], scenario.origin)[0] < 60.0:
+            assert time.monotonic() < deadline, "the drone never got 60 m east"
+            time.sleep(0.02)
+        from_start = drop_route(dataclasses.replace(track.drop, enu=NEW), scenario).out
+        assert from_start[0][0] < -10.0  # west of the school
+        done = retarget(track, NEW, scenario)
+        assert done.warning is None
+        new_wp = drop_waypoint_seq(track.items)
+        assert new_wp is not None and new_wp > wp  # turns before the new drop waypoint
+        first = track.items[first_leg_seq(track.items)]
+        assert latlon_to_enu2(first.lat, first.lon, scenario.origin)[0] > 30.0  # east of it
+        flown: list[tuple[float, float]] = []
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            lat, lon, _ = v.position()
+            flown.append(latlon_to_enu2(lat, lon, scenario.origin))
+            if math.dist(flown[-1], NEW) < 1.0:
+                break
+            time.sleep(0.02)
+        assert math.dist(flown[-1], NEW) < 1.0, flown[-1]
+        clearance = LineString(flown).distance(school)
+        assert clearance >= 0.9 * scenario.flight.no_fly_margin_m, clearance
     finally:
         v.close()
         link.close()

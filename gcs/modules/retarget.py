@@ -8,6 +8,8 @@ upload in AUTO anyway; vehicles_sim.mission_store/copter.auto.mission_changed do
 same); PX4 refuses that command as UNSUPPORTED but keeps its current index over the upload
 and reloads the current item, which MISSION_CURRENT confirms (else MISSION_SET_CURRENT).
 A drone still before the waypoint (taking off) just reads the new item when it gets there.
+With no-fly zones, a drone already flying its route gets a new route from where it is, and
+is sent to that route's first leg (the turns planned from its start may lie behind it).
 A GUIDED reposition was not chosen: it leaves AUTO, so the mission's gripper item would not
 run, and the drop evidence (MISSION_ITEM_REACHED of the waypoint) the drop checks use would
 be lost.
@@ -24,8 +26,14 @@ from typing import Any
 from gcs.core.module import DroneTrack
 from gcs.mavlink import commands, mission
 from gcs.mavlink.autopilot import Autopilot
-from gcs.plan.air_plan import PlannedDrop, drop_waypoint_seq, mission_items, place_drop
-from planner.geo import enu2_to_latlon
+from gcs.plan.air_plan import (
+    PlannedDrop,
+    drop_waypoint_seq,
+    first_leg_seq,
+    mission_items,
+    place_drop,
+)
+from planner.geo import enu2_to_latlon, latlon_to_enu2
 from planner.no_fly import NoFlyError
 from protocol.mavlink import mavlink
 
@@ -64,18 +72,20 @@ def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Reta
     track.drop and track.items. RetargetError (the old plan stays) when the new mission
     is not on board; once it is, the plan is the new one whatever follows."""
     assert track.drop is not None
+    v = track.vehicle
+    # Where it was heading before the upload: an autopilot may reset its index on one.
+    state = v.state()
+    current = state.mission_current if state is not None else None
+    here = _on_its_way(track, state, scenario)
     try:  # a goal in a no-fly zone moves out of it, and the route goes round them
         enu, note = place_drop(scenario, track.drop.drone_id, enu)
         lat, lon = enu2_to_latlon(enu, scenario.origin)
         new = dataclasses.replace(track.drop, enu=(float(enu[0]), float(enu[1])), lat=lat,
                                   lon=lon, no_fly_note=note)
-        v = track.vehicle
-        items = mission_items(new, scenario, v.autopilot, track.home_alt_m, track.home_latlon)
+        items = mission_items(new, scenario, v.autopilot, track.home_alt_m, track.home_latlon,
+                              route_from=here)
     except NoFlyError as exc:
         raise RetargetError(str(exc)) from None
-    # Where it was heading before the upload: an autopilot may reset its index on one.
-    state = v.state()
-    current = state.mission_current if state is not None else None
     try:
         v.mission.upload(items)
         problems = v.mission.verify(items, v.mission.download())
@@ -87,10 +97,25 @@ def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Reta
     with track.lock:
         track.drop = new
         track.items = items
-    if wp is None or current is None or current < wp:
+    if here is not None:  # flying the route: on to the new route's first leg from here
+        wp = first_leg_seq(items)
+    elif wp is None or current is None or current < wp:
         return Retargeted(new, "not needed: the drone reads the new waypoint when it gets there")
+    assert wp is not None
     heading, warning = _head_for(v, wp)
     return Retargeted(new, heading, warning)
+
+
+def _on_its_way(track: DroneTrack, state: Any, scenario: Any) -> tuple[float, float] | None:
+    """Where (ENU) a drone flying its legs to the drop is, when the scenario has no-fly
+    zones: its new route round them starts there, since the turns planned from its start
+    may lie behind it. None otherwise (no zones, no position, or still taking off)."""
+    if not getattr(scenario, "no_fly", None) or state is None or state.position is None:
+        return None
+    leg = first_leg_seq(track.items)
+    if leg is None or state.mission_current is None or state.mission_current < leg:
+        return None
+    return latlon_to_enu2(state.position.lat, state.position.lon, scenario.origin)
 
 
 def _head_for(v: Any, wp: int) -> tuple[str, str | None]:

@@ -93,22 +93,40 @@ class Route:
                 [enu2_to_latlon(p, o) for p in self.back])
 
 
-def drop_route(drop: PlannedDrop, scenario: Scenario) -> Route:
-    """The route of `drop`'s drone (no turns without zones); no_fly.NoFlyError without one."""
+def drop_route(drop: PlannedDrop, scenario: Scenario,
+               start: tuple[float, float] | None = None) -> Route:
+    """The route of `drop`'s drone (no turns without zones): out from its planned start, or
+    from `start` (ENU: where a re-targeted drone is now), back to its planned start.
+    no_fly.NoFlyError without one."""
     zone_list = no_fly.zones(scenario)
     if not zone_list:
         return Route([], [])
     drone = next(a for a in scenario.drones if a.id == drop.drone_id)
-    start = scenario.start_of(drone)
+    home = scenario.start_of(drone)
     margin, fence = scenario.flight.no_fly_margin_m, fence_box(scenario)
-    out = no_fly.route(start, drop.enu, zone_list, margin, fence, what=f"{drop.drone_id} route")
-    # The way back is the way out reversed: the shortest path is the same both ways.
-    return Route(out, out[::-1])
+    what = f"{drop.drone_id} route"
+    back = no_fly.route(home, drop.enu, zone_list, margin, fence, what=what)
+    # The shortest path is the same both ways: the way back is the way out reversed.
+    out = back if start is None else no_fly.route(start, drop.enu, zone_list, margin, fence,
+                                                  what=what)
+    return Route(out, back[::-1])
+
+
+def first_leg_seq(items: Sequence[Any]) -> int | None:
+    """Seq of the first navigation item after the take-off: the first turn of the route, or
+    the drop waypoint itself without turns (None without a take-off)."""
+    from gcs.mavlink.mission import MAV_CMD_NAV_TAKEOFF
+
+    takeoff = next((it.seq for it in items if it.command == MAV_CMD_NAV_TAKEOFF), None)
+    if takeoff is None:
+        return None
+    return next((it.seq for it in items if it.seq > takeoff and not it.is_do), None)
 
 
 def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
                   home_alt_m: float | None = None,
-                  home_latlon: tuple[float, float] | None = None) -> list[Any]:
+                  home_latlon: tuple[float, float] | None = None,
+                  route_from: tuple[float, float] | None = None) -> list[Any]:
     """The drop mission of one drone, shaped for `autopilot` (gcs.mavlink.mission items): take off
     to its altitude, set its speed, fly to the drop point, release, return to launch.
 
@@ -117,6 +135,8 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
     origin (a vehicle whose home is higher would be sent to take off below the ground).
     `home_latlon` likewise: PX4 flies to the take-off item's position, so it is the
     vehicle's home, not the scenario's staging point, where it is known.
+    `route_from` (ENU): the route round no-fly zones starts there, not at the planned start
+    (a drone re-targeted in flight).
     """
     from gcs.mavlink.mission import drop_mission  # pymavlink: only when missions are built
 
@@ -124,7 +144,7 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
     home = home_of(scenario, drone)
     alt = home.alt_m if home_alt_m is None else home_alt_m
     lat, lon = (home.lat, home.lon) if home_latlon is None else home_latlon
-    via_out, via_back = drop_route(drop, scenario).latlon(scenario)
+    via_out, via_back = drop_route(drop, scenario, route_from).latlon(scenario)
     return drop_mission(
         autopilot,
         home=(lat, lon, alt),
