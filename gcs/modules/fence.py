@@ -22,7 +22,7 @@ drone whose fence cannot be installed does not fly unless `--force fence`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs.core.module import DroneTrack, RunModule
 from gcs.errors import RunFailed
@@ -31,8 +31,6 @@ from gcs.mavlink.autopilot import Autopilot
 from gcs.mavlink.link import LinkError
 from gcs.mavlink.mission import MissionError, MissionItem
 from gcs.plan.fence_plan import fence_polygon
-from planner import no_fly
-from planner.no_fly import Zone
 from planner.scenario import Scenario
 from protocol.mission_item import (
     MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
@@ -42,6 +40,9 @@ from protocol.mission_item import (
     MAV_FRAME_GLOBAL_INT,
     MISSION_TYPE_FENCE,
 )
+
+if TYPE_CHECKING:
+    from planner.no_fly import Zone
 
 FENCE_TYPE_ALT_MAX = 1
 FENCE_TYPE_POLYGON = 4
@@ -142,7 +143,11 @@ def install(vehicle: Any, scenario: Scenario) -> FenceOutcome:
     """Upload, read back, compare and enable the fence on one vehicle."""
     polygon = fence_polygon(scenario)
     ceiling = scenario.flight.max_altitude_m
-    zones = no_fly.zones(scenario)
+    zones: list[Zone] = []
+    if scenario.no_fly:
+        from planner.no_fly import zones as no_fly_zones  # shapely: only with zones
+
+        zones = no_fly_zones(scenario)
     items = fence_items(polygon, zones)
     outcome = FenceOutcome(polygon, ceiling, exclusions=zones, items=len(items))
     try:

@@ -34,7 +34,6 @@ from gcs.plan.air_plan import (
     place_drop,
 )
 from planner.geo import enu2_to_latlon, latlon_to_enu2
-from planner.no_fly import NoFlyError
 from protocol.mavlink import mavlink
 
 
@@ -77,6 +76,11 @@ def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Reta
     state = v.state()
     current = state.mission_current if state is not None else None
     here = _on_its_way(track, state, scenario)
+    refused: tuple[type[Exception], ...] = ()
+    if getattr(scenario, "no_fly", None):
+        from planner.no_fly import NoFlyError  # shapely: only for scenarios with zones
+
+        refused = (NoFlyError,)
     try:  # a goal in a no-fly zone moves out of it, and the route goes round them
         enu, note = place_drop(scenario, track.drop.drone_id, enu)
         lat, lon = enu2_to_latlon(enu, scenario.origin)
@@ -84,7 +88,7 @@ def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Reta
                                   lon=lon, no_fly_note=note)
         items = mission_items(new, scenario, v.autopilot, track.home_alt_m, track.home_latlon,
                               route_from=here)
-    except NoFlyError as exc:
+    except refused as exc:
         raise RetargetError(str(exc)) from None
     try:
         v.mission.upload(items)

@@ -20,7 +20,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from planner import no_fly
 from planner.drop_points import DropPoints, drop_points
 from planner.geo import enu2_to_latlon
 from planner.record import RunRecord
@@ -98,9 +97,11 @@ def drop_route(drop: PlannedDrop, scenario: Scenario,
     """The route of `drop`'s drone (no turns without zones): out from its planned start, or
     from `start` (ENU: where a re-targeted drone is now), back to its planned start.
     no_fly.NoFlyError without one."""
-    zone_list = no_fly.zones(scenario)
-    if not zone_list:
+    if not scenario.no_fly:
         return Route([], [])
+    from planner import no_fly  # shapely: only for scenarios with zones
+
+    zone_list = no_fly.zones(scenario)
     drone = next(a for a in scenario.drones if a.id == drop.drone_id)
     home = scenario.start_of(drone)
     margin, fence = scenario.flight.no_fly_margin_m, fence_box(scenario)
@@ -182,9 +183,11 @@ def place_drop(scenario: Scenario, drone_id: str, goal: tuple[float, float]
                ) -> tuple[tuple[float, float], str | None]:
     """Where a drop goal may go: itself, or the nearest admissible point out of a no-fly
     zone, with the note saying so (no_fly.NoFlyError when the region has none)."""
-    zone_list = no_fly.zones(scenario)
-    if not zone_list:
+    if not scenario.no_fly:
         return (float(goal[0]), float(goal[1])), None
+    from planner import no_fly  # shapely: only for scenarios with zones
+
+    zone_list = no_fly.zones(scenario)
     placed = no_fly.admissible_drop(goal, zone_list, scenario.flight.no_fly_margin_m,
                                     scenario.region.bounds, drone_id)
     return placed.enu, (placed.note(drone_id, goal) if placed.zone else None)
@@ -195,12 +198,17 @@ def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
     UserError for a drop the zones refuse (no admissible point, no route)."""
     from gcs.errors import UserError
 
+    refused: tuple[type[Exception], ...] = ()
+    if scenario.no_fly:
+        from planner.no_fly import NoFlyError
+
+        refused = (NoFlyError,)
     centroids = points.points
     drops: list[PlannedDrop] = []
     for drone in scenario.drones:
         try:
             enu, note = place_drop(scenario, drone.id, centroids[drone.id])
-        except no_fly.NoFlyError as exc:
+        except refused as exc:
             raise UserError(f"scenario no_fly: {exc}") from None
         lat, lon = enu2_to_latlon(enu, scenario.origin)
         payload = scenario.payload_of(drone)
@@ -221,7 +229,7 @@ def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
         )
         try:
             drop_route(drops[-1], scenario)
-        except no_fly.NoFlyError as exc:
+        except refused as exc:
             raise UserError(f"scenario no_fly: {exc}: drop refused") from None
     homes = {a.id: home_of(scenario, a) for a in scenario.agents}
     return AirPlan(drops=drops, homes=homes, offline=points.record,

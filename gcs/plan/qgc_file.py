@@ -163,8 +163,12 @@ def write_mission_plans(
     from gcs.mavlink.autopilot import Autopilot, rules
     from gcs.plan.air_plan import mission_items
     from gcs.plan.fence_plan import fence_polygon
-    from planner.no_fly import zones
 
+    no_fly: list[Any] = []
+    if getattr(scenario, "no_fly", None):
+        from planner.no_fly import zones  # shapely: only for scenarios with zones
+
+        no_fly = zones(scenario)
     firmware = {Autopilot.ARDUPILOT: MAV_AUTOPILOT_ARDUPILOTMEGA, Autopilot.PX4: MAV_AUTOPILOT_PX4}
     paths = plan_paths(path, [d.drone_id for d in plan.drops])
     for drop in plan.drops:
@@ -179,7 +183,7 @@ def write_mission_plans(
             cruise_speed=drop.cruise_speed_mps,
             hover_speed=drop.cruise_speed_mps,  # a multicopter's mission speed in QGC
             geofence=fence_polygon(scenario),
-            no_fly=zones(scenario),
+            no_fly=no_fly,
         )
         write_plan(paths[drop.drone_id], doc)
     return paths

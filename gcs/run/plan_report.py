@@ -5,7 +5,6 @@ from __future__ import annotations
 from gcs.core.options import RunOptions
 from gcs.output.report import THRESHOLDS, RunReport, threshold_key
 from gcs.plan.air_plan import AirPlan, drop_route
-from planner import no_fly
 
 
 def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
@@ -17,8 +16,10 @@ def new_report(options: RunOptions, plan: AirPlan) -> RunReport:
         report.add_planned_drop(
             drop.drone_id, drop.sensor_id, drop.lat, drop.lon, drop.enu, drop.altitude_m
         )
-    zone_list = no_fly.zones(scenario)
-    if zone_list:
+    if scenario.no_fly:
+        from planner import no_fly  # shapely: only for scenarios with zones
+
+        zone_list = no_fly.zones(scenario)
         report.extra["no_fly"] = [z.as_dict() for z in zone_list]
         for entry, drop in zip(report.drops, plan.drops, strict=True):
             out = drop_route(drop, scenario).out
