@@ -71,3 +71,22 @@ def test_held_is_the_hold_mode_after_an_acked_hold_only():
     assert not is_held(track, "BRAKE")  # braking of its own accord is not an operator hold
     track.machine.held = True
     assert is_held(track, "BRAKE") and not is_held(track, "RTL")  # a failsafe moved it on
+
+
+def test_with_turns_round_no_fly_zones_the_longest_leg_is_the_cruise():
+    # home 0, take-off 1, speed 2, turns 3 and 4, drop 5: the leg 4 -> 5 is the longest.
+    items = drop_mission(Autopilot.ARDUPILOT, home=(27.338, -82.528, 5.0), takeoff_alt_m=10.0,
+                         drop_lat=27.341, drop_lon=-82.525, drop_alt_m=10.0, speed_mps=15.0,
+                         via_out=[(27.3382, -82.5282), (27.3384, -82.5282)])
+    watch, track, report, events = _run(15.0)
+    track.items = items
+    track.machine.waypoint_reached(1)
+    _fly(watch, track, [6.0] * 10)  # the short legs: a stop at each turn
+    track.machine.waypoint_reached(3)
+    _fly(watch, track, [6.0] * 10)
+    track.machine.waypoint_reached(4)
+    _fly(watch, track, [15.0] * 8)
+    track.machine.waypoint_reached(5)
+    watch.on_finish()
+    assert report.vehicle("drone-1")["cruise_mps"]["flown"] == pytest.approx(15.0)
+    assert not events

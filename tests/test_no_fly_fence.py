@@ -153,8 +153,11 @@ def test_an_embedded_run_flies_round_the_school_with_the_exclusion_fence_on(tmp_
     # (tests/test_gcs_geo_export.py's dry run: 2 turns each way).
     school = {"name": "school", "polygon_enu": [[-30, -70], [0, -70], [0, -20], [-30, -20]]}
     tank = {"name": "tank farm", "center_enu": [40, 60], "radius_m": 20}
-    scenario = write_yaml(tmp_path / "zones.yaml", small_incident(
-        incident="gcs-no-fly-e2e", no_fly=[school, tank]))
+    # At 8 m/s the legs between the turns (the drone stops at each) are long enough to
+    # cruise, so the cruise check has nothing to say: no warning at all.
+    data = small_incident(incident="gcs-no-fly-e2e", no_fly=[school, tank])
+    data["agents"][0]["speed_mps"] = 8
+    scenario = write_yaml(tmp_path / "zones.yaml", data)
     proc = run_gcs(tmp_path, scenario, "--plan-out", str(tmp_path / "drop.plan"))
     report = check_complete_run(tmp_path, proc)
     events = read_events(tmp_path / "events.jsonl")
@@ -171,3 +174,4 @@ def test_an_embedded_run_flies_round_the_school_with_the_exclusion_fence_on(tmp_
     assert not [t for t in texts if "fence" in t.lower()], texts
     (drop,) = report["drops"]
     assert len(drop["planned"]["route_enu"]) == 2
+    assert not [e for e in events if e["type"] == "warning"]

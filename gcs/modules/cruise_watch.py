@@ -1,7 +1,8 @@
 """Each drone's cruise speed as flown, beside the plan's: `vehicles[].cruise_mps` in the report.
 
 Flown is the median ground speed (GLOBAL_POSITION_INT vx, vy, as the gate let them through)
-between the take-off item reached and the drop waypoint reached, while not held by the
+on the longest leg from the take-off item to the drop waypoint (the whole way without turns;
+a route round no-fly zones stops at each turn, which is not cruise), while not held by the
 operator. The planned drop times assume the planned speed: a drone more than SHORT_FRACTION
 short of it gets a warning (an airframe slower than the scenario says, or a speed an
 autopilot reset, as ArduCopter does on re-entering AUTO).
@@ -9,6 +10,7 @@ autopilot reset, as ArduCopter does on re-entering AUTO).
 
 from __future__ import annotations
 
+import math
 import statistics
 from typing import Any
 
@@ -21,10 +23,27 @@ SHORT_FRACTION = 0.15
 MIN_SAMPLES = 4  # fewer (a leg of a second) say nothing about the cruise
 
 
+def _longest_leg(items: Any, takeoff: int, drop: int) -> tuple[int, int]:
+    """The seqs of the longest leg between consecutive navigation items from the take-off to
+    the drop waypoint (the first of equals)."""
+    navs = [it for it in items if takeoff <= it.seq <= drop and not it.is_do]
+
+    def length(a: Any, b: Any) -> float:
+        north = (b.x - a.x) * 0.011131884502145034  # metres per degE7 of latitude
+        east = (b.y - a.y) * 0.011131884502145034 * math.cos(math.radians(a.x / 1e7))
+        return math.hypot(north, east)
+
+    legs = list(zip(navs, navs[1:], strict=False))
+    if not legs:
+        return (takeoff, drop)
+    a, b = max(legs, key=lambda leg: length(*leg))
+    return (a.seq, b.seq)
+
+
 class CruiseWatch(RunModule):
     def __init__(self, ctx: Any) -> None:
         super().__init__(ctx)
-        self._legs: dict[str, tuple[int, int] | None] = {}  # take-off seq, drop waypoint seq
+        self._legs: dict[str, tuple[int, int] | None] = {}  # seqs of the longest leg's ends
         self._speeds: dict[str, list[float]] = {}
 
     def _leg(self, track: DroneTrack) -> tuple[int, int] | None:
@@ -33,7 +52,7 @@ class CruiseWatch(RunModule):
                             if it.command == MAV_CMD_NAV_TAKEOFF), None)
             drop = drop_waypoint_seq(track.items)
             self._legs[track.name] = (None if takeoff is None or drop is None
-                                      else (takeoff, drop))
+                                      else _longest_leg(track.items, takeoff, drop))
         return self._legs.get(track.name)
 
     def on_message(self, track: DroneTrack, msg: Any) -> None:
