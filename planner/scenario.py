@@ -21,7 +21,7 @@ import os
 import re
 import stat
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import TYPE_CHECKING, Annotated, Any, Literal, get_args
 
 import yaml
 from pydantic import (
@@ -34,6 +34,9 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+
+if TYPE_CHECKING:
+    from planner.airspace import Zone
 
 AgentType = Literal["drone", "ground_robot", "firefighter", "dropped_sensor"]
 GROUND_TYPES: tuple[str, ...] = ("ground_robot", "firefighter", "dropped_sensor")
@@ -394,8 +397,8 @@ class NoFlyZone(_Model):
             self._check_polygon(given[0], getattr(self, given[0]))
         return self
 
-    def zone(self, origin: Origin) -> Any:
-        """The zone in both frames (a planner.airspace.Zone) around `origin`."""
+    def zone(self, origin: Origin) -> Zone:
+        """The zone in both frames around `origin`."""
         import pymap3d
 
         from planner.airspace import Zone  # shapely: only for scenarios with zones
