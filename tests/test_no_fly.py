@@ -199,3 +199,14 @@ def test_a_start_within_the_margin_leaves_it_and_a_start_inside_a_zone_is_refuse
         no_fly.route((-10.0, -45.0), (50.0, 0.0), zones, 10.0, box)
     with pytest.raises(no_fly.NoFlyError, match="the goal .* within 10 m of no-fly zone"):
         no_fly.route((-80.0, -80.0), (5.0, -45.0), zones, 10.0, box)
+
+
+def test_the_dry_run_lines_say_the_move_and_the_turns():
+    from gcs.plan.summary import drop_lines
+
+    scenario = _scenario(SCHOOL, TANK)
+    moved = drop_lines(scenario, _plan(scenario, (-5.0, -45.0)))
+    assert moved[0] == ("gcs plan: drone-1: drop goal [-5.0, -45.0] lies in no-fly zone "
+                        "'school': moved 15.5 m to [10.5, -45.0], the nearest admissible point")
+    (line,) = drop_lines(scenario, _plan(scenario, (50.0, 0.0)))
+    assert "via 2 turns round no-fly zones" in line
