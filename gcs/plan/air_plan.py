@@ -4,6 +4,14 @@ The drop points come from planner.drop_points: the converged air-layer centroids
 drones' own Voronoi layer (paper section 7, phase 1) in the offline two-layer simulation. Here
 they become missions: converted from ENU to WGS84 around the scenario origin, with each
 drone's sensor, altitude and speed.
+
+No-fly zones (scenario `no_fly`, planner.no_fly): a drop goal inside one (or within
+flight.no_fly_margin_m of it) moves to the nearest admissible point, said in the drop's
+`no_fly_note`; the mission flies the shortest route that keeps the margin, from the drone's
+planned start to the drop and back, its turns NAV waypoints at the drop altitude before the
+drop waypoint and after the release. The route starts at the planned start, not the
+vehicle's reported home: the plan, the .plan file and the flown mission are the same, and
+pre-flight refuses a vehicle far from its planned start.
 """
 
 from __future__ import annotations
@@ -44,6 +52,7 @@ class PlannedDrop:
     lon: float
     altitude_m: float  # flight altitude above home at the release
     cruise_speed_mps: float
+    no_fly_note: str | None = None  # the goal was in a no-fly zone: where it moved and why
 
 
 @dataclass(frozen=True)
@@ -63,9 +72,62 @@ def home_of(scenario: Scenario, agent: Agent) -> Home:
     return Home(agent.id, (float(enu[0]), float(enu[1])), lat, lon, scenario.origin.alt_m)
 
 
+def fence_box(scenario: Scenario) -> tuple[float, float, float, float]:
+    """The inclusion fence in ENU (region grown by flight.fence_margin_m): the route's box."""
+    r, m = scenario.region, scenario.flight.fence_margin_m
+    return (r.xmin - m, r.xmax + m, r.ymin - m, r.ymax + m)
+
+
+@dataclass(frozen=True)
+class Route:
+    """A drone's way round the no-fly zones, ENU turns strictly between its ends."""
+
+    out: list[tuple[float, float]]  # planned start -> drop
+    back: list[tuple[float, float]]  # drop -> planned start
+
+    def latlon(self, scenario: Scenario) -> tuple[list[tuple[float, float]],
+                                                  list[tuple[float, float]]]:
+        o = scenario.origin
+        return ([enu2_to_latlon(p, o) for p in self.out],
+                [enu2_to_latlon(p, o) for p in self.back])
+
+
+def drop_route(drop: PlannedDrop, scenario: Scenario,
+               start: tuple[float, float] | None = None) -> Route:
+    """The route of `drop`'s drone (no turns without zones): out from its planned start, or
+    from `start` (ENU: where a re-targeted drone is now), back to its planned start.
+    no_fly.NoFlyError without one."""
+    if not scenario.no_fly:
+        return Route([], [])
+    from planner import no_fly  # shapely: only for scenarios with zones
+
+    zone_list = no_fly.zones(scenario)
+    drone = next(a for a in scenario.drones if a.id == drop.drone_id)
+    home = scenario.start_of(drone)
+    margin, fence = scenario.flight.no_fly_margin_m, fence_box(scenario)
+    what = f"{drop.drone_id} route"
+    back = no_fly.route(home, drop.enu, zone_list, margin, fence, what=what)
+    # The shortest path is the same both ways: the way back is the way out reversed.
+    out = back if start is None else no_fly.route(start, drop.enu, zone_list, margin, fence,
+                                                  what=what)
+    return Route(out, back[::-1])
+
+
+def first_leg_seq(items: Sequence[Any]) -> int | None:
+    """Seq of the first navigation item after the take-off: the first turn of the route, or
+    the drop waypoint itself without turns (None without a take-off)."""
+    from gcs.mavlink.mission import MAV_CMD_NAV_TAKEOFF
+
+    takeoff = next((it.seq for it in items if it.command == MAV_CMD_NAV_TAKEOFF), None)
+    if takeoff is None:
+        return None
+    return next((it.seq for it in items if it.seq > takeoff and not it.is_do), None)
+
+
 def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
                   home_alt_m: float | None = None,
-                  home_latlon: tuple[float, float] | None = None) -> list[Any]:
+                  home_latlon: tuple[float, float] | None = None,
+                  route_from: tuple[float, float] | None = None) -> list[Any]:
     """The drop mission of one drone, shaped for `autopilot` (gcs.mavlink.mission items): take off
     to its altitude, set its speed, fly to the drop point, release, return to launch.
 
@@ -74,6 +136,8 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
     origin (a vehicle whose home is higher would be sent to take off below the ground).
     `home_latlon` likewise: PX4 flies to the take-off item's position, so it is the
     vehicle's home, not the scenario's staging point, where it is known.
+    `route_from` (ENU): the route round no-fly zones starts there, not at the planned start
+    (a drone re-targeted in flight).
     """
     from gcs.mavlink.mission import drop_mission  # pymavlink: only when missions are built
 
@@ -81,6 +145,7 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
     home = home_of(scenario, drone)
     alt = home.alt_m if home_alt_m is None else home_alt_m
     lat, lon = (home.lat, home.lon) if home_latlon is None else home_latlon
+    via_out, via_back = drop_route(drop, scenario, route_from).latlon(scenario)
     return drop_mission(
         autopilot,
         home=(lat, lon, alt),
@@ -91,6 +156,8 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
         speed_mps=drop.cruise_speed_mps,
         hold_s=scenario.flight.hold_s,
         acceptance_radius_m=scenario.flight.acceptance_radius_m,
+        via_out=via_out,
+        via_back=via_back,
     )
 
 
@@ -112,11 +179,37 @@ def drop_waypoint_seq(items: Sequence[Any]) -> int | None:
     return max(navs) if navs else None
 
 
+def place_drop(scenario: Scenario, drone_id: str, goal: tuple[float, float]
+               ) -> tuple[tuple[float, float], str | None]:
+    """Where a drop goal may go: itself, or the nearest admissible point out of a no-fly
+    zone, with the note saying so (no_fly.NoFlyError when the region has none)."""
+    if not scenario.no_fly:
+        return (float(goal[0]), float(goal[1])), None
+    from planner import no_fly  # shapely: only for scenarios with zones
+
+    zone_list = no_fly.zones(scenario)
+    placed = no_fly.admissible_drop(goal, zone_list, scenario.flight.no_fly_margin_m,
+                                    scenario.region.bounds, drone_id)
+    return placed.enu, (placed.note(drone_id, goal) if placed.zone else None)
+
+
 def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
+    """The drops at the method's points (moved out of no-fly zones, routed round them);
+    UserError for a drop the zones refuse (no admissible point, no route)."""
+    from gcs.errors import UserError
+
+    refused: tuple[type[Exception], ...] = ()
+    if scenario.no_fly:
+        from planner.no_fly import NoFlyError
+
+        refused = (NoFlyError,)
     centroids = points.points
     drops: list[PlannedDrop] = []
     for drone in scenario.drones:
-        enu = centroids[drone.id]
+        try:
+            enu, note = place_drop(scenario, drone.id, centroids[drone.id])
+        except refused as exc:
+            raise UserError(f"scenario no_fly: {exc}") from None
         lat, lon = enu2_to_latlon(enu, scenario.origin)
         payload = scenario.payload_of(drone)
         drops.append(
@@ -131,8 +224,13 @@ def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
                 lon=lon,
                 altitude_m=scenario.flight_altitude_of(drone),
                 cruise_speed_mps=drone.speed_mps,
+                no_fly_note=note,
             )
         )
+        try:
+            drop_route(drops[-1], scenario)
+        except refused as exc:
+            raise UserError(f"scenario no_fly: {exc}: drop refused") from None
     homes = {a.id: home_of(scenario, a) for a in scenario.agents}
     return AirPlan(drops=drops, homes=homes, offline=points.record,
                    converged=points.converged)
