@@ -100,17 +100,39 @@ def _gcs_command(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess
                           timeout=timeout, env=ENV, stdin=subprocess.DEVNULL, cwd=ROOT)
 
 
-def test_gcs_command_refuses_bad_input_in_one_line(free_port):
+def _gcs_command_here(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
+    """`gcs command` in this process; the signal handlers `main` installs are put back."""
+    from gcs.app.cli import main
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    capsys.readouterr()
+    try:
+        try:
+            code = main(["command", *argv])
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+    return code, capsys.readouterr().err
+
+
+def test_gcs_command_refuses_bad_input_in_one_line(free_port, capsys):
     cases = [(["--incident", "a/b", "hold"], "--incident"),
              (["--incident", "x", "--vehicle", "d*", "hold"], "--vehicle"),
              (["--incident", "x", "--vehicle", "drone-1", "abort", "--yes"], "for one drone"),
              (["--incident", "x", "abort"], "pass --yes"),
              (["--incident", "x", "--zenoh", "tcp/nowhere", "hold"], "--zenoh"),
              (["--incident", "x", "--timeout", "-1", "hold"], "--timeout")]
-    for argv, said in cases:
-        done = _gcs_command(*argv)
-        assert done.returncode == 2, (argv, done.stderr)
-        assert said in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    # The first through a real process; the rest in this one (argument checks only: a
+    # process each cost ~1.5 s).
+    done = _gcs_command(*cases[0][0])
+    assert done.returncode == 2, (cases[0][0], done.stderr)
+    assert cases[0][1] in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    for argv, said in cases[1:]:
+        code, err = _gcs_command_here(capsys, *argv)
+        assert code == 2, (argv, err)
+        assert said in err and len(err.strip().splitlines()) == 1, err
     # Nothing listening there: not a user error, but nothing acked either.
     done = _gcs_command("--incident", "x", "--zenoh", f"tcp/127.0.0.1:{free_port()}", "hold")
     assert done.returncode == 1 and "Traceback" not in done.stderr
