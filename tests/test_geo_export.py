@@ -19,24 +19,15 @@ from planner.geo import enu2_to_latlon
 from planner.lab.cli import main
 from planner.scenario import from_dict
 from tests.support.geo_checks import check_geojson, check_kml
+from tests.support.incidents import SMALL_INCIDENT, small_incident
 
-SMALL = {
-    "name": "geo export incident",
-    "incident": "geo-export",
-    "origin": {"lat": 27.3380, "lon": -82.5280, "alt_m": 5.0},
-    "region": {"xmin": -100, "xmax": 120, "ymin": -90, "ymax": 100},
-    "importance": {"kind": "plume", "spill": [50.0, 0.0], "sigma_x": 15, "sigma_y": 60,
-                   "wind": {"k": 0.1, "y0": 0}},
-    "control": {"t_final_s": 40, "drop_tolerance_m": 0.1},
-    "staging": [-80, -80],
-    "agents": [
-        {"id": "drone-1", "type": "drone", "speed_mps": 15,
-         "payload": {"id": "sensor-1", "speed_mps": 5}},
-        {"id": "ugv-1", "type": "ground_robot", "speed_mps": 5, "start": [-60, -60]},
-        {"id": "ugv-2", "type": "ground_robot", "speed_mps": 5, "start": [-60, 60]},
-        {"id": "ugv-3", "type": "ground_robot", "speed_mps": 5, "start": [60, -60]},
-    ],
-}
+# The small incident on a region that is not square, over a short horizon.
+SMALL = small_incident(
+    name="geo export incident", incident="geo-export",
+    region={"xmin": -100, "xmax": 120, "ymin": -90, "ymax": 100},
+    control={"t_final_s": 40, "drop_tolerance_m": 0.1}, flight=None,
+    agents=[{k: v for k, v in SMALL_INCIDENT["agents"][0].items()
+             if k not in ("sysid", "altitude_m")}, *SMALL_INCIDENT["agents"][1:]])
 CONTRACT_KEYS = {"strategy", "drop_time_s", "time_to_loss_s", "final_loss", "max_speed_mps",
                  "trapping_events", "wall_time_s"}
 DEGREES = re.compile(r"^(\d+(?:\.\d+)?)°([NSEW])$")
