@@ -74,6 +74,16 @@ def _spot_term(c, n_above, s1, s2, n_below, threshold, noise2, rel):
     return total
 
 
+@njit(cache=True)
+def _zero_terms(n_above, s1, s2, n_below, threshold, noise2, rel, out):
+    """out[j] = spot j's term where no plume reaches it (c = 0); returns their sum."""
+    at_zero = 0.0
+    for j in range(out.shape[0]):
+        out[j] = _spot_term(0.0, n_above[j], s1[j], s2[j], n_below[j], threshold, noise2, rel)
+        at_zero += out[j]
+    return at_zero
+
+
 @njit(cache=True, parallel=True)
 def log_likelihoods(particles, px, py, n_above, s1, s2, n_below, model, out):
     """out[i] = sum over the pooled readings of log p(readings | particle i); readings below
@@ -88,12 +98,8 @@ def log_likelihoods(particles, px, py, n_above, s1, s2, n_below, model, out):
     threshold = model[M_THRESHOLD]
     noise2 = model[M_NOISE] * model[M_NOISE]
     rel = model[M_REL]
-    at_zero = 0.0
     zero_terms = np.empty(m)
-    for j in range(m):
-        zero_terms[j] = _spot_term(0.0, n_above[j], s1[j], s2[j], n_below[j], threshold,
-                                   noise2, rel)
-        at_zero += zero_terms[j]
+    at_zero = _zero_terms(n_above, s1, s2, n_below, threshold, noise2, rel, zero_terms)
     floor = 1e-9 * max(math.sqrt(noise2), 1e-12)
     for i in prange(n):
         p = particles[i]
@@ -152,12 +158,8 @@ def log_likelihoods_dispersion(particles, px, py, n_above, s1, s2, n_below, dmod
     threshold = dmodel[DM_THRESHOLD]
     noise2 = dmodel[DM_NOISE] * dmodel[DM_NOISE]
     rel = dmodel[DM_REL]
-    at_zero = 0.0
     zero_terms = np.empty(m)
-    for j in range(m):
-        zero_terms[j] = _spot_term(0.0, n_above[j], s1[j], s2[j], n_below[j], threshold,
-                                   noise2, rel)
-        at_zero += zero_terms[j]
+    at_zero = _zero_terms(n_above, s1, s2, n_below, threshold, noise2, rel, zero_terms)
     floor = 1e-9 * max(math.sqrt(noise2), 1e-12)
     urban = int(dmodel[DM_URBAN])
     for i in prange(n):
