@@ -17,6 +17,7 @@ is 0.2 s of wall time, well above a loaded machine's scheduling.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -62,6 +63,26 @@ def start_gcs(scenario: Path, run_dir: Path, port: int, zenoh_port: int,
             f"tcp/127.0.0.1:{zenoh_port}", "--yes", "--run-dir", str(run_dir), *extra]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             stdin=subprocess.DEVNULL, env=dict(os.environ, MAVLINK20="1"))
+
+
+@contextlib.contextmanager
+def flown_beside_a_neighbour(tmp_path: Path, speed_mps: float = 3.0):  # type: ignore[no-untyped-def]
+    """A `vehicles-sim` drone on TCP and `gcs plan --connect` flying it (60 s of vehicle time):
+    yields (gcs, run_dir, port, stack); what the test opens on `stack` is closed before the
+    GCS, if it still runs, is killed."""
+    scenario = write_scenario(tmp_path, speed_mps)
+    port, zenoh_port = free_port(), free_port()
+    run_dir = tmp_path / "run"
+    with vehicles_sim(scenario, port, zenoh_port, speedup=SPEEDUP,
+                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL):
+        gcs = start_gcs(scenario, run_dir, port, zenoh_port, "--t-final", "60")
+        try:
+            with contextlib.ExitStack() as stack:
+                yield gcs, run_dir, port, stack
+        finally:
+            if gcs.poll() is None:
+                gcs.send_signal(signal.SIGKILL)
+            gcs.wait()
 
 
 def wait_event(run_dir: Path, proc: subprocess.Popen[str], predicate) -> dict:  # type: ignore[no-untyped-def]
@@ -132,28 +153,16 @@ def gcs_sent(tlog: Path) -> dict[str, int]:
 @pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_disarm_in_flight_from_the_gcss_own_identity_is_an_alarm(tmp_path):
-    scenario = write_scenario(tmp_path, speed_mps=3)
-    port, zenoh_port = free_port(), free_port()
-    run_dir = tmp_path / "run"
-    with vehicles_sim(scenario, port, zenoh_port, speedup=SPEEDUP,
-                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL):
-        gcs = start_gcs(scenario, run_dir, port, zenoh_port, "--t-final", "60")
-        neighbour = None
-        try:
-            wait_event(run_dir, gcs, lambda e: e["type"] == "takeoff")
-            neighbour = Neighbour(port)  # from here on: what it reads is its own exchange
-            # Well clear of the ground (the take-off item climbs to 10 m).
-            wait_event(run_dir, gcs, lambda e: e["type"] == "waypoint_reached"
-                       or (e["type"] == "statustext" and "Reached" in e.get("text", "")))
-            neighbour.disarm()
-            change = wait_event(run_dir, gcs, lambda e: e["type"] == "unexpected_change")
-            out, err = end(gcs)
-        finally:
-            if neighbour is not None:
-                neighbour.close()
-            if gcs.poll() is None:
-                gcs.send_signal(signal.SIGKILL)
-                gcs.wait()
+    with flown_beside_a_neighbour(tmp_path) as (gcs, run_dir, port, stack):
+        wait_event(run_dir, gcs, lambda e: e["type"] == "takeoff")
+        neighbour = Neighbour(port)  # from here on: what it reads is its own exchange
+        stack.callback(neighbour.close)
+        # Well clear of the ground (the take-off item climbs to 10 m).
+        wait_event(run_dir, gcs, lambda e: e["type"] == "waypoint_reached"
+                   or (e["type"] == "statustext" and "Reached" in e.get("text", "")))
+        neighbour.disarm()
+        change = wait_event(run_dir, gcs, lambda e: e["type"] == "unexpected_change")
+        out, err = end(gcs)
     events = read_events(run_dir / "events.jsonl")
     (disarming,) = [e for e in events if e["type"] == "statustext"
                     and e["text"] == "Disarming motors"]
@@ -179,31 +188,19 @@ def test_a_disarm_in_flight_from_the_gcss_own_identity_is_an_alarm(tmp_path):
 @pytest.mark.extended
 @pytest.mark.timeout(300)
 def test_a_mission_replaced_by_another_process_is_an_alarm_and_compared(tmp_path):
-    scenario = write_scenario(tmp_path, speed_mps=3)
-    port, zenoh_port = free_port(), free_port()
-    run_dir = tmp_path / "run"
     lat, lon = SMALL_INCIDENT["origin"]["lat"], SMALL_INCIDENT["origin"]["lon"]
     foreign = [(0, M.MAV_CMD_NAV_WAYPOINT, lat, lon, 0.0),
                (3, M.MAV_CMD_NAV_TAKEOFF, lat, lon, 10.0),
                (3, M.MAV_CMD_NAV_WAYPOINT, lat + 0.0005, lon - 0.0005, 10.0),
                (2, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0.0, 0.0, 0.0)]
-    with vehicles_sim(scenario, port, zenoh_port, speedup=SPEEDUP,
-                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL):
-        gcs = start_gcs(scenario, run_dir, port, zenoh_port, "--t-final", "60")
-        neighbour = None
-        try:
-            wait_event(run_dir, gcs, lambda e: e["type"] == "takeoff")
-            neighbour = Neighbour(port)  # from here on: what it reads is its own exchange
-            assert neighbour.upload(foreign) == M.MAV_MISSION_ACCEPTED
-            change = wait_event(run_dir, gcs, lambda e: e["type"] == "unexpected_change")
-            compared = wait_event(run_dir, gcs, lambda e: e["type"] == "mission_compared")
-            out, err = end(gcs)  # the drone flies the neighbour's mission and lands
-        finally:
-            if neighbour is not None:
-                neighbour.close()
-            if gcs.poll() is None:
-                gcs.send_signal(signal.SIGKILL)
-                gcs.wait()
+    with flown_beside_a_neighbour(tmp_path) as (gcs, run_dir, port, stack):
+        wait_event(run_dir, gcs, lambda e: e["type"] == "takeoff")
+        neighbour = Neighbour(port)  # from here on: what it reads is its own exchange
+        stack.callback(neighbour.close)
+        assert neighbour.upload(foreign) == M.MAV_MISSION_ACCEPTED
+        change = wait_event(run_dir, gcs, lambda e: e["type"] == "unexpected_change")
+        compared = wait_event(run_dir, gcs, lambda e: e["type"] == "mission_compared")
+        out, err = end(gcs)  # the drone flies the neighbour's mission and lands
     assert change["what"] == "mission" and change["vehicle"] == "drone-1"
     events = read_events(run_dir / "events.jsonl")
     uploaded = next(e for e in events if e["type"] == "mission_uploaded")["items"]
@@ -275,26 +272,14 @@ def test_a_vehicle_keyed_by_another_process_under_the_gcs_is_an_alarm(tmp_path):
     from anyone while disarmed): the drone signs from then on and ignores this GCS."""
     from protocol import signing as sig
 
-    scenario = write_scenario(tmp_path, speed_mps=3)
-    port, zenoh_port = free_port(), free_port()
-    run_dir = tmp_path / "run"
     key = sig.SigningKey(bytes(range(7, 39)), "neighbour")
-    with vehicles_sim(scenario, port, zenoh_port, speedup=SPEEDUP,
-                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL):
-        gcs = start_gcs(scenario, run_dir, port, zenoh_port, "--t-final", "60")
-        neighbour = None
-        try:
-            wait_event(run_dir, gcs, lambda e: e["type"] == "vehicle_found")
-            neighbour = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=66)
-            neighbour.mav.send(sig.setup_signing_message(key, SYSID, 1, sig.wall_timestamp()))
-            change = wait_event(run_dir, gcs, lambda e: e["type"] == "unexpected_change"
-                                and e["what"] == "signing")
-        finally:
-            if neighbour is not None:
-                neighbour.close()
-            if gcs.poll() is None:
-                gcs.send_signal(signal.SIGKILL)
-            gcs.communicate()
+    with flown_beside_a_neighbour(tmp_path) as (gcs, run_dir, port, stack):
+        wait_event(run_dir, gcs, lambda e: e["type"] == "vehicle_found")
+        neighbour = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=66)
+        stack.callback(neighbour.close)
+        neighbour.mav.send(sig.setup_signing_message(key, SYSID, 1, sig.wall_timestamp()))
+        change = wait_event(run_dir, gcs, lambda e: e["type"] == "unexpected_change"
+                            and e["what"] == "signing")
     assert change["vehicle"] == "drone-1"
     assert change["expected"].startswith("unsigned packets")
     assert "a key this GCS did not set" in change["seen"]
