@@ -68,6 +68,12 @@ MAX_FILE_BYTES = 1 << 20
 MAX_DEPTH = 32
 MAX_INT_DIGITS = 18
 MAX_TEXT = 10_000  # name and description characters
+MAX_PAYLOAD_KG = 50.0  # a sensor robot a multicopter can carry
+MAX_DRAG_AREA_M2 = 10.0  # a drag area larger than a parachute's is a typo
+PLACE_MAX_WIND_MPS = 12.0  # a hovering place holds its point in a strong breeze
+RELEASE_MAX_WIND_MPS = 8.0  # above it a free fall's drift is too uncertain to offset
+PLACE_HEIGHT_MARGIN_M = 3.0  # a place releases near the ground: this much above the plan
+RELEASE_HEIGHT_MARGIN_M = 5.0  # a release at altitude: this much above the flight altitude
 
 Coord = Annotated[float, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
 Point = tuple[Coord, Coord]
@@ -293,11 +299,46 @@ class Control(_Model):
 
 
 class Payload(_Model):
-    """The sensor robot a drone carries and drops; it joins the ground layer."""
+    """The sensor robot a drone carries and drops; it joins the ground layer. Its mass and
+    drag area (drag coefficient times frontal area) are what a free fall from a `release`
+    drifts with in the wind (planner.delivery)."""
 
     id: Identifier | None = None
     speed_mps: Annotated[float, Field(gt=0, le=MAX_SPEED_MPS)] = 1.25
     gain: Annotated[float, Field(gt=0, le=MAX_GAIN)] | None = None
+    mass_kg: Annotated[float, Field(gt=0, le=MAX_PAYLOAD_KG)] = 2.5
+    drag_area_m2: Annotated[float, Field(gt=0, le=MAX_DRAG_AREA_M2)] = 0.04
+
+
+DeliveryMethod = Literal["place", "release"]
+
+
+class Delivery(_Model):
+    """How a drone delivers its payload.
+
+    `place` (the default: a sensor robot does not survive a fall from cruise altitude):
+    ArduPilot's MAV_CMD_NAV_PAYLOAD_PLACE (descend at most `max_descent_m` until the load
+    touches down, release, climb back); on PX4 a descent to `release_height_m` above the
+    ground, a DO_GRIPPER release and a climb back. `release`: a release at cruise altitude
+    from a point offset upwind by the ballistic fall, so the payload lands on the plan.
+    Pre-drop limits: the vehicle's wind estimate at most `max_wind_mps` (default 12 m/s for
+    place, 8 m/s for release) and its variance at most `max_wind_var_m2s2` (where the
+    vehicle reports one); a release at most `max_release_height_m` above the ground
+    (default: release_height_m + 3 m for place, the flight altitude + 5 m for release).
+    """
+
+    method: DeliveryMethod = "place"
+    max_descent_m: Annotated[float, Field(gt=0, le=MAX_FLIGHT_ALT_M)] = 40.0
+    release_height_m: Annotated[float, Field(ge=0, le=MAX_FLIGHT_ALT_M)] = 1.5
+    max_wind_mps: Annotated[float, Field(gt=0, le=MAX_WIND_SPEED_MPS)] | None = None
+    max_wind_var_m2s2: Annotated[float, Field(gt=0, le=1e4)] = 4.0
+    max_release_height_m: Annotated[float, Field(gt=0, le=MAX_FLIGHT_ALT_M)] | None = None
+
+    @property
+    def wind_limit_mps(self) -> float:
+        if self.max_wind_mps is not None:
+            return self.max_wind_mps
+        return PLACE_MAX_WIND_MPS if self.method == "place" else RELEASE_MAX_WIND_MPS
 
 
 class Agent(_Model):
@@ -310,6 +351,7 @@ class Agent(_Model):
     sysid: Annotated[int, Field(ge=1, le=254)] | None = None
     altitude_m: Annotated[float, Field(gt=0, le=MAX_FLIGHT_ALT_M)] = 30.0
     payload: Payload | None = None
+    delivery: Delivery | None = None  # drones only; default: Delivery() (place)
 
     @model_validator(mode="after")
     def _type_rules(self) -> Agent:
@@ -318,6 +360,17 @@ class Agent(_Model):
                 raise ValueError(f"sysid is only for drones, not a {self.type}")
             if self.payload is not None:
                 raise ValueError(f"payload is only for drones, not a {self.type}")
+            if self.delivery is not None:
+                raise ValueError(f"delivery is only for drones, not a {self.type}")
+        d = self.delivery
+        if d is not None and d.method == "place":
+            if d.release_height_m >= self.altitude_m:
+                raise ValueError(f"delivery.release_height_m {d.release_height_m:g} must be "
+                                 f"below altitude_m ({self.altitude_m:g}) for a place")
+            if d.max_release_height_m is not None and (
+                    d.max_release_height_m < d.release_height_m):
+                raise ValueError(f"delivery.max_release_height_m {d.max_release_height_m:g} "
+                                 f"is below release_height_m ({d.release_height_m:g})")
         if self.type == "firefighter":
             lo, hi = FIREFIGHTER_SPEED_RANGE
             if not lo <= self.speed_mps <= hi:
@@ -580,6 +633,18 @@ class Scenario(_Model):
 
     def payload_of(self, drone: Agent) -> Payload:
         return drone.payload if drone.payload is not None else Payload()
+
+    def delivery_of(self, drone: Agent) -> Delivery:
+        return drone.delivery if drone.delivery is not None else Delivery()
+
+    def max_release_height_of(self, drone: Agent) -> float:
+        """The highest release above the ground the drone's method allows."""
+        d = self.delivery_of(drone)
+        if d.max_release_height_m is not None:
+            return d.max_release_height_m
+        if d.method == "place":
+            return d.release_height_m + PLACE_HEIGHT_MARGIN_M
+        return self.flight_altitude_of(drone) + RELEASE_HEIGHT_MARGIN_M
 
     def payload_id(self, drone: Agent) -> str:
         p = self.payload_of(drone)

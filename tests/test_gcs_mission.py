@@ -17,6 +17,7 @@ from gcs.mavlink.autopilot import (
 )
 from gcs.mavlink.link import MavLink
 from gcs.mavlink.mission import MissionError, MissionItem
+from gcs.plan.air_plan import drop_waypoint_seq
 from planner import scenario as scenario_mod
 from protocol.mavlink import mavutil
 from tests.support.px4_like_vehicle import Px4LikeVehicle
@@ -27,9 +28,10 @@ HOME = (27.3380, -82.5280, 5.0)
 DROP = (27.3385, -82.5270)
 
 
-def build(autopilot: Autopilot) -> list[MissionItem]:
+def build(autopilot: Autopilot, place: mission.Place | None = None) -> list[MissionItem]:
     return mission.drop_mission(autopilot, home=HOME, takeoff_alt_m=30, drop_lat=DROP[0],
-                                drop_lon=DROP[1], drop_alt_m=30, speed_mps=15, hold_s=1.0)
+                                drop_lon=DROP[1], drop_alt_m=30, speed_mps=15, hold_s=1.0,
+                                place=place)
 
 
 @pytest.fixture
@@ -55,9 +57,10 @@ def px4():
 def test_ardupilot_drop_mission_has_home_first_and_relative_altitudes():
     items = build(Autopilot.ARDUPILOT)
     cmds = [i.command for i in items]
-    assert cmds == [16, 22, 178, 16, 211, 20]
-    assert [i.seq for i in items] == list(range(6))
-    home, takeoff, speed, wp, grip, _rtl = items
+    assert cmds == [16, 22, 178, 16, 211, 16, 20]  # held over the point while it opens
+    assert [i.seq for i in items] == list(range(7))
+    home, takeoff, speed, wp, grip, held, _rtl = items
+    assert (held.x, held.y, held.z, held.param1) == (wp.x, wp.y, 30, mission.RELEASE_HOLD_S)
     assert (home.frame, home.lat, home.lon, home.z) == (MAV_FRAME_GLOBAL, *HOME)
     assert takeoff.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT and takeoff.z == 30
     assert speed.param1 == 1 and speed.param2 == 15
@@ -68,8 +71,8 @@ def test_ardupilot_drop_mission_has_home_first_and_relative_altitudes():
 
 def test_px4_drop_mission_has_no_home_mission_frames_and_amsl_takeoff():
     items = build(Autopilot.PX4)
-    assert [i.command for i in items] == [22, 178, 16, 211, 20]
-    takeoff, speed, wp, grip, rtl = items
+    assert [i.command for i in items] == [22, 178, 16, 211, 16, 20]
+    takeoff, speed, wp, grip, _held, rtl = items
     assert takeoff.frame == MAV_FRAME_GLOBAL and takeoff.z == pytest.approx(35.0)
     assert speed.frame == grip.frame == rtl.frame == MAV_FRAME_MISSION
     assert wp.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -85,7 +88,25 @@ def test_verify_allows_ardupilot_rewrites_and_catches_real_differences():
     moved = list(down)
     moved[3] = replace(moved[3], x=moved[3].x + 500)
     assert any("x =" in p for p in mission.verify(up, moved, Autopilot.ARDUPILOT))
-    assert mission.verify(up, down[:-1], Autopilot.ARDUPILOT) == ["6 items uploaded, 5 read back"]
+    assert mission.verify(up, down[:-1], Autopilot.ARDUPILOT) == ["7 items uploaded, 6 read back"]
+
+
+def test_place_is_one_payload_place_item_on_ardupilot_and_a_lowered_release_on_px4():
+    place = mission.Place(max_descent_m=40.0, release_height_m=1.5)
+    ap = build(Autopilot.ARDUPILOT, place)
+    assert [i.command for i in ap] == [16, 22, 178, mission.MAV_CMD_NAV_PAYLOAD_PLACE, 20]
+    item = ap[3]
+    assert (item.frame, item.x, item.y, item.z, item.param1) == (
+        MAV_FRAME_GLOBAL_RELATIVE_ALT, 273385000, -825270000, 30, 40.0)
+    assert mission.gripper_seq(ap) is None and mission.delivery_seq(ap) == 3
+    assert drop_waypoint_seq(ap) == 3
+    px4 = build(Autopilot.PX4, place)
+    assert [i.command for i in px4] == [22, 178, 16, 16, 211, 16, 20]
+    cruise, low, grip, back = px4[2:6]
+    assert {(i.x, i.y) for i in (cruise, low, back)} == {(273385000, -825270000)}
+    assert (cruise.z, low.z, back.z) == (30, 1.5, 30)
+    assert grip.param2 == 0 and grip.frame == MAV_FRAME_MISSION
+    assert drop_waypoint_seq(px4) == 3  # the release waypoint, 1.5 m above home
 
 
 def test_verify_takes_each_global_frame_and_its_int_twin_as_one():

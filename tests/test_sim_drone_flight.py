@@ -5,6 +5,7 @@ The vehicle's behaviour runs on a manual clock with no sockets (SimBench); one s
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -89,9 +90,11 @@ def test_auto_mission_reports_like_arducopter():
     assert len(drops.reports) == 1
     drop = drops.reports[0]
     assert (drop.drone_id, drop.sysid, drop.sensor_id) == ("drone-1", 1, "sensor-1")
-    # Released at waypoint A (0, -40) after its 1 s hold; it moves on during the 0.5 s.
-    assert drop.enu[0] == pytest.approx(0.0, abs=2.5)
-    assert drop.enu[1] == pytest.approx(-40.0, abs=2.5)
+    # Released at waypoint A (0, -40) after its 1 s hold; it moves on during the 0.5 s, so
+    # the load lands ahead of where it left the drone (thrown along the track).
+    assert drop.release_enu[0] == pytest.approx(0.0, abs=2.5)
+    assert drop.release_enu[1] == pytest.approx(-40.0, abs=2.5)
+    assert math.dist(drop.enu, drop.release_enu) > 0.5
     assert drop.alt_m == pytest.approx(10.0, abs=0.3)
     lat, lon = enu2_to_latlon(drop.enu, scenario.origin)
     assert (drop.lat, drop.lon) == pytest.approx((lat, lon), abs=1e-9)

@@ -23,8 +23,10 @@ transitions (modes, arming, touchdown, the EKF) and its step loop. The clock onl
 `now()` and `speedup`: `clock.ManualClock` drives a drone step by step without sockets.
 
 `DropReport` is handed to `on_drop` once per released load, at the "Gripper load released"
-moment; the load is modelled as landing straight below the drone. `on_drop` runs on the
-thread that drives the drone, so it must be quick.
+moment; the load falls from where it hung (LOAD_HANG_M below the drone) with drag in the
+scenario's true wind (copter.payload_fall) and the report says where it came to rest. A
+placed load rests straight below. `on_drop` runs on the thread that drives the drone, so it
+must be quick. The drone reports the wind it flies in with ArduPilot's WIND message.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from planner import geo
 from planner.scenario import Agent, Scenario
 from protocol.mavlink import mavlink
 from protocol.mission_item import MissionItem
@@ -41,13 +44,14 @@ from protocol.signing import SigningKey
 from vehicles_sim.clock import Clock
 from vehicles_sim.copter import telemetry
 from vehicles_sim.copter.authority import SETUP_SIGNING_ARMED, Authority
-from vehicles_sim.copter.auto import AutoEngine, LandHere, ReturnHome
+from vehicles_sim.copter.auto import LOAD_HANG_M, AutoEngine, LandHere, ReturnHome
 from vehicles_sim.copter.battery import Battery
 from vehicles_sim.copter.commands import Commands
 from vehicles_sim.copter.fence import Fence
 from vehicles_sim.copter.flight import Kinematics
 from vehicles_sim.copter.gripper import Gripper, GripperEvent
 from vehicles_sim.copter.outbox import Outbox
+from vehicles_sim.copter.payload_fall import fall, truth_wind
 from vehicles_sim.copter.position import Positioning
 from vehicles_sim.copter.servos import GRIPPER_OUTPUT, Servos
 from vehicles_sim.copter.state import (  # noqa: F401 - the mode numbers, re-exported
@@ -80,10 +84,11 @@ TIMESYNC_S = 10.0
 
 @dataclass(frozen=True)
 class DropReport:
-    """A released load: where it landed (straight below the drone) and when.
+    """A released load: where it came to rest and when it left the drone.
 
-    `alt_m` is the drone's height above home at release; `lat`/`lon`/`enu` are the ground
-    point below it; `t_sim` is vehicle seconds on the shared clock.
+    `alt_m` is the drone's height above home at release and `release_enu` the point below
+    it; `lat`/`lon`/`enu` are where the load landed (its fall took `fall_s`); `t_sim` is
+    vehicle seconds on the shared clock at the release.
     """
 
     drone_id: str
@@ -94,6 +99,8 @@ class DropReport:
     lon: float
     alt_m: float
     enu: tuple[float, float]
+    release_enu: tuple[float, float] = (0.0, 0.0)
+    fall_s: float = 0.0
 
 
 class SimDrone:
@@ -117,6 +124,7 @@ class SimDrone:
         self.sensor_id = scenario.payload_id(agent)
         self.clock = clock
         self.on_drop = on_drop
+        self.wind = truth_wind(scenario.true_importance)  # the air's (east, north) m/s
         self.out = Outbox(self.sysid, signing_key)
         self.authority = Authority(gcs_sysid, self.out)
         # ArduCopter's defaults (WPNAV_SPEED 1000 cm/s), whatever the airframe: the kinematics
@@ -157,7 +165,8 @@ class SimDrone:
         self.telemetry = Telemetry(outbox=self.out, state=self.state, kin=self.kin,
                                    battery=self.battery, fence=self.fence,
                                    position=self.position, servos=self.servos,
-                                   mission=self.auto, sysid=self.sysid)
+                                   mission=self.auto, sysid=self.sysid,
+                                   wind=lambda: self.wind)
         self.commands = Commands(outbox=self.out, state=self.state, kin=self.kin,
                                  flight=flight, params=self.params, streams=self.streams,
                                  telemetry=self.telemetry, position=self.position,
@@ -316,13 +325,26 @@ class SimDrone:
             if e.dropped:
                 self._report_drop(e.t)
 
+    def place_release(self, t: float) -> bool:
+        """NAV_PAYLOAD_PLACE opens the gripper; False when there is none to open."""
+        if not self.gripper.enabled:
+            return False
+        self.gripper_action(True)
+        return True
+
+    def releasing(self) -> bool:
+        return self.gripper.releasing
+
     def _report_drop(self, t: float) -> None:
         if self.on_drop is None:
             return
         k = self.kin
-        lat, lon = self.position.ground_below()
+        payload = self.scenario.payload_of(self.agent)
+        rest = fall(k.east, k.north, k.up - LOAD_HANG_M, (k.v_east, k.v_north, k.v_up),
+                    payload.mass_kg, payload.drag_area_m2, self.wind)
+        lat, lon = geo.enu2_to_latlon((rest.east, rest.north), self.scenario.origin)
         report = DropReport(self.agent_id, self.sysid, self.sensor_id, t, lat, lon, k.up,
-                            (k.east, k.north))
+                            (rest.east, rest.north), (k.east, k.north), rest.fall_s)
         try:
             self.on_drop(report)
         except Exception:  # noqa: BLE001 - the embedder's failure must not stop the drones

@@ -55,6 +55,7 @@ NAV_WITH_LOCATION = frozenset({
     mi.MAV_CMD_NAV_LOITER_TIME,
     mi.MAV_CMD_NAV_LAND,
     mi.MAV_CMD_NAV_TAKEOFF,
+    mi.MAV_CMD_NAV_PAYLOAD_PLACE,
 })
 NAV_COMMANDS = NAV_WITH_LOCATION | {mi.MAV_CMD_NAV_RETURN_TO_LAUNCH}
 DO_COMMANDS = frozenset({
@@ -134,6 +135,9 @@ def _param_error(item: MissionItem) -> int | None:
             return mavlink.MAV_MISSION_INVALID_PARAM1
         if not _in_range(p2, 0, 65535, integer=True):
             return mavlink.MAV_MISSION_INVALID_PARAM2
+    elif cmd == mavlink.MAV_CMD_NAV_PAYLOAD_PLACE:
+        if not _in_range(p1, 0, LOCATION_ALT_MAX_M):  # the maximum descent, metres
+            return mavlink.MAV_MISSION_INVALID_PARAM1
     elif cmd in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TIME):
         if not _in_range(p1, 0, MAX_HOLD_S):
             return mavlink.MAV_MISSION_INVALID_PARAM1

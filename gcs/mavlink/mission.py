@@ -25,6 +25,7 @@ from protocol.mission_item import (  # noqa: F401 - re-exported for the GCS's us
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_GRIPPER,
     MAV_CMD_NAV_LAND,
+    MAV_CMD_NAV_PAYLOAD_PLACE,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
     MAV_CMD_NAV_WAYPOINT,
@@ -41,6 +42,7 @@ TIMEOUT_S = 1.5  # MAVLink spec default, vehicle time
 PER_ITEM_S = 0.25
 RETRIES = 5  # on a healthy link; link.retries_for raises it on a measurably lossy one
 MIN_WALL_TIMEOUT_S = 0.3  # below this, Python scheduling on a busy machine causes false retries
+RELEASE_HOLD_S = 1.0  # over the drop point after the gripper item
 
 
 class MissionError(RuntimeError):
@@ -58,15 +60,29 @@ def mission_result_name(result: int) -> str:
 
 # Builders ------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class Place:
+    """A payload place instead of a release at altitude: ArduPilot descends at most
+    `max_descent_m` (NAV_PAYLOAD_PLACE param1); PX4 descends to `release_height_m` above
+    home (terrain-free: the ground is taken at home altitude)."""
+
+    max_descent_m: float
+    release_height_m: float
+
+
 def drop_mission(autopilot: Autopilot, *, home: tuple[float, float, float],
                  takeoff_alt_m: float, drop_lat: float, drop_lon: float, drop_alt_m: float,
                  speed_mps: float, gripper_instance: int = 1, hold_s: float = 0.0,
-                 acceptance_radius_m: float = 0.0) -> list[MissionItem]:
-    """Take off, set the speed, fly to the drop point, release the payload, return.
+                 acceptance_radius_m: float = 0.0, place: Place | None = None
+                 ) -> list[MissionItem]:
+    """Take off, set the speed, fly to the drop point, deliver the payload, return.
 
     `home` is (lat, lon, alt AMSL m); altitudes `takeoff_alt_m` and `drop_alt_m` are above
     home. Shaped for the autopilot: ArduPilot gets a seq 0 home item; PX4 gets none, DO and
-    RTL items in MAV_FRAME_MISSION and a take-off altitude AMSL.
+    RTL items in MAV_FRAME_MISSION and a take-off altitude AMSL. Without `place` the
+    payload is released at the drop point's altitude (DO_GRIPPER after the waypoint); with
+    it ArduPilot gets one NAV_PAYLOAD_PLACE item at the point, PX4 the waypoint, a descent
+    to the release height there, DO_GRIPPER, and a climb back to `drop_alt_m`.
     """
     r = rules(autopilot)
     home_lat, home_lon, home_alt = home
@@ -80,11 +96,24 @@ def drop_mission(autopilot: Autopilot, *, home: tuple[float, float, float],
     body.append(takeoff)
     body.append(_do_item(r.do_frame, MAV_CMD_DO_CHANGE_SPEED,
                          param1=SPEED_TYPE_GROUND, param2=speed_mps, param3=-1.0))
-    body.append(MissionItem.at(0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT,
-                               drop_lat, drop_lon, drop_alt_m, param1=hold_s,
-                               param2=acceptance_radius_m))
-    body.append(_do_item(r.do_frame, MAV_CMD_DO_GRIPPER,
-                         param1=float(gripper_instance), param2=GRIPPER_RELEASE))
+    def waypoint(alt: float, hold: float) -> MissionItem:
+        return MissionItem.at(0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT,
+                              drop_lat, drop_lon, alt, param1=hold,
+                              param2=acceptance_radius_m)
+
+    release = _do_item(r.do_frame, MAV_CMD_DO_GRIPPER, param1=float(gripper_instance),
+                       param2=GRIPPER_RELEASE)
+    if place is None:
+        # Held over the point while the gripper opens (ArduPilot's servo takes 0.5 s, PX4's
+        # PD_GRIPPER_TO): a drone already flying home would throw the payload after it.
+        body += [waypoint(drop_alt_m, hold_s), release, waypoint(drop_alt_m, RELEASE_HOLD_S)]
+    elif autopilot is Autopilot.PX4:
+        body += [waypoint(drop_alt_m, 0.0), waypoint(place.release_height_m, hold_s),
+                 release, waypoint(drop_alt_m, 0.0)]
+    else:
+        body.append(MissionItem.at(0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_PAYLOAD_PLACE,
+                                   drop_lat, drop_lon, drop_alt_m,
+                                   param1=place.max_descent_m))
     body.append(_do_item(r.rtl_frame, MAV_CMD_NAV_RETURN_TO_LAUNCH))
     items: list[MissionItem] = []
     if r.home_item:
@@ -104,6 +133,17 @@ def gripper_seq(items: Sequence[MissionItem]) -> int | None:
         if item.command == MAV_CMD_DO_GRIPPER and round(item.param2) == GRIPPER_RELEASE:
             return item.seq
     return None
+
+
+def place_seq(items: Sequence[MissionItem]) -> int | None:
+    """Seq of the first NAV_PAYLOAD_PLACE item, or None."""
+    return next((it.seq for it in items if it.command == MAV_CMD_NAV_PAYLOAD_PLACE), None)
+
+
+def delivery_seq(items: Sequence[MissionItem]) -> int | None:
+    """The item that delivers the payload: the gripper release, else the payload place."""
+    gripper = gripper_seq(items)
+    return gripper if gripper is not None else place_seq(items)
 
 
 # Protocol ------------------------------------------------------------------------------
@@ -385,8 +425,11 @@ __all__ = [
     "TransferStats",
     "clear",
     "download",
+    "Place",
+    "delivery_seq",
     "drop_mission",
     "gripper_seq",
+    "place_seq",
     "mission_result_name",
     "upload",
     "verify",

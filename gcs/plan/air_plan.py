@@ -12,10 +12,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from planner.delivery import ballistic_drift, wind_vector
 from planner.drop_points import DropPoints, drop_points
 from planner.geo import enu2_to_latlon
 from planner.record import RunRecord
 from planner.scenario import Agent, Scenario
+
+LOAD_HANG_M = 0.5  # the payload's bottom below the drone's reference point (its altitude)
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,20 @@ class PlannedDrop:
     lon: float
     altitude_m: float  # flight altitude above home at the release
     cruise_speed_mps: float
+    method: str = "release"  # scenario delivery.method: "place" or "release"
+    max_descent_m: float = 40.0  # place: ArduPilot's NAV_PAYLOAD_PLACE param1
+    release_height_m: float = 1.5  # place on PX4: the release height above home
+    # release: the payload's predicted fall drift (east, north); the drone releases this
+    # far upwind of the planned point (planner.delivery), so it lands on `enu`.
+    drift: tuple[float, float] = (0.0, 0.0)
+    max_release_height_m: float = 35.0  # a release higher is a failure (the method's limit)
+    wind_limit_mps: float = 12.0  # pre-drop: the vehicle's wind estimate at most this
+    wind_var_limit: float = 4.0  # ... and its variance (m2/s2) where it reports one
+
+    @property
+    def release_enu(self) -> tuple[float, float]:
+        """Where the drone releases: upwind of the planned point by the drift."""
+        return (self.enu[0] - self.drift[0], self.enu[1] - self.drift[1])
 
 
 @dataclass(frozen=True)
@@ -75,27 +92,35 @@ def mission_items(drop: PlannedDrop, scenario: Scenario, autopilot: Any,
     `home_latlon` likewise: PX4 flies to the take-off item's position, so it is the
     vehicle's home, not the scenario's staging point, where it is known.
     """
-    from gcs.mavlink.mission import drop_mission  # pymavlink: only when missions are built
+    # pymavlink: only when missions are built
+    from gcs.mavlink.mission import Place, drop_mission
 
     drone = next(a for a in scenario.drones if a.id == drop.drone_id)
     home = home_of(scenario, drone)
     alt = home.alt_m if home_alt_m is None else home_alt_m
     lat, lon = (home.lat, home.lon) if home_latlon is None else home_latlon
+    drop_lat, drop_lon = enu2_to_latlon(drop.release_enu, scenario.origin)
+    if drop.drift == (0.0, 0.0):
+        drop_lat, drop_lon = drop.lat, drop.lon
+    place = (Place(drop.max_descent_m, drop.release_height_m) if drop.method == "place"
+             else None)
     return drop_mission(
         autopilot,
         home=(lat, lon, alt),
         takeoff_alt_m=drop.altitude_m,
-        drop_lat=drop.lat,
-        drop_lon=drop.lon,
+        drop_lat=drop_lat,
+        drop_lon=drop_lon,
         drop_alt_m=drop.altitude_m,
         speed_mps=drop.cruise_speed_mps,
         hold_s=scenario.flight.hold_s,
         acceptance_radius_m=scenario.flight.acceptance_radius_m,
+        place=place,
     )
 
 
 def drop_waypoint_seq(items: Sequence[Any]) -> int | None:
-    """Seq of the drop waypoint: the last navigation item before the gripper release.
+    """Seq of the drop waypoint: the NAV_PAYLOAD_PLACE item of an ArduPilot place, else
+    the last navigation item before the gripper release.
 
     The autopilot runs the DO_GRIPPER item as soon as the navigation item before it
     completes, so that item is where the drone must be to release; DO items in between
@@ -103,13 +128,28 @@ def drop_waypoint_seq(items: Sequence[Any]) -> int | None:
     seq 0 home item and PX4's take-off (a NAV item) count only when nothing else navigates
     before the gripper. None without a release item or without a navigation item before it.
     """
-    from gcs.mavlink.mission import gripper_seq  # pymavlink: only when missions are used
+    from gcs.mavlink.mission import gripper_seq, place_seq  # pymavlink: only when used
 
+    place = place_seq(items)
+    if place is not None:
+        return place
     gripper = gripper_seq(items)
     if gripper is None:
         return None
     navs = [it.seq for it in items if it.seq < gripper and not it.is_do]
     return max(navs) if navs else None
+
+
+def release_drift(scenario: Scenario, drone: Agent, altitude_m: float,
+                  wind: tuple[float, float] | None = None) -> tuple[float, float]:
+    """The payload's fall drift (east, north) from a release at `altitude_m` above home in
+    `wind` (default: the scenario importance's wind); zero for a place."""
+    if scenario.delivery_of(drone).method != "release":
+        return (0.0, 0.0)
+    payload = scenario.payload_of(drone)
+    air = wind_vector(scenario.importance) if wind is None else wind
+    fall = ballistic_drift(altitude_m, payload.mass_kg, payload.drag_area_m2, air)
+    return (float(fall.drift[0]), float(fall.drift[1]))
 
 
 def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
@@ -119,6 +159,8 @@ def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
         enu = centroids[drone.id]
         lat, lon = enu2_to_latlon(enu, scenario.origin)
         payload = scenario.payload_of(drone)
+        delivery = scenario.delivery_of(drone)
+        altitude = scenario.flight_altitude_of(drone)
         drops.append(
             PlannedDrop(
                 drone_id=drone.id,
@@ -129,8 +171,16 @@ def plan_from_drop_points(scenario: Scenario, points: DropPoints) -> AirPlan:
                 enu=enu,
                 lat=lat,
                 lon=lon,
-                altitude_m=scenario.flight_altitude_of(drone),
+                altitude_m=altitude,
                 cruise_speed_mps=drone.speed_mps,
+                method=delivery.method,
+                max_descent_m=delivery.max_descent_m,
+                release_height_m=delivery.release_height_m,
+                # the load hangs LOAD_HANG_M below the gripper: it falls from there
+                drift=release_drift(scenario, drone, altitude - LOAD_HANG_M),
+                max_release_height_m=scenario.max_release_height_of(drone),
+                wind_limit_mps=delivery.wind_limit_mps,
+                wind_var_limit=delivery.max_wind_var_m2s2,
             )
         )
     homes = {a.id: home_of(scenario, a) for a in scenario.agents}

@@ -109,6 +109,75 @@ class AutoVehicle(Protocol):
 
     def run_do_item(self, item: MissionItem, t: float) -> None: ...
 
+    def place_release(self, t: float) -> bool: ...  # False: no gripper to open
+
+    def releasing(self) -> bool: ...  # the gripper is still opening
+
+
+LOAD_HANG_M = 0.5  # the load's bottom below the vehicle's reference point
+HOVER_CALIBRATION_S = 1.0
+PLACED_CHECK_S = 0.5  # the thrust stays low this long before the load counts as placed
+HOVER_THROTTLE = 0.4647
+PLACE_THRESHOLD = 0.9  # PLDP_THRESH: release below this fraction of the hover thrust
+
+
+class PayloadPlace:
+    """ArduCopter's NAV_PAYLOAD_PLACE: fly to the point, calibrate the hover thrust,
+    descend at most param1 metres until the thrust drops (the hanging load rests on the
+    ground) or the vehicle lands, open the gripper, climb back to where the descent began.
+    Without a touch-down within the maximum descent it climbs back without releasing."""
+
+    def __init__(self, kin: Kinematics, state: CopterState, vehicle: AutoVehicle,
+                 say: Callable[..., None], target: tuple[float, float, float],
+                 max_descent_m: float, radius_m: float) -> None:
+        self._kin = kin
+        self._state = state
+        self._vehicle = vehicle
+        self._say = say
+        self._target = target
+        self._max_descent = max_descent_m if max_descent_m > 0 else float("inf")
+        self._radius = radius_m
+        self.phase = "fly"
+        self._since = 0.0
+        self._start_up = 0.0
+        self.released = False
+
+    def step(self, t: float) -> bool:
+        k = self._kin
+        if self.phase == "fly":
+            k.target = self._target
+            horizontal, vertical = k.distance_to(self._target)
+            if horizontal <= self._radius and vertical <= max(self._radius, 0.5):
+                self.phase, self._since = "calibrate", t
+        if self.phase == "calibrate":
+            k.target = (k.east, k.north, k.up)
+            if t - self._since >= HOVER_CALIBRATION_S:
+                self._say("PayloadPlace: payload release thrust threshold: "
+                          f"{HOVER_THROTTLE * PLACE_THRESHOLD:f}")
+                self.phase, self._start_up = "descend", k.up
+        if self.phase == "descend":
+            if self._state.landed or k.up <= LOAD_HANG_M:
+                k.target = (k.east, k.north, k.up)  # the thrust drops: stop and check
+                self.phase, self._since = "placed?", t
+                if self._state.landed:
+                    self._say("PayloadPlace: landed")
+            elif self._start_up - k.up >= self._max_descent:
+                self._say("PayloadPlace: Reached maximum descent")
+                self.phase = "ascend"
+            else:
+                k.target = (k.east, k.north, BELOW_GROUND)
+        if self.phase == "placed?" and t - self._since >= PLACED_CHECK_S:
+            self._say("PayloadPlace: Releasing the gripper")
+            self.released = self._vehicle.place_release(t)
+            self.phase = "releasing" if self.released else "ascend"
+        if self.phase == "releasing" and not self._vehicle.releasing():
+            self.phase = "ascend"
+        if self.phase == "ascend":
+            k.target = (k.east, k.north, self._start_up)
+            if k.up >= self._start_up - ALT_REACHED_M:
+                self.phase = "done"
+        return self.phase == "done"
+
 
 class AutoEngine:
     def __init__(self, *, missions: MissionStore, kin: Kinematics, state: CopterState,
@@ -129,7 +198,7 @@ class AutoEngine:
         self.current = 0
         self._nav: MissionItem | None = None
         self._reached_at: float | None = None
-        self._behaviour: ReturnHome | LandHere | None = None
+        self._behaviour: ReturnHome | LandHere | PayloadPlace | None = None
 
     # Mission facts -----------------------------------------------------------------
     def _items(self) -> list[MissionItem]:
@@ -229,6 +298,10 @@ class AutoEngine:
             here = self._nav.x == 0 and self._nav.y == 0
             self._behaviour = (LandHere(self._kin, self._state, self._radius) if here
                                else LandHere(self._kin, self._state, self._radius, e, n))
+        elif cmd == M.MAV_CMD_NAV_PAYLOAD_PLACE:
+            self._behaviour = PayloadPlace(self._kin, self._state, self._vehicle, self._say,
+                                           self._position.item_enu(self._nav),
+                                           self._nav.param1, self._radius)
         self.send_mission_current()
 
     def _finish(self, t: float) -> None:

@@ -52,6 +52,11 @@ class Gripper:
         self._pending.append(GripperEvent(t + ACTUATION_S, "Gripper load grabbed"))
         return [GripperEvent(t, "Gripper load grabbing")]
 
+    @property
+    def releasing(self) -> bool:
+        """A release started and the load has not left yet."""
+        return self._releasing
+
     def next_event_time(self) -> float | None:
         return min((e.t for e in self._pending), default=None)
 

@@ -11,6 +11,7 @@ the drone, not to a client: they hold for every client connected, as on ArduPilo
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Protocol
 
 from protocol.mavlink import mavlink
@@ -36,6 +37,7 @@ HOME_POSITION = M.MAVLINK_MSG_ID_HOME_POSITION
 AUTOPILOT_VERSION = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 SYSTEM_TIME = M.MAVLINK_MSG_ID_SYSTEM_TIME
 HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
+WIND = M.MAVLINK_MSG_ID_WIND  # ardupilotmega.xml: the wind estimate
 
 # ArduCopter's REQUEST_DATA_STREAM groups, reduced to the messages we simulate.
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
@@ -46,7 +48,7 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_POSITION: (GLOBAL_POSITION_INT, LOCAL_POSITION_NED),
     M.MAV_DATA_STREAM_EXTRA1: (ATTITUDE,),
     M.MAV_DATA_STREAM_EXTRA2: (VFR_HUD,),
-    M.MAV_DATA_STREAM_EXTRA3: (BATTERY_STATUS, SYSTEM_TIME),
+    M.MAV_DATA_STREAM_EXTRA3: (BATTERY_STATUS, SYSTEM_TIME, WIND),
 }
 STREAMABLE = frozenset(m for group in STREAM_GROUPS.values() for m in group)
 
@@ -123,7 +125,8 @@ class Telemetry:
 
     def __init__(self, *, outbox: Outbox, state: CopterState, kin: Kinematics,
                  battery: Battery, fence: FenceStatus, position: Positioning,
-                 servos: Servos, mission: MissionStatus, sysid: int) -> None:
+                 servos: Servos, mission: MissionStatus, sysid: int,
+                 wind: Callable[[], tuple[float, float]] = lambda: (0.0, 0.0)) -> None:
         self._mav = outbox.mav
         self._state = state
         self._kin = kin
@@ -133,6 +136,7 @@ class Telemetry:
         self._servos = servos
         self._mission = mission
         self._sysid = sysid
+        self._wind = wind
         self._builders = {
             HEARTBEAT: self.heartbeat,
             SYS_STATUS: self._sys_status,
@@ -148,12 +152,21 @@ class Telemetry:
             HOME_POSITION: self._home_position,
             AUTOPILOT_VERSION: self._autopilot_version,
             SYSTEM_TIME: self._system_time,
+            WIND: self._wind_message,
         }
 
     def build(self, msg_id: int):
         """The message `msg_id` describing the drone now, or None (e.g. home not yet set)."""
         fn = self._builders.get(msg_id)
         return fn() if fn is not None else None
+
+    def _wind_message(self):
+        """ArduPilot's WIND: the direction the wind blows from (degrees) and its speed.
+        The simulated estimate is the true wind, once the EKF runs (before: calm)."""
+        east, north = self._wind() if self._state.ekf_ok else (0.0, 0.0)
+        speed = math.hypot(east, north)
+        direction = math.degrees(math.atan2(-east, -north)) % 360.0 if speed > 0 else 0.0
+        return self._mav.wind_encode(direction, speed, 0.0)
 
     def time_boot_ms(self) -> int:
         return int(self._state.t * 1000.0) & 0xFFFFFFFF
@@ -279,5 +292,5 @@ class Telemetry:
 REQUESTABLE = frozenset({
     HEARTBEAT, SYS_STATUS, GPS_RAW_INT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE,
     VFR_HUD, SERVO_OUTPUT_RAW, MISSION_CURRENT, BATTERY_STATUS, EXTENDED_SYS_STATE,
-    HOME_POSITION, AUTOPILOT_VERSION, SYSTEM_TIME,
+    HOME_POSITION, AUTOPILOT_VERSION, SYSTEM_TIME, WIND,
 })
