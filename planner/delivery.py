@@ -34,8 +34,13 @@ def wind_vector(importance: Importance | None) -> tuple[float, float]:
     w = importance.wind
     if w.from_deg is None:
         return (0.0, w.speed_mps)
-    rad = math.radians(w.from_deg)
-    return (-w.speed_mps * math.sin(rad), -w.speed_mps * math.cos(rad))
+    return wind_vector_from(w.from_deg, w.speed_mps)
+
+
+def wind_vector_from(from_deg: float, speed_mps: float) -> tuple[float, float]:
+    """The air's velocity (east, north) of a wind blowing from `from_deg` at `speed_mps`."""
+    rad = math.radians(from_deg)
+    return (-speed_mps * math.sin(rad), -speed_mps * math.cos(rad))
 
 
 def wind_from(vector: tuple[float, float]) -> tuple[float, float]:

@@ -231,7 +231,7 @@ def test_px4_mission_drop_reported_once_even_with_the_gripper_report_skipped():
 def test_px4_gripper_reports_all_skipped_before_rtl_still_one_drop():
     link = MavLink.open("udpin:127.0.0.1:0")
     v = Px4LikeVehicle(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=9, speedup=25,
-                       skip_reached=frozenset({3})).start()
+                       skip_reached=frozenset({3, 4})).start()
     try:
         link.wait_vehicle(9, timeout=3.0)
         commands.request_streams(link, 9, 1)  # MISSION_CURRENT among them
@@ -244,7 +244,8 @@ def test_px4_gripper_reports_all_skipped_before_rtl_still_one_drop():
         commands.start_mission(link, link.vehicle(9))
         _wait(lambda: not v._running and v.gripper_released_at is not None, 8.0)
         time.sleep(0.2)
-        assert 3 not in v.reached_sent and 4 not in v.reached_sent  # gripper skipped, RTL never
+        # The gripper item and the hold after it skipped, RTL (5) never reached.
+        assert not {3, 4, 5} & set(v.reached_sent)
         assert [d.source for _, d in drops] == ["mission_current"]
         assert drops[0][1].lat == pytest.approx(lat, abs=2e-6)
     finally:

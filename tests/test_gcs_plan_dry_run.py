@@ -57,14 +57,17 @@ def test_dry_run_writes_a_qgc_plan_and_a_plan_only_report(tmp_path, capsys):
         assert item.keys() >= QGC_ITEM_KEYS and item["type"] == "SimpleItem"
         assert len(item["params"]) == 7
     commands = [item["command"] for item in mission["items"]]
-    # take-off, speed, waypoint at the drop point, gripper release, return to launch
-    assert commands == [22, 178, 16, 211, 20]
-    takeoff, speed, waypoint, gripper, _rtl = mission["items"]
+    # take-off, speed, the sensor robot placed at the drop point (the default delivery:
+    # NAV_PAYLOAD_PLACE, param1 the maximum descent), return to launch
+    assert commands == [22, 178, 94, 20]
+    takeoff, speed, place, _rtl = mission["items"]
     assert takeoff["params"][6] == 30.0
     assert speed["params"][1] == 15.0
-    assert abs(waypoint["params"][4] - planned["lat"]) < 1e-7
-    assert abs(waypoint["params"][5] - planned["lon"]) < 1e-7
-    assert gripper["params"][1] == 0  # release
+    assert abs(place["params"][4] - planned["lat"]) < 1e-7
+    assert abs(place["params"][5] - planned["lon"]) < 1e-7
+    assert place["params"][0] == 40.0 and place["params"][6] == 30.0
+    assert doc["delivery"] == {"method": "place", "planned": [planned["lat"], planned["lon"]],
+                               "max_descent_m": 40.0, "release_height_m": 1.5}
     assert not list((tmp_path / "run").glob("*.tlog"))  # nothing was connected
 
 

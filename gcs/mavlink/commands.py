@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from gcs.mavlink.autopilot import custom_mode_of, rules, set_mode_params
+from gcs.mavlink.autopilot import Autopilot, custom_mode_of, rules, set_mode_params
 from gcs.mavlink.link import MavLink, Message, mavlink
 from gcs.mavlink.mission import (
     GRIPPER_GRAB,
@@ -41,8 +41,14 @@ DEFAULT_STREAMS_HZ: dict[str, float] = {
     "GPS_RAW_INT": 1.0,
     "SERVO_OUTPUT_RAW": 2.0,  # the gripper servo: drop evidence that survives a lossy link
 }
+# The wind estimate each autopilot streams (ardupilotmega.xml WIND; common.xml WIND_COV).
+WIND_STREAMS_HZ: dict[Autopilot, dict[str, float]] = {
+    Autopilot.ARDUPILOT: {"WIND": 1.0},
+    Autopilot.PX4: {"WIND_COV": 1.0},
+}
 # REQUEST_DATA_STREAM groups for autopilots that refuse SET_MESSAGE_INTERVAL.
 _FALLBACK_STREAMS = {
+    "WIND": mavlink.MAV_DATA_STREAM_EXTRA3,
     "GLOBAL_POSITION_INT": mavlink.MAV_DATA_STREAM_POSITION,
     "SYS_STATUS": mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,
     "GPS_RAW_INT": mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,

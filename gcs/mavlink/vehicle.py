@@ -111,7 +111,12 @@ class CommandClient:
         return v.link.vehicle(v.sysid, v.compid)
 
     def request_streams(self, **kwargs: Any) -> dict[str, str]:
+        """The run's telemetry, with the autopilot's own wind estimate (WIND on
+        ArduPilot, WIND_COV on PX4) for the pre-drop checks."""
         v = self._v
+        if "rates_hz" not in kwargs:
+            wind = _commands.WIND_STREAMS_HZ.get(v.autopilot)
+            kwargs["rates_hz"] = {**_commands.DEFAULT_STREAMS_HZ, **(wind or {})}
         return _commands.request_streams(v.link, v.sysid, v.compid, **kwargs)
 
     def home_position(self, **kwargs: Any) -> tuple[float, float, float]:

@@ -6,6 +6,7 @@ never see a half-updated record.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -17,6 +18,9 @@ LANDED_STATE_ON_GROUND = 1
 LANDED_STATE_IN_AIR = 2
 LANDED_STATE_TAKEOFF = 3
 AIRBORNE_ALT_M = 1.0  # above home: off the ground, whatever the landed state says
+
+
+PITCH_270 = 25  # MAV_SENSOR_ROTATION_PITCH_270: a rangefinder looking down
 
 
 def off_the_ground(landed_state: int | None, relative_alt_m: float | None) -> bool:
@@ -70,6 +74,11 @@ class VehicleState:
     counts: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)  # implausible messages, by reason
     positions_before_fix: int = 0  # GLOBAL_POSITION_INT at 0, 0 before a fix: not positions
+    # The vehicle's own wind estimate: ArduPilot's WIND (no variance), PX4's WIND_COV.
+    wind_from_deg: float | None = None
+    wind_mps: float | None = None
+    wind_var_m2s2: float | None = None
+    rangefinder_m: float | None = None  # DISTANCE_SENSOR facing down, where it has one
 
     @property
     def key(self) -> tuple[int, int]:
@@ -171,6 +180,17 @@ def apply_telemetry(v: VehicleState, msg: Any, mtype: str) -> None:
         v.mission_reached = max(int(msg.seq), v.mission_reached or -1)
     elif mtype == "STATUSTEXT":
         v.last_statustext = statustext(msg)
+    elif mtype == "WIND":  # direction: where the wind blows from, degrees
+        v.wind_from_deg, v.wind_mps = float(msg.direction) % 360.0, float(msg.speed)
+    elif mtype == "WIND_COV":  # wind_x / wind_y: the air's velocity north / east (NED)
+        north, east = float(msg.wind_x), float(msg.wind_y)
+        if math.isfinite(north) and math.isfinite(east):
+            v.wind_mps = math.hypot(north, east)
+            v.wind_from_deg = math.degrees(math.atan2(-east, -north)) % 360.0
+        var = float(msg.var_horiz)
+        v.wind_var_m2s2 = var if math.isfinite(var) else None
+    elif mtype == "DISTANCE_SENSOR" and int(msg.orientation) == PITCH_270:
+        v.rangefinder_m = msg.current_distance / 100.0
 
 
 def statustext(msg: Any) -> str:

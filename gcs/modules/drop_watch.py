@@ -6,6 +6,12 @@ whose STATUSTEXT lines were all lost, is the drone's sensor robot joining the gr
 A drop goes into the report (planned vs actual, error), the event log and, where the GCS
 hosts simulated ground robots for real drones, spawns the sensor robot there (the
 `on_drop` hook, gcs.modules.embedded).
+
+Each drop is measured where it landed: the report entry's `release` (where the drone let
+go, its height above the ground: a downward rangefinder where the vehicle has one, else
+above home), `landing` (the sensor robot's first pose on the ground, else for a place the
+place point) and `landing_error_m` against the plan. A release higher than the method
+allows (`max_release_height_m`) is the event `release_too_high` and a failure.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ class DropWatch(RunModule):
         super().__init__(ctx)
         self._detectors: dict[str, DropDetector] = {}
         self.rejected: dict[str, int] = {}  # releases not believed, by reason code
+        self._first_poses: dict[str, tuple[float, float]] = {}  # sensor id -> first pose
 
     def on_prepared(self, track: DroneTrack) -> None:
         v = track.vehicle
@@ -138,6 +145,10 @@ class DropWatch(RunModule):
             return  # a sensor already talking in its drone's gripper is not a drop
         from gcs.modules.ground_admission import release_refusal
 
+        self._first_poses.setdefault(robot_id, (float(enu[0]), float(enu[1])))
+        entry = self._entry(track)
+        if entry is not None and entry.get("actual"):
+            self._landing(entry, self._first_poses[robot_id], "sensor_first_pose")
         with track.lock:
             if track.machine.has_dropped or release_refusal(track, enu) is not None:
                 return
@@ -166,11 +177,57 @@ class DropWatch(RunModule):
             entry = ctx.report.record_actual_drop(track.name, lat, lon, enu, alt, t)
             entry["evidence"] = evidence
             fields.update(lat=lat, lon=lon, alt=alt, enu=enu, error_m=entry["error_m"])
+            self._measure(track, entry, lat, lon, enu, alt, evidence)
+            if entry.get("landing_error_m") is not None:
+                fields["landing_error_m"] = entry["landing_error_m"]
         else:
             ctx.report.fail(f"{track.name} dropped before reporting any position")
         ctx.emit("drop", track.name, at=t, **fields)
         if sensor is not None and enu is not None:
             ctx.hooks.call("on_drop", track, sensor, enu)
+
+    def _entry(self, track: DroneTrack) -> dict[str, Any] | None:
+        return next((d for d in self.ctx.report.drops if d["vehicle"] == track.name), None)
+
+    def _measure(self, track: DroneTrack, entry: dict[str, Any], lat: float, lon: float,
+                 enu: tuple[float, float], alt: float | None, evidence: str) -> None:
+        """The release and, where known yet, the landing of a recorded drop."""
+        drop = track.drop
+        if drop is None:
+            return
+        entry["method"] = drop.method
+        if evidence != "sensor_appeared":  # the drone's own position at the release
+            state = track.vehicle.state() if track.vehicle is not None else None
+            ranged = state.rangefinder_m if state is not None else None
+            height = ranged if ranged is not None else alt
+            entry["release"] = {
+                "enu": [round(enu[0], 3), round(enu[1], 3)], "lat": lat, "lon": lon,
+                "height_m": None if height is None else round(height, 2),
+                "height_source": "rangefinder" if ranged is not None else "above home"}
+            if height is not None and height > drop.max_release_height_m:
+                why = (f"{track.name} released {height:.1f} m above the ground, higher than "
+                       f"its {drop.method} allows ({drop.max_release_height_m:g} m)")
+                self.ctx.emit("release_too_high", track.name, message=why,
+                              height_m=round(height, 2), limit_m=drop.max_release_height_m)
+                self.ctx.report.fail(why)
+            if drop.method == "place":
+                self._landing(entry, enu, "place_point")
+        else:
+            self._landing(entry, enu, "sensor_first_pose")
+        first = self._first_poses.get(drop.sensor_id)
+        if first is not None:
+            self._landing(entry, first, "sensor_first_pose")
+
+    def _landing(self, entry: dict[str, Any], enu: tuple[float, float], source: str) -> None:
+        """Where the payload came to rest; the sensor's own pose wins over the place point."""
+        if entry.get("landing", {}).get("source") == "sensor_first_pose":
+            return
+        lat, lon = enu2_to_latlon(enu, self.ctx.scenario.origin)
+        entry["landing"] = {"enu": [round(enu[0], 3), round(enu[1], 3)], "lat": lat,
+                            "lon": lon, "source": source}
+        planned = entry.get("planned")
+        entry["landing_error_m"] = (round(math.dist(planned["enu"], enu), 3) if planned
+                                    else None)
 
     def on_release_unseen(self, track: DroneTrack, lat: float | None, lon: float | None,
                           evidence: str, detail: str) -> None:

@@ -140,6 +140,23 @@ def from_mission_items(items: Sequence[Any], home_item: bool) -> list[PlanItem]:
     ]
 
 
+def delivery_note(drop: Any, scenario: Any) -> dict[str, Any]:
+    """How the drone delivers, beside the items (QGC ignores keys it does not know): the
+    method, the planned landing point and, for a release, the point upwind of it where the
+    drone lets go and the fall drift it makes up for."""
+    from planner.geo import enu2_to_latlon
+
+    note: dict[str, Any] = {"method": drop.method, "planned": [drop.lat, drop.lon]}
+    if drop.method == "place":
+        note["max_descent_m"] = drop.max_descent_m
+        note["release_height_m"] = drop.release_height_m
+    else:
+        lat, lon = enu2_to_latlon(drop.release_enu, scenario.origin)
+        note["release"] = [lat, lon]
+        note["upwind_offset_m"] = [round(-drop.drift[0], 3), round(-drop.drift[1], 3)]
+    return note
+
+
 def write_mission_plans(
     path: Path, scenario: Any, plan: Any, autopilots: dict[str, Any],
     home_alts: dict[str, float] | None = None,
@@ -166,5 +183,6 @@ def write_mission_plans(
             hover_speed=drop.cruise_speed_mps,  # a multicopter's mission speed in QGC
             geofence=fence_polygon(scenario),
         )
+        doc["delivery"] = delivery_note(drop, scenario)
         write_plan(paths[drop.drone_id], doc)
     return paths

@@ -13,6 +13,7 @@ from gcs.modules.airborne_guard import AirborneGuard
 from gcs.modules.authority_watch import AuthorityWatch
 from gcs.modules.console_feed import ConsoleFeed
 from gcs.modules.cruise_watch import CruiseWatch
+from gcs.modules.delivery_watch import DeliveryWatch
 from gcs.modules.discovery import Discovery
 from gcs.modules.drop_watch import DropWatch
 from gcs.modules.embedded import EmbeddedVehicles
@@ -42,7 +43,8 @@ def run_modules(ctx: RunContext, saved: Any) -> list[RunModule]:
     modules: list[RunModule] = [
         EmbeddedVehicles(ctx), AirborneGuard(ctx),
         SignedLinks(ctx, saved.timestamps if saved else None),
-        FlightWatch(ctx), DropWatch(ctx), CruiseWatch(ctx), GroundLayer(ctx), ConsoleFeed(ctx),
+        FlightWatch(ctx), DropWatch(ctx), DeliveryWatch(ctx), CruiseWatch(ctx),
+        GroundLayer(ctx), ConsoleFeed(ctx),
         GeoOutputs(ctx),
         GeoFence(ctx), Preflight(ctx), ResumeRecord(ctx, saved.record if saved else None),
         StatusTextWatch(ctx), OperatorCommands(ctx), Discovery(ctx),
