@@ -5,7 +5,9 @@ checks run once, from what the vehicle itself reports:
 - the gripper: pre-flight's `payload_release` (the gripper is configured and answered);
 - the wind: the vehicle's own estimate (ArduPilot WIND, PX4 WIND_COV) at most the method's
   limit (`delivery.max_wind_mps`), its variance (PX4 only) at most `max_wind_var_m2s2`;
-  with a `release`, the fall drift that wind predicts beside the planned offset;
+  with a `release`, the fall drift that wind predicts beside the planned offset: more than
+  REOFFSET_M apart, the release point is moved upwind by the vehicle's own estimate (the
+  mission re-uploaded and verified, gcs.modules.retarget; event `release_reoffset`);
 - the height above the ground: a downward rangefinder where the vehicle has one, else the
   height above home, said as such (terrain-free: the ground is taken at home altitude).
 A wind over the limit refuses the drop: the drone is sent home (RTL) with its payload, the
@@ -19,6 +21,7 @@ failure in the report; the vehicle goes on with its mission (home).
 
 from __future__ import annotations
 
+import math
 import threading
 from typing import Any
 
@@ -28,6 +31,7 @@ from gcs.plan.air_plan import LOAD_HANG_M, drop_waypoint_seq
 from planner.delivery import ballistic_drift, wind_vector_from
 
 PLACE_NO_GROUND = "PayloadPlace: Reached maximum descent"
+REOFFSET_M = 0.5  # the vehicle's wind moves the release point more: upload the new point
 
 
 class DeliveryWatch(RunModule):
@@ -97,6 +101,9 @@ class DeliveryWatch(RunModule):
                                        wind_vector_from(state.wind_from_deg, state.wind_mps))
                 checks["drift_m"] = {"planned": [round(x, 2) for x in drop.drift],
                                      "vehicle_wind": [round(x, 2) for x in fall.drift]}
+                if refusal is None and math.dist(fall.drift, drop.drift) > REOFFSET_M:
+                    threading.Thread(target=self._reoffset, args=(track, fall.drift),
+                                     daemon=True, name=f"reoffset-{track.name}").start()
         if state.rangefinder_m is not None:
             checks["height"] = {"m": round(state.rangefinder_m, 2), "source": "rangefinder"}
         else:
@@ -119,6 +126,26 @@ class DeliveryWatch(RunModule):
             threading.Thread(target=operator.execute, args=("rtl", track.name),
                              kwargs={"source": "pre_drop"}, daemon=True,
                              name=f"refuse-{track.name}").start()
+
+    def _reoffset(self, track: DroneTrack, drift: tuple[float, float]) -> None:
+        """Move a release upwind by the drift of the vehicle's own wind estimate."""
+        from gcs.modules.retarget import RetargetError, retarget, too_late
+
+        late = too_late(track)
+        old = track.drop.drift
+        if late is not None:
+            self.ctx.emit("release_reoffset", track.name, done=False, reason=late)
+            return
+        try:
+            done = retarget(track, track.drop.enu, self.ctx.scenario, drift=drift)
+        except RetargetError as exc:
+            self.ctx.emit("release_reoffset", track.name, done=False, reason=str(exc))
+            return
+        self.ctx.emit("release_reoffset", track.name, done=True, heading=done.heading,
+                      from_drift_m=[round(x, 2) for x in old],
+                      to_drift_m=[round(x, 2) for x in drift],
+                      message=f"{track.name}: release point moved upwind by the vehicle's "
+                              f"wind estimate ({math.dist(old, drift):.1f} m)")
 
     def _entry(self, track: DroneTrack) -> dict[str, Any] | None:
         return next((d for d in self.ctx.report.drops if d["vehicle"] == track.name), None)

@@ -58,13 +58,16 @@ CURRENT_CONFIRM_S = 3.0  # vehicle seconds for MISSION_CURRENT to show the drop 
 MIN_CONFIRM_WALL_S = 1.0
 
 
-def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any) -> Retargeted:
+def retarget(track: DroneTrack, enu: tuple[float, float], scenario: Any,
+             drift: tuple[float, float] | None = None) -> Retargeted:
     """Put the drop mission with its waypoint at `enu` on board, verified; replace
     track.drop and track.items. RetargetError (the old plan stays) when the new mission
-    is not on board; once it is, the plan is the new one whatever follows."""
+    is not on board; once it is, the plan is the new one whatever follows. `drift`: a
+    release's new fall drift (its point upwind of `enu` moves with it)."""
     assert track.drop is not None
     lat, lon = enu2_to_latlon(enu, scenario.origin)
-    new = dataclasses.replace(track.drop, enu=(float(enu[0]), float(enu[1])), lat=lat, lon=lon)
+    new = dataclasses.replace(track.drop, enu=(float(enu[0]), float(enu[1])), lat=lat, lon=lon,
+                              drift=track.drop.drift if drift is None else drift)
     v = track.vehicle
     items = mission_items(new, scenario, v.autopilot, track.home_alt_m, track.home_latlon)
     # Where it was heading before the upload: an autopilot may reset its index on one.

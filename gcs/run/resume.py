@@ -38,7 +38,7 @@ from gcs.core.options import ResumeRefused, RunOptions, inside_run_dir
 from gcs.errors import RunFailed, UserError
 from gcs.mavlink.autopilot import Autopilot
 from gcs.mavlink.link import LinkError, LinkSigning, MavLink
-from gcs.mavlink.mission import MissionError, MissionItem, gripper_seq
+from gcs.mavlink.mission import MissionError, MissionItem, delivery_seq
 from gcs.modules.run_record import RECORD_VERSION, RUN_RECORD, sha256_of
 from gcs.modules.run_seal import SealError, check_seal
 from gcs.output.events import Event
@@ -457,10 +457,11 @@ def _telemetry(vehicle: Any) -> Any:
 
 
 def _past_gripper(items: list[MissionItem], current: Any) -> bool:
-    """MISSION_CURRENT says the mission went beyond its gripper item (or ran to its end)."""
+    """MISSION_CURRENT says the mission went beyond its gripper item, or its payload place
+    (or ran to its end)."""
     if current is None:
         return False
-    gripper = gripper_seq(items)
+    gripper = delivery_seq(items)
     if getattr(current, "mission_state", 0) == MISSION_STATE_COMPLETE:
         return gripper is not None
     return gripper is not None and int(current.seq) > gripper

@@ -95,6 +95,9 @@ def check_complete_run(tmp_path: Path, proc: subprocess.CompletedProcess[str],
     assert math.dist(drop["planned"]["enu"], drop["actual"]["enu"]) == pytest.approx(
         drop["error_m"], abs=1e-3)
     assert drop["t"] > 0
+    # Measured where it landed: placed (the default delivery) near the ground, on the plan.
+    assert drop["method"] == "place" and drop["release"]["height_m"] < 4.5
+    assert drop["landing_error_m"] < 2.0
 
     # The ground layer converged, to the same loss the offline simulation converges to.
     assert report["ground_converged"] is True

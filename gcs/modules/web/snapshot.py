@@ -19,11 +19,20 @@ from typing import Any
 import numpy as np
 
 from gcs.output.events import json_safe
-from planner.geo import enu_to_geodetic
+from planner.geo import enu2_to_latlon, enu_to_geodetic
 from planner.scenario import Scenario
 
 IMPORTANCE_GRID = 96  # cells per side of the importance raster
 LOSS_CURVE_MAX_POINTS = 400  # the page's chart needs no more
+
+
+def _delivery_of(drop: Any, scenario: Any) -> dict[str, Any]:
+    """The drop's method and, for a release offset upwind, where the drone lets go."""
+    out: dict[str, Any] = {"method": getattr(drop, "method", "release")}
+    if out["method"] == "release" and tuple(getattr(drop, "drift", (0.0, 0.0))) != (0.0, 0.0):
+        lat, lon = enu2_to_latlon(drop.release_enu, scenario.origin)
+        out["release"] = {"lat": lat, "lon": lon, "enu": list(drop.release_enu)}
+    return out
 
 
 def lonlat_of(enu: np.ndarray, scenario: Scenario) -> np.ndarray:
@@ -107,7 +116,7 @@ def static_layer(scenario: Scenario, plan: Any, *, tiles: bool) -> dict[str, Any
                        "bounds": [[corners[0][1], corners[0][0]], [corners[1][1], corners[1][0]]]},
         "planned_drops": [
             {"vehicle": d.drone_id, "sensor": d.sensor_id, "lat": d.lat, "lon": d.lon,
-             "enu": list(d.enu)} for d in plan.drops],
+             "enu": list(d.enu), **_delivery_of(d, scenario)} for d in plan.drops],
         "offline_loss": {"t": t_off, "loss": loss_off, "drop_t": offline.drop_time_s},
         "t_final": None,
         "tiles": "tiles/{z}/{x}/{y}" if tiles else None,

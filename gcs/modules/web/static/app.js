@@ -96,8 +96,14 @@ function drawStatic(s) {
       .bindTooltip("staging").addTo(map);
   }
   for (const d of s.planned_drops) {
+    const how = d.method === "place" ? "placed" : "released";
     L.circleMarker([d.lat, d.lon], { radius: 11, color: COLORS.dropped, weight: 2, dashArray: "4 3", fill: false })
-      .bindTooltip(`planned drop of ${d.vehicle} (${d.sensor})`).addTo(layers.drops);
+      .bindTooltip(`planned drop of ${d.vehicle} (${d.sensor}, ${how})`).addTo(layers.drops);
+    if (d.release) {  // released upwind of the point by the payload's predicted drift
+      L.polyline([[d.release.lat, d.release.lon], [d.lat, d.lon]], { color: COLORS.dropped, weight: 1.5, dashArray: "2 3" })
+        .bindTooltip(`${d.vehicle} releases here, upwind of the point by the payload's fall drift`).addTo(layers.drops);
+      L.circleMarker([d.release.lat, d.release.lon], { radius: 3, color: COLORS.dropped, fill: false }).addTo(layers.drops);
+    }
     L.circleMarker([d.lat, d.lon], { radius: 2, color: COLORS.dropped, fillOpacity: 1 }).addTo(layers.drops);
   }
   drawGrid();
@@ -181,8 +187,10 @@ function drawDrops(state) {
   for (const d of state.drops) {
     if (!d.actual || dropMarkers[d.vehicle]) continue;
     const html = `<div class="drop" data-drop="${d.vehicle}" data-t="${d.t}"><div class="diamond"></div>` +
-      `<span class="veh-label">${d.sensor || "sensor"} dropped${d.error_m != null ? ` · ${d.error_m.toFixed(1)} m off` : ""}</span></div>`;
-    dropMarkers[d.vehicle] = L.marker([d.actual.lat, d.actual.lon], { zIndexOffset: 500,
+      `<span class="veh-label">${d.sensor || "sensor"} ${d.method === "place" ? "placed" : "dropped"}` +
+      `${d.landing_error_m != null ? ` · landed ${d.landing_error_m.toFixed(1)} m off` : d.error_m != null ? ` · ${d.error_m.toFixed(1)} m off` : ""}</span></div>`;
+    const at = d.landing || d.actual;
+    dropMarkers[d.vehicle] = L.marker([at.lat, at.lon], { zIndexOffset: 500,
       icon: L.divIcon({ className: "drop-icon", html, iconSize: [22, 22], iconAnchor: [11, 11] }) })
       .bindTooltip(`drop of ${d.vehicle} at t = ${d.t} s`).addTo(layers.drops);
   }
