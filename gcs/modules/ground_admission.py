@@ -15,6 +15,7 @@ import math
 
 from gcs.core.module import DroneTrack
 from gcs.plan.air_plan import drop_waypoint_seq
+from protocol.mission_item import MAV_CMD_NAV_PAYLOAD_PLACE
 
 # How far from its planned drop point a sensor may first report itself and still count as
 # released there: the drop error of a GPS-guided release plus the sensor's drive since.
@@ -30,6 +31,11 @@ def release_refusal(track: DroneTrack, enu: tuple[float, float]) -> str | None:
         if not machine.airborne:
             return "drone_not_airborne"
         wp = drop_waypoint_seq(track.items)
+        if wp is not None and track.items[wp].command == MAV_CMD_NAV_PAYLOAD_PLACE:
+            # A place releases inside its item and reports it reached only after the climb
+            # back: the item before it done is the drone on its way to the point.
+            wp = max((it.seq for it in track.items if it.seq < wp and not it.is_do),
+                     default=None)
         if wp is None or not machine.has_reached(wp):
             return "drop_waypoint_not_reached"
     assert track.drop is not None
