@@ -17,7 +17,7 @@ from protocol.mavlink import mavlink as M
 ENC = M.MAVLink(None)
 ITEMS = drop_mission(Autopilot.ARDUPILOT, home=(27.338, -82.528, 5.0), takeoff_alt_m=10.0,
                      drop_lat=27.339, drop_lon=-82.527, drop_alt_m=10.0, speed_mps=15.0)
-# home 0, take-off 1, speed 2, drop waypoint 3, release 4, RTL 5
+# home 0, take-off 1, speed 2, drop waypoint 3, release 4, hold over the point 5, RTL 6
 
 
 def _run(planned: float):
