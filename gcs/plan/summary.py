@@ -2,8 +2,9 @@
 
 The ETA is vehicle time from the launch to the release: the drone's staggered start
 (i * flight.start_stagger_s), the climb to its altitude band at flight.climb_mps, the
-straight leg at its cruise speed and the hold before the release. Acceleration is ignored,
-so a real drone arrives a few seconds later.
+straight leg at its cruise speed and the hold before the release; a place adds its descent
+to the release height at flight.descent_mps. Acceleration (and ArduPilot's hover
+calibration before a place) is ignored, so a real drone releases a few seconds later.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ def drop_eta_s(scenario: Scenario, plan: AirPlan, drone_id: str) -> tuple[float,
     flight = scenario.flight
     eta = (drones.index(drone_id) * flight.start_stagger_s + drop.altitude_m / flight.climb_mps
            + distance / drop.cruise_speed_mps + flight.hold_s)
+    if drop.method == "place":
+        eta += max(0.0, drop.altitude_m - drop.release_height_m) / flight.descent_mps
     return distance, eta
 
 
@@ -31,7 +34,9 @@ def drop_lines(scenario: Scenario, plan: AirPlan) -> list[str]:
     for drop in plan.drops:
         distance, eta = drop_eta_s(scenario, plan, drop.drone_id)
         e, n = drop.enu
+        how = ("placed" if drop.method == "place"
+               else f"released {math.hypot(*drop.drift):.1f} m upwind of it")
         lines.append(f"gcs plan: {drop.drone_id}: drop {drop.sensor_id} at {drop.lat:.7f}, "
                      f"{drop.lon:.7f} (ENU {e:.1f}, {n:.1f} m), {distance:.0f} m from its "
-                     f"take-off at {drop.altitude_m:g} m, ETA {eta:.0f} s after launch")
+                     f"take-off at {drop.altitude_m:g} m, {how}, ETA {eta:.0f} s after launch")
     return lines
