@@ -212,7 +212,7 @@ def test_px4_mission_drop_reported_once_even_with_the_gripper_report_skipped():
                                      drop_lon=lon, drop_alt_m=15, speed_mps=10, hold_s=2.0)
         # A waypoint after the gripper item: its "reached 4" is the only evidence left.
         leave = replace(items[2], seq=4, x=items[2].x + 500, param1=0.0)
-        items = [*items[:4], leave, replace(items[4], seq=5)]
+        items = [*items[:4], leave, replace(items[-1], seq=5)]
         mission.upload(link, 8, 1, items, autopilot=Autopilot.PX4)
         det = DropDetector(Autopilot.PX4, mission.gripper_seq(items), sysid=8)
         drops = _collect(link, 8, det)
@@ -223,6 +223,42 @@ def test_px4_mission_drop_reported_once_even_with_the_gripper_report_skipped():
         assert len(drops) == 1
         d = drops[0][1]
         assert d.lat == pytest.approx(lat, abs=2e-6) and d.lon == pytest.approx(lon, abs=2e-6)
+    finally:
+        v.close()
+        link.close()
+
+
+class _HeightAtRelease(Px4LikeVehicle):
+    """Remembers how high it was when its gripper opened."""
+
+    release_up: float | None = None
+
+    def _gripper_action(self, release: bool, *, direct: bool) -> None:
+        if release:
+            self.release_up = self.up
+        super()._gripper_action(release, direct=direct)
+
+
+def test_px4_place_descends_to_the_release_height_releases_and_climbs_back():
+    link = MavLink.open("udpin:127.0.0.1:0")
+    v = _HeightAtRelease(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=10,
+                         speedup=25).start()
+    try:
+        link.wait_vehicle(10, timeout=3.0)
+        commands.request_streams(link, 10, 1)
+        lat, lon = v.home[0] + 2e-4, v.home[1]
+        items = mission.drop_mission(Autopilot.PX4, home=v.home, takeoff_alt_m=10, drop_lat=lat,
+                                     drop_lon=lon, drop_alt_m=10, speed_mps=10, hold_s=1.0,
+                                     place=mission.Place(max_descent_m=40, release_height_m=1.5))
+        mission.upload(link, 10, 1, items, autopilot=Autopilot.PX4)
+        det = DropDetector(Autopilot.PX4, mission.gripper_seq(items), sysid=10)
+        drops = _collect(link, 10, det)
+        commands.start_mission(link, link.vehicle(10))
+        # Item 5, reached only at its altitude: back at cruise altitude over the point.
+        _wait(lambda: 5 in v.reached_sent, 15.0)
+        assert 5 in v.reached_sent
+        assert v.release_up == pytest.approx(1.5, abs=0.1)
+        assert len(drops) == 1 and drops[0][1].lat == pytest.approx(lat, abs=2e-6)
     finally:
         v.close()
         link.close()
