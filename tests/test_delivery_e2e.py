@@ -45,5 +45,8 @@ def test_a_delivery_that_cannot_be_made_is_a_failure_and_the_drone_comes_home(tm
         assert pre["refused"] is False and entry["delivery"] == "no_release"
         (failed,) = [e for e in events if e["type"] == "place_failed"]
         assert failed["text"] == "PayloadPlace: Reached maximum descent"
+        texts = [e.get("text") for e in events if e["type"] == "statustext"]
+        # 56 characters: two STATUSTEXT chunks, as ArduCopter sends them, joined again
+        assert "PayloadPlace: payload release thrust threshold: 0.418225" in texts
         assert any("ended without releasing" in f for f in report["failures"])
     assert "landed" in types[types.index("pre_drop"):]  # the sortie went on: home, landed

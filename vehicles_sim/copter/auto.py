@@ -117,7 +117,7 @@ class AutoVehicle(Protocol):
 LOAD_HANG_M = 0.5  # the load's bottom below the vehicle's reference point
 HOVER_CALIBRATION_S = 1.0
 PLACED_CHECK_S = 0.5  # the thrust stays low this long before the load counts as placed
-HOVER_THROTTLE = 0.4647
+HOVER_THROTTLE = 0.4646944  # SITL's quad: its threshold line reads 0.418225
 PLACE_THRESHOLD = 0.9  # PLDP_THRESH: release below this fraction of the hover thrust
 
 

@@ -17,6 +17,9 @@ from vehicles_sim.copter.signing import DroneSigning
 M = mavlink
 
 
+STATUSTEXT_BYTES = 50  # the text field of STATUSTEXT
+
+
 class Sink:
     """File-like target for pymavlink's encoder: collects packed bytes for the links."""
 
@@ -41,6 +44,7 @@ class Outbox:
         self.sink = Sink()
         self.mav = M.MAVLink(self.sink, srcSystem=sysid, srcComponent=1)
         self.signing = DroneSigning(self.mav, signing_key)
+        self._text_id = 0  # the id of the last chunked STATUSTEXT line
 
     @property
     def connected(self) -> bool:
@@ -60,7 +64,16 @@ class Outbox:
             self.mav.send(msg)
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
-        self.emit(self.mav.statustext_encode(severity, text.encode()[:50]))
+        """One STATUSTEXT; a line longer than the 50-byte field goes in chunks sharing a
+        non-zero `id`, `chunk_seq` counting up, as ArduPilot sends them (MAVLink 2)."""
+        data = text.encode()
+        if len(data) <= STATUSTEXT_BYTES:
+            self.emit(self.mav.statustext_encode(severity, data))
+            return
+        self._text_id = self._text_id % 0xFFFF + 1
+        for seq, start in enumerate(range(0, len(data), STATUSTEXT_BYTES)):
+            self.emit(self.mav.statustext_encode(
+                severity, data[start:start + STATUSTEXT_BYTES], self._text_id, seq))
 
     def flush(self) -> None:
         self.sink.flush()
