@@ -58,7 +58,9 @@ def _planned(scen: Scenario, drift: tuple[float, float]) -> PlannedDrop:
 def _fly(scen: Scenario, drop: PlannedDrop, vehicle_s: float = 120.0):
     """Fly the GCS's mission for `drop` to its end; (drops, STATUSTEXT lines, drone)."""
     items = mission_items(drop, scen, Autopilot.ARDUPILOT)
-    with SimBench(scen, speedup=1.0, gps_fix_delay_s=1.0) as bench:
+    handed: list[float] = []  # vehicle time at which each report reached on_drop
+    with SimBench(scen, speedup=1.0, gps_fix_delay_s=1.0,
+                  on_drop=lambda _r: handed.append(bench.clock.now())) as bench:
         gcs = bench.gcs()
         gcs.recv("STATUSTEXT", timeout=5.0, condition=lambda m: m.text.startswith("EKF3"))
         ack = gcs.upload([(i.frame, i.command, i.param1, i.param2, i.param3, i.param4, i.x,
@@ -68,6 +70,8 @@ def _fly(scen: Scenario, drop: PlannedDrop, vehicle_s: float = 120.0):
         gcs.arm_when_ready()
         assert gcs.command(M.MAV_CMD_MISSION_START).result == M.MAV_RESULT_ACCEPTED
         lines = [m.text for m in gcs.collect(vehicle_s) if m.get_type() == "STATUSTEXT"]
+        for report, at in zip(bench.drops, handed, strict=True):  # once it is on the ground
+            assert at - report.t_sim == pytest.approx(report.fall_s, abs=0.11)
         return bench.drops, lines, bench.drones[0]
 
 

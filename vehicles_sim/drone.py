@@ -22,9 +22,10 @@ SimDrone composes the components of `vehicles_sim.copter` and keeps the vehicle'
 transitions (modes, arming, touchdown, the EKF) and its step loop. The clock only needs
 `now()` and `speedup`: `clock.ManualClock` drives a drone step by step without sockets.
 
-`DropReport` is handed to `on_drop` once per released load, at the "Gripper load released"
-moment; the load falls from where it hung (LOAD_HANG_M below the drone) with drag in the
-scenario's true wind (copter.payload_fall) and the report says where it came to rest. A
+`DropReport` is handed to `on_drop` once per released load, when it reaches the ground: it
+leaves at the "Gripper load released" moment (the report's `t_sim`) and falls from where it
+hung (LOAD_HANG_M below the drone) with drag in the scenario's true wind
+(copter.payload_fall) for `fall_s`; the report says where it came to rest. A
 placed load rests straight below. `on_drop` runs on the thread that drives the drone, so it
 must be quick. The drone reports the wind it flies in with ArduPilot's WIND message.
 """
@@ -181,6 +182,7 @@ class SimDrone:
         self._next_heartbeat = t0
         self._next_timesync = t0 + TIMESYNC_S
         self._failures: set[tuple[str, str]] = set()
+        self._falling: list[tuple[float, DropReport]] = []  # (touch-down time, its report)
         self.statustext("ArduCopter V4.7.0-dev (simulated)")
         self.statustext("Frame: QUAD/X")
 
@@ -345,6 +347,21 @@ class SimDrone:
         lat, lon = geo.enu2_to_latlon((rest.east, rest.north), self.scenario.origin)
         report = DropReport(self.agent_id, self.sysid, self.sensor_id, t, lat, lon, k.up,
                             (rest.east, rest.north), (k.east, k.north), rest.fall_s)
+        self._falling.append((t + rest.fall_s, report))  # reported once it is on the ground
+        self._landed_loads(self.state.t)
+
+    def _landed_loads(self, now: float) -> None:
+        """Hand on_drop every falling load that has reached the ground by `now`."""
+        due = [r for at, r in self._falling if at <= now]
+        if not due:
+            return
+        self._falling = [(at, r) for at, r in self._falling if at > now]
+        for report in due:
+            self._hand_over(report)
+
+    def _hand_over(self, report: DropReport) -> None:
+        if self.on_drop is None:
+            return
         try:
             self.on_drop(report)
         except Exception:  # noqa: BLE001 - the embedder's failure must not stop the drones
@@ -418,6 +435,8 @@ class SimDrone:
         grip = self.gripper.next_event_time()
         if grip is not None:
             nxt = min(nxt, grip)
+        if self._falling:
+            nxt = min(nxt, min(at for at, _ in self._falling))
         if s.armed or self.missions.uploading or not s.ekf_ok:
             nxt = min(nxt, s.t + TICK_S)
         return nxt
@@ -465,6 +484,7 @@ class SimDrone:
             s.home_set = True
             self.set_home(self.kin.east, self.kin.north)
         self._gripper_events(self.gripper.update(t))
+        self._landed_loads(t)
         self.missions.update(t)
         self.battery.drain(dt, flying=s.armed and not s.landed)
         if not s.armed:
