@@ -20,6 +20,10 @@ def _incident(delivery: dict, wind_mps: float) -> dict:
     return data
 
 
+# slow: a whole sortie at 40x each, ~7 s
+@pytest.mark.e2e
+@pytest.mark.slow
+@pytest.mark.timeout(300)
 @pytest.mark.parametrize("case", ["release_in_10_mps", "place_without_ground"])
 def test_a_delivery_that_cannot_be_made_is_a_failure_and_the_drone_comes_home(tmp_path, case):
     if case == "release_in_10_mps":
