@@ -24,7 +24,7 @@ from tests.support.incidents import small_incident
 ENC = M.MAVLink(None)
 
 
-def _setup(method: str, wind_mps: float | None, **limits):
+def _setup(method: str, wind_mps: float | None, drift=(0.0, 0.0), **limits):
     data = small_incident()
     data["agents"][0]["delivery"] = {"method": method, **limits}
     scen = from_dict(data)
@@ -34,7 +34,7 @@ def _setup(method: str, wind_mps: float | None, **limits):
     drop = PlannedDrop(drone.id, 3, "sensor-1", 5.0, 1.0, (20.0, 10.0), lat, lon, 10.0, 15.0,
                        method=method, max_descent_m=d.max_descent_m,
                        max_release_height_m=scen.max_release_height_of(drone),
-                       wind_limit_mps=d.wind_limit_mps)
+                       wind_limit_mps=d.wind_limit_mps, drift=drift)
     items = mission_items(drop, scen, Autopilot.ARDUPILOT)
     state = VehicleState(sysid=3, compid=1, autopilot=Autopilot.ARDUPILOT, mav_type=2,
                          mission_current=3, wind_mps=wind_mps, wind_from_deg=180.0,
@@ -115,3 +115,31 @@ def test_a_release_higher_than_the_method_allows_is_a_failure(method, alt, too_h
     watch.on_robot_joined("sensor-1", (21.0, 10.0), 6.0)
     assert entry["landing"]["source"] == "sensor_first_pose"
     assert entry["landing_error_m"] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_a_release_is_moved_upwind_by_the_vehicles_own_wind_estimate(monkeypatch):
+    import gcs.modules.retarget as retarget_mod
+    from planner.delivery import ballistic_drift, wind_vector_from
+
+    # planned in an east wind (a drift 1 m west); the vehicle measures 6 m/s from the west
+    ctx, track, _report, events, _, _ = _setup("release", 6.0, drift=(-1.0, 0.0))
+    track.vehicle.state().wind_from_deg = 270.0
+    calls: list[tuple] = []
+    moved = threading.Event()
+
+    def fake_retarget(trk, enu, scenario, drift=None):
+        calls.append((enu, drift))
+        return retarget_mod.Retargeted(trk.drop, "DO_SET_MISSION_CURRENT")
+
+    monkeypatch.setattr(retarget_mod, "retarget", fake_retarget)
+    monkeypatch.setattr(retarget_mod, "too_late", lambda _t: None)
+    ctx.emit = lambda type_, vehicle=None, **f: (events.append((type_, f)),
+                                                 type_ == "release_reoffset" and moved.set())
+    DeliveryWatch(ctx).on_tick(1.0)
+    assert moved.wait(5.0)
+    expected = ballistic_drift(10.0 - 0.5, 2.5, 0.04, wind_vector_from(270.0, 6.0)).drift
+    ((enu, drift),) = calls
+    assert enu == (20.0, 10.0) and drift == pytest.approx(expected)
+    assert drift[0] > 0.1  # blown east: released west of the point
+    done = dict(events)["release_reoffset"]
+    assert done["done"] is True and done["to_drift_m"] == [round(x, 2) for x in expected]
