@@ -37,16 +37,21 @@ def test_a_delivery_that_cannot_be_made_is_a_failure_and_the_drone_comes_home(tm
     types = [e["type"] for e in events]
     (entry,) = report["drops"]
     assert not entry.get("actual") and "drop" not in types  # nothing was released
+    preflight = {e["check"]: e for e in events if e["type"] == "preflight"}
     (pre,) = [e for e in events if e["type"] == "pre_drop"]
     assert pre["wind"]["speed_mps"] == pytest.approx(data["importance"]["wind"]["speed_mps"])
     assert pre["height"]["source"].startswith("above home")
     if case == "release_in_10_mps":
         assert pre["refused"] is True and entry["delivery"] == "refused"
+        assert preflight["delivery"]["result"] == "pass"
         (refused,) = [e for e in events if e["type"] == "drop_refused"]
         assert "wind 10.0 m/s is over the release limit 8 m/s" in refused["reason"]
         assert any("drop refused" in f for f in report["failures"])
     else:
         assert pre["refused"] is False and entry["delivery"] == "no_release"
+        # pre-flight saw it coming: 5 m of descent do not reach the ground 9.5 m below
+        assert preflight["delivery"]["result"] == "warn"
+        assert "ends without releasing" in preflight["delivery"]["evidence"]
         (failed,) = [e for e in events if e["type"] == "place_failed"]
         assert failed["text"] == "PayloadPlace: Reached maximum descent"
         texts = [e.get("text") for e in events if e["type"] == "statustext"]

@@ -19,7 +19,10 @@ launch unless `gcs plan --force CHECK` names that check.
 - altitude: the planned altitude <= flight.max_altitude_m;
 - drop_region: the drop point inside the scenario region;
 - payload_loaded: ArduPilot: the gripper servo (SERVO_OUTPUT_RAW) at GRIP_GRAB (fail: at
-  GRIP_RELEASE).
+  GRIP_RELEASE);
+- delivery: how the payload is delivered (never a fail): a warn when an ArduPilot place's
+  `max_descent_m` does not reach the ground at home altitude from the flight altitude (over
+  flat ground it would end without releasing).
 
 The payload check is what a real servo gripper can tell: it has no load sensor, but a gripper
 still open at its release PWM has released and was not closed on a new payload since (an
@@ -41,6 +44,7 @@ from gcs.errors import RunFailed
 from gcs.mavlink import parameters as params
 from gcs.mavlink.autopilot import Autopilot
 from gcs.mavlink.link import mavlink
+from gcs.plan.air_plan import LOAD_HANG_M
 
 CHECKS = ("gps", "home", "battery", "payload_release", "failsafe", "altitude", "drop_region",
           "payload_loaded")
@@ -138,6 +142,7 @@ def run_checks(track: DroneTrack, scenario: Any, *, wait_wall_s: float = WAIT_WA
                                f"NAV_DLL_ACT = {_shown(dll)}, COM_LOW_BAT_ACT = {_shown(bat)}"))
     out.append(_altitude(track, scenario))
     out.append(_drop_region(track, scenario))
+    out.append(_delivery(track, ardupilot))
     out.append(_payload_loaded(v, servo, values) if ardupilot else CheckResult(
         "payload_loaded", "warn", "PX4 reports no gripper state over MAVLink: check by eye"))
     return [_with_fix(r) for r in out]
@@ -226,6 +231,26 @@ def _drop_region(track: DroneTrack, scenario: Any) -> CheckResult:
     ok = scenario.region.contains((e, n))
     return CheckResult("drop_region", "pass" if ok else "fail",
                        f"drop at ENU ({e:.1f}, {n:.1f}) m, region {scenario.region.bounds}")
+
+
+def _delivery(track: DroneTrack, ardupilot: bool) -> CheckResult:
+    drop = track.drop
+    if drop is None:
+        return CheckResult("delivery", "warn", "no planned drop")
+    if drop.method == "release":
+        return CheckResult("delivery", "pass",
+                           f"release at {drop.altitude_m:g} m, {math.hypot(*drop.drift):.1f} m "
+                           "upwind of the point in the scenario's wind")
+    if not ardupilot:
+        return CheckResult("delivery", "pass",
+                           f"place: release {drop.release_height_m:g} m above home "
+                           "(terrain-free: the ground taken at home altitude)")
+    to_ground = drop.altitude_m - LOAD_HANG_M
+    ok = drop.max_descent_m >= to_ground
+    return CheckResult("delivery", "pass" if ok else "warn",
+                       f"place: NAV_PAYLOAD_PLACE max descent {drop.max_descent_m:g} m, "
+                       f"{to_ground:g} m to the ground at home altitude"
+                       + ("" if ok else ": over flat ground it ends without releasing"))
 
 
 def _payload_loaded(v: Any, servo: int | None, values: dict[str, Any]) -> CheckResult:
