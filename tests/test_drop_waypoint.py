@@ -101,8 +101,9 @@ def test_route_turns_round_no_fly_zones_leave_the_drop_at_its_waypoint():
         assert wp is not None
         assert (items[wp].lat, items[wp].lon) == (27.331, -82.541)
         assert items[wp + 1].command == mavlink.MAV_CMD_DO_GRIPPER
+        # (the release's hold over the drop point after the gripper is no turn)
         turns = [it for it in items if it.command == mavlink.MAV_CMD_NAV_WAYPOINT
-                 and it.frame == RELATIVE and it.seq != wp]
+                 and it.frame == RELATIVE and (it.lat, it.lon) != (27.331, -82.541)]
         assert [(t.lat, t.lon) for t in turns] == [*out, *out[::-1]]
         assert all(t.seq < wp for t in turns[:2]) and all(t.seq > wp + 1 for t in turns[2:])
         assert items[-1].command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH

@@ -151,13 +151,20 @@ def test_the_plan_moves_a_drop_out_of_a_zone_and_the_mission_flies_round_it():
     for autopilot in (Autopilot.ARDUPILOT, Autopilot.PX4):
         items = mission_items(drop, scenario, autopilot)
         wp = drop_waypoint_seq(items)
-        assert wp is not None and items[wp + 1].command == mavlink.MAV_CMD_DO_GRIPPER
+        assert wp is not None and (items[wp].command == mavlink.MAV_CMD_NAV_PAYLOAD_PLACE
+                                   or items[wp + 1].command == mavlink.MAV_CMD_DO_GRIPPER)
         assert (items[wp].lat, items[wp].lon) == pytest.approx((drop.lat, drop.lon), abs=1e-7)
-        # The flown polyline: take-off at home, every NAV waypoint in order, RTL home.
+        # The flown polyline: take-off at home, every NAV item with a position in order (a
+        # place's descent and climb over one point count once), RTL home.
         flown = [it for it in items if it.command == mavlink.MAV_CMD_NAV_TAKEOFF
-                 or (it.command == mavlink.MAV_CMD_NAV_WAYPOINT
+                 or (it.command in (mavlink.MAV_CMD_NAV_WAYPOINT,
+                                    mavlink.MAV_CMD_NAV_PAYLOAD_PLACE)
                      and it.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)]
-        path = [latlon_to_enu2(it.lat, it.lon, scenario.origin) for it in flown]
+        path = []
+        for it in flown:
+            point = latlon_to_enu2(it.lat, it.lon, scenario.origin)
+            if not path or point != path[-1]:
+                path.append(point)
         path.append(path[0])  # RTL
         assert len(path) == 2 + 2 * len(route.out) + 1
         assert no_fly.path_clearance_m(path, no_fly.zones(scenario)) >= 9.9
