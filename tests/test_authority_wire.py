@@ -214,7 +214,7 @@ def test_a_mission_replaced_by_another_process_is_an_alarm_and_compared(tmp_path
     assert any(e["type"] == "landed" for e in events)
     assert [e["what"] for e in events if e["type"] == "unexpected_change"] == ["mission"]
     assert gcs.returncode != 0  # no drop: the run failed, and says so
-    assert uploaded == 6
+    assert uploaded == 5  # home, take-off, speed, the payload place, RTL
     assert compared["same"] is False and compared["items_on_board"] == len(foreign)
     assert compared["items_uploaded"] == uploaded and compared["differences"]
     assert "hold" in compared["message"] and "abort" in compared["message"]
