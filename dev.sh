@@ -61,8 +61,8 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$ST
 fi
 
 export MAVLINK20=1
-# The planner keys a sub-folder of this on a hash of its sources (planner/jit.py).
-export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"
+# numba's cache: the user's (~/.cache/hazmat-gcs/numba), the one the console scripts and
+# the tests use too, unless NUMBA_CACHE_DIR says otherwise (planner/jit.py keys it).
 export MPLBACKEND=Agg
 
 # Compile the planner's numba kernels once per change of them (~40 s), before anything runs;

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import resource
 import statistics
 import subprocess
@@ -23,7 +22,6 @@ import threading
 import time
 from pathlib import Path
 
-os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 

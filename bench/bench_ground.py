@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 

@@ -11,14 +11,12 @@ In one process, no network: the checks' own cost. Median of repeats, ns per mess
 from __future__ import annotations
 
 import argparse
-import os
 import socket
 import statistics
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 

@@ -14,10 +14,12 @@ folder; a child process inherits the keyed folder as it is.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 _COMPILED = re.compile(r"^\s*(?:(?:from|import) numba\b|from planner\.jit import njit\b)",
@@ -52,5 +54,38 @@ def key_cache_dir() -> Path:
 CACHE_DIR = key_cache_dir()
 
 from numba import njit, prange  # noqa: E402  (after the cache folder is keyed)
+from numba.core import event as _numba_event  # noqa: E402
 
-__all__ = ["CACHE_DIR", "njit", "prange", "sources_key"]
+COMPILING_NOTICE = (f"planner: compiling the numba kernels (once per change of the planner's "
+                    f"kernels, about a minute; cache {CACHE_DIR})")
+
+
+class _FirstCompile(_numba_event.Listener):
+    """Calls `notify` once, when numba starts compiling a kernel it found in no cache."""
+
+    def __init__(self, notify: Callable[[], None]) -> None:
+        self._notify: Callable[[], None] | None = notify
+
+    def on_start(self, event: _numba_event.Event) -> None:
+        notify, self._notify = self._notify, None
+        if notify is not None:
+            notify()
+
+    def on_end(self, event: _numba_event.Event) -> None:
+        pass
+
+
+@contextlib.contextmanager
+def notify_first_compile(notify: Callable[[], None]) -> Iterator[None]:
+    """Within the block, call `notify()` when the first kernel compiles (a cache hit is no
+    compile: numba raises "numba:compile" only after its cache had no machine code)."""
+    listener = _FirstCompile(notify)
+    _numba_event.register("numba:compile", listener)
+    try:
+        yield
+    finally:
+        _numba_event.unregister("numba:compile", listener)
+
+
+__all__ = ["CACHE_DIR", "COMPILING_NOTICE", "njit", "notify_first_compile", "prange",
+           "sources_key"]

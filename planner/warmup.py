@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 
-from planner.jit import CACHE_DIR  # keys NUMBA_CACHE_DIR on the compiled sources
+from planner.jit import CACHE_DIR, COMPILING_NOTICE  # keys NUMBA_CACHE_DIR on the compiled sources
 
 _SMALL = {
     "name": "warm-up", "incident": "warm-up",
@@ -48,8 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from planner.scenario import from_dict
     from planner.strategies import STRATEGIES, simulate
 
-    print("planner: compiling the numba kernels (once per change of the planner's kernels)",
-          file=sys.stderr, flush=True)
+    print(COMPILING_NOTICE, file=sys.stderr, flush=True)
     start = time.perf_counter()
     scenario = from_dict(_SMALL, "warm-up")
     for strategy in STRATEGIES:

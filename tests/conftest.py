@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# Before any planner import (numba reads it once); children inherit both.
-os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
+# numba's cache is the user's, as for ./dev.sh and the console scripts (planner/jit.py);
+# children inherit the backend.
 os.environ.setdefault("MPLBACKEND", "Agg")
 # `gcs plan` leaves a pointer to itself under the user's cache (gcs.modules.discovery): the
 # suite's runs point into a folder of their own, never at a developer's real incidents.

@@ -6,20 +6,16 @@ tested apart from the simulator) and short real runs of configs/sarasota.yaml.
 
 from __future__ import annotations
 
-import os
+from pathlib import Path
 
-os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
+import numpy as np
+import pytest
+from PIL import Image
 
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from PIL import Image  # noqa: E402
-
-from planner import scenario  # noqa: E402
-from planner.lab import animation, figures, plotting  # noqa: E402
-from planner.record import DropEvent, RunRecord  # noqa: E402
-from planner.scenario import Scenario  # noqa: E402
+from planner import scenario
+from planner.lab import animation, figures, plotting
+from planner.record import DropEvent, RunRecord
+from planner.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SARASOTA = ROOT / "configs" / "sarasota.yaml"

@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 SNIPPET = """
@@ -70,3 +71,77 @@ def test_warmup_fills_the_cache_and_then_returns_at_once() -> None:
     assert any(keyed.rglob("dynamics.integrate-*.nbi"))
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert again.returncode == 0 and again.stderr == ""
+
+
+# One cache and a word when it is cold --------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_dev_sh_the_console_scripts_and_the_tests_share_the_users_cache(tmp_path: Path) -> None:
+    # The tests' set-up (conftest) chooses no cache of its own: the default is the user's.
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(HOME=str(tmp_path), PYTHONPATH=str(ROOT))
+    code = "import tests.conftest; from planner.jit import CACHE_DIR; print(CACHE_DIR)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True,
+                         capture_output=True, text=True, timeout=120).stdout.strip()
+    assert Path(out).parent == tmp_path / ".cache" / "hazmat-gcs" / "numba"
+    # Nor do ./dev.sh, the test modules or the benchmarks (a console script sets none).
+    setters = re.compile(r"NUMBA_CACHE_DIR=\"?\$|setdefault\(\"NUMBA_CACHE_DIR\"")
+    files = [ROOT / "dev.sh", *ROOT.glob("tests/**/*.py"), *ROOT.glob("bench/*.py")]
+    assert [f.name for f in files if setters.search(f.read_text(encoding="utf-8"))] == []
+
+
+def test_the_first_compile_in_a_block_is_announced_once() -> None:
+    from planner.jit import njit, notify_first_compile
+
+    @njit(cache=False)
+    def twice(x: float) -> float:
+        return 2.0 * x
+
+    @njit(cache=False)
+    def thrice(x: float) -> float:
+        return 3.0 * x
+
+    said: list[str] = []
+    with notify_first_compile(lambda: said.append("compiling")):
+        assert twice(2.0) == 4.0 and twice(3.0) == 6.0 and thrice(1.0) == 3.0
+    assert said == ["compiling"]
+    with notify_first_compile(lambda: said.append("again")):
+        twice(5.0)  # compiled already: nothing to say
+    assert said == ["compiling"]
+    twice(1)  # an int: a new compile, outside any block
+    assert said == ["compiling"]
+
+
+def _first_stderr_line(cmd: list[str], cache: Path, timeout_s: float = 300.0) -> str:
+    """The first line the command writes on stderr (a cold cache: it is then stopped)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        timer = threading.Timer(timeout_s, proc.kill)  # bounds a hang only
+        timer.start()
+        assert proc.stderr is not None
+        return proc.stderr.readline()
+    finally:
+        timer.cancel()
+        proc.kill()
+        proc.wait()
+
+
+def test_gcs_plan_and_planner_say_so_when_they_compile(tmp_path: Path,
+                                                       scenario_file: Path) -> None:
+    # The first `gcs plan --dry-run` on a cold cache was a minute or two without a word.
+    for cmd in ([sys.executable, "-m", "gcs.app.cli", "plan", "--scenario", str(scenario_file),
+                 "--dry-run", "--run-dir", str(tmp_path / "run")],
+                [sys.executable, "-m", "planner.lab.cli", "simulate", "--scenario",
+                 str(scenario_file), "--strategy", "ground-only", "--json"]):
+        line = _first_stderr_line(cmd, tmp_path / f"cold-{len(cmd)}")
+        assert line.startswith("planner: compiling the numba kernels (once"), (cmd, line)
+    # On the suite's warm cache the same dry run says nothing of compiling.
+    warm = subprocess.run([sys.executable, "-m", "gcs.app.cli", "plan", "--scenario",
+                           str(scenario_file), "--dry-run", "--run-dir", str(tmp_path / "w")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert warm.returncode == 0, warm.stderr
+    assert "compiling" not in warm.stderr

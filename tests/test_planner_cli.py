@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -36,10 +35,8 @@ SMALL = {
 
 
 def planner(*args: str | Path) -> subprocess.CompletedProcess[str]:
-    env = dict(os.environ)
-    env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
     return subprocess.run([sys.executable, "-m", "planner.lab.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
 
 
 def write_yaml(path: Path, data: object) -> Path:

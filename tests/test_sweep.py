@@ -2,29 +2,24 @@
 
 from __future__ import annotations
 
-import os
+import contextlib
+import csv
+import json
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
 
+import numpy as np
+import pytest
+
+from planner import scenario
+from planner.lab import sweep, sweep_cli
 from tests.support.ports import free_port
-
-os.environ.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
-
-import contextlib  # noqa: E402
-import csv  # noqa: E402
-import json  # noqa: E402
-import signal  # noqa: E402
-import socket  # noqa: E402
-import struct  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from planner import scenario  # noqa: E402
-from planner.lab import sweep, sweep_cli  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SARASOTA = ROOT / "configs" / "sarasota.yaml"
@@ -415,8 +410,7 @@ def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
         "--vary", "drone.speed=2:20:10", "--strategy", "two-layer", "--strategy", "standard",
         "--t-final", "150", "--workers", "1", "--out", str(out), "--no-figures",
     ]
-    env = {**os.environ, "NUMBA_CACHE_DIR": os.environ["NUMBA_CACHE_DIR"]}
-    proc = subprocess.Popen([*args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen([*args], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     jsonl = out / "results.jsonl"
     try:
@@ -436,7 +430,7 @@ def test_interrupted_sweep_resumes_and_skips_done_runs(tmp_path):
     assert 2 <= len(kept) < 20
     kept_keys = {r["key"] for r in kept}
 
-    done = subprocess.run([*args, "--resume"], cwd=ROOT, env=env, capture_output=True,
+    done = subprocess.run([*args, "--resume"], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert f"{len(kept)} already done, {20 - len(kept)} to run" in done.stderr

@@ -13,6 +13,7 @@ import math
 import signal
 import sys
 import tempfile
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NoReturn
@@ -371,8 +372,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "command":
         return run_command(args)
     if args.command == "zones":
-        return run_zones(args)
-    return _plan_command(args)
+        return _announcing_compiles(lambda: run_zones(args))
+    return _announcing_compiles(lambda: _plan_command(args))
+
+
+def _announcing_compiles(run: Callable[[], int]) -> int:
+    """Run a command that plans, saying so when the planner's kernels compile (a cold
+    cache: about a minute with no other output otherwise)."""
+    from planner.jit import COMPILING_NOTICE, notify_first_compile
+
+    with notify_first_compile(lambda: print(COMPILING_NOTICE, file=sys.stderr, flush=True)):
+        return run()
 
 
 if __name__ == "__main__":

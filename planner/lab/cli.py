@@ -260,12 +260,21 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _say_compiling() -> None:
+    from planner.jit import COMPILING_NOTICE
+
+    print(COMPILING_NOTICE, file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
-        if args.command == "sweep":
-            return int(args.func(args))
-        return _run(args)
+        from planner.jit import notify_first_compile  # numba only past the flags
+
+        with notify_first_compile(_say_compiling):
+            if args.command == "sweep":
+                return int(args.func(args))
+            return _run(args)
     except UsageError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_USAGE

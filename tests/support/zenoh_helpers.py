@@ -81,7 +81,6 @@ def matched_publisher(session: zenoh.Session, key: str, timeout: float = 5.0) ->
 def fleet_process(*args: str, timeout: float = 20.0) -> Iterator[subprocess.Popen[str]]:
     """`python -m vehicles_sim.ground_fleet ARGS` in its own process, once it prints READY."""
     env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
-    env.setdefault("NUMBA_CACHE_DIR", "/tmp/numba_cache")
     proc = subprocess.Popen(
         [sys.executable, "-m", "vehicles_sim.ground_fleet", *args],
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
