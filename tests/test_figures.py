@@ -265,6 +265,8 @@ def test_sweep_summary_figure(tmp_path):
     [path] = figures.write_sweep_figures(rows, [axis], tmp_path)
     assert path.name == "sweep_drone_speed.png"
     assert_readable_png(path, min_bytes=15_000)
+    [pdf] = figures.write_sweep_figures(rows, [axis], tmp_path, form=plotting.FigureFormat("pdf"))
+    assert pdf.name == "sweep_drone_speed.pdf" and pdf.read_bytes().startswith(b"%PDF")
     fig = figures.plot_sweep_parameter(rows, "drone.speed", axis.labels())
     lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
     np.testing.assert_array_equal(lines["two-layer"].get_ydata(), [62.0, 30.0, 20.0])
@@ -286,3 +288,66 @@ def test_three_panel_shades_trapping(synthetic, sarasota):
     x0, width = spans[0].get_x(), spans[0].get_width()  # a Rectangle in data x
     assert (x0, x0 + width) == pytest.approx((5.0, 20.0))
     figures.plt.close(fig)
+
+
+# Formats and the one face ------------------------------------------------------------------
+
+
+def _pdf_fonts(path: Path) -> set[str]:
+    """The base font names a PDF embeds, without their subset prefix (ABCDEF+)."""
+    import re
+
+    names = re.findall(rb"/BaseFont /([A-Za-z0-9+\-]+)", path.read_bytes())
+    return {n.decode().split("+")[-1] for n in names}
+
+
+def test_save_takes_a_str_or_a_path_and_the_format_asked_for(tmp_path):
+    fig, ax = plotting.plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    written = plotting.save(fig, str(tmp_path / "x" / "three.pdf"))  # a str: no AttributeError
+    assert written == tmp_path / "x" / "three.pdf"
+    assert written.read_bytes().startswith(b"%PDF")
+    for kind, magic in (("svg", b"<?xml"), ("png", b"\x89PNG")):
+        fig, ax = plotting.plt.subplots()
+        ax.plot([0, 1], [1, 0])
+        path = plotting.save(fig, tmp_path / "y.png", plotting.FigureFormat(kind, 50))
+        assert path == tmp_path / f"y.{kind}" and path.read_bytes().startswith(magic)
+    with Image.open(tmp_path / "y.png") as small:  # 6.4 x 4.8 in at 50 dpi, cropped tight
+        assert small.width < 6.4 * 50 and small.height < 4.8 * 50
+    with pytest.raises(ValueError, match="jpg"):
+        plotting.FigureFormat("jpg")
+
+
+FONT_SNIPPET = """
+import sys
+from pathlib import Path
+from planner import scenario
+from planner.lab import figures, plotting
+from gcs.output.loss_plot import write_loss_plot
+from tests.test_figures import two_layer_record
+sc = scenario.load(sys.argv[1])
+out = Path(sys.argv[2])
+figures.write_run_figures(two_layer_record(sc, t_final=40.0), sc, out, animation=False,
+                          form=plotting.FigureFormat("pdf"))
+write_loss_plot(out / "loss.pdf", [0, 10, 20], [1.0, 0.5, 0.2], title="loss")
+"""
+
+
+def test_every_figure_has_one_face_whatever_matplotlibrc_says(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    rc = tmp_path / "rc"
+    rc.mkdir()
+    (rc / "matplotlibrc").write_text("font.family: serif\nmathtext.fontset: cm\n")
+    env = dict(os.environ, MATPLOTLIBRC=str(rc), PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+    out = tmp_path / "figs"
+    proc = subprocess.run([sys.executable, "-c", FONT_SNIPPET, str(SARASOTA), str(out)],
+                          env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    pdfs = sorted(out.glob("*.pdf"))
+    assert {p.name for p in pdfs} >= {"two-layer_importance.pdf", "two-layer_3d.pdf",
+                                      "two-layer_three_panel.pdf", "loss.pdf"}
+    faces = {p.name: _pdf_fonts(p) for p in pdfs}
+    assert all(f and f <= {"DejaVuSans", "DejaVuSans-Oblique"} for f in faces.values()), faces

@@ -103,6 +103,18 @@ def test_compare_json_and_out_files(tmp_path: Path) -> None:
     assert rows[0]["x_d1-sensor"] == "" and rows[-1]["x_d1-sensor"] != ""
 
 
+def test_figures_in_the_format_and_resolution_asked_for(tmp_path: Path) -> None:
+    scenario = write_yaml(tmp_path / "small.yaml", {**SMALL, "control": {"t_final_s": 10}})
+    out = tmp_path / "out"
+    res = planner("simulate", "--strategy", "ground-only", "--scenario", scenario, "--out", out,
+                  "--format", "svg", "--dpi", "60")
+    assert res.returncode == 0, res.stderr
+    figures = sorted(p.name for p in out.iterdir() if p.suffix in (".svg", ".png", ".pdf"))
+    assert figures == ["ground-only_importance.svg", "ground-only_three_panel.svg",
+                       "ground-only_trajectories.svg", "ground-only_voronoi.svg"], figures
+    assert (out / "ground-only_voronoi.svg").read_text().lstrip().startswith("<?xml")
+
+
 def test_readable_table_without_json(tmp_path: Path) -> None:
     scenario = write_yaml(tmp_path / "small.yaml", SMALL)
     res = planner("simulate", "--scenario", scenario, "--strategy", "standard")
@@ -167,6 +179,10 @@ USER_ERRORS = [
      ["--frobnicate"]),
     ("out is a file", lambda d: write_yaml(d / "s.yaml", SMALL),
      ["simulate", "--strategy", "standard", "--out", "s.yaml"], ["--out", "not a directory"]),
+    ("bad figure format", lambda d: write_yaml(d / "s.yaml", SMALL),
+     ["compare", "--format", "jpg"], ["--format", "jpg", "'svg'"]),
+    ("bad dpi", lambda d: write_yaml(d / "s.yaml", SMALL),
+     ["compare", "--dpi", "0"], ["--dpi", "0"]),
     ("bad paper field", _bad_paper, ["compare"],
      ["paper.json", "all_experiments.experiment_name.vel_max[1]"]),
     ("two-layer without ground agents",

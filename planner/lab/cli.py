@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from planner.lab import paper_format
+from planner.lab.figure_format import FigureFormat, add_figure_flags, figure_format_of
 from planner.lab.sweep_cli import add_sweep_parser
 from planner.scenario import Scenario, ScenarioError, from_dict, read_mapping
 
@@ -54,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="with --out: write the CSV and JSON only, no figures")
     common.add_argument("--geo-axes", action="store_true",
                         help="with --out: map figures in latitude/longitude, not ENU metres")
+    add_figure_flags(common)
     sim = sub.add_parser("simulate", parents=[common], help="simulate one strategy")
     sim.add_argument("--strategy", required=True, choices=STRATEGIES)
     sim.add_argument("--geojson", metavar="FILE", type=Path,
@@ -82,7 +84,7 @@ def _check_out_dir(out: Path | None) -> None:
 
 
 def _write_figures(records: list[Any], scenario: Scenario, out_dir: Path,
-                   geo_axes: bool = False) -> None:
+                   geo_axes: bool = False, form: FigureFormat | None = None) -> None:
     """Figures hook: when `planner.lab.figures` is installed, its writers put PNGs into --out
     (`write_run_figures(record, scenario, dir)` for one strategy,
     `write_comparison_figures(records, scenario, dir)` for a comparison)."""
@@ -90,13 +92,15 @@ def _write_figures(records: list[Any], scenario: Scenario, out_dir: Path,
         return
     figures = importlib.import_module("planner.lab.figures")
     if len(records) == 1:
-        figures.write_run_figures(records[0], scenario, out_dir, geo_axes=geo_axes)
+        figures.write_run_figures(records[0], scenario, out_dir, geo_axes=geo_axes, form=form)
     else:
-        figures.write_comparison_figures(records, scenario, out_dir, geo_axes=geo_axes)
+        figures.write_comparison_figures(records, scenario, out_dir, geo_axes=geo_axes,
+                                         form=form)
 
 
 def _write_out(out_dir: Path, records: list[Any], payload: dict[str, Any],
-               scenario: Scenario, figures: bool, geo_axes: bool = False) -> None:
+               scenario: Scenario, figures: bool, geo_axes: bool = False,
+               form: FigureFormat | None = None) -> None:
     from planner.lab.summary import write_curves_csv
 
     try:
@@ -108,7 +112,7 @@ def _write_out(out_dir: Path, records: list[Any], payload: dict[str, Any],
     except OSError as exc:
         raise UsageError(f"planner: --out {out_dir}: cannot write: {exc.strerror}") from None
     if figures:
-        _write_figures(records, scenario, out_dir, geo_axes)
+        _write_figures(records, scenario, out_dir, geo_axes, form)
 
 
 def _geo_path(path: Path, name: str, several: bool) -> Path:
@@ -188,19 +192,26 @@ def _print_estimate(run: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    experiments = load_experiments(args.scenario)
+    _check_out_dir(args.out)
+    _check_geo_outputs(args)
+    if args.command == "simulate" and args.adaptive and args.strategy != "two-layer":
+        raise UsageError("planner simulate: --adaptive needs --strategy two-layer")
+    from planner.jit import notify_first_compile  # numba, past the checks of what was typed
+
+    with notify_first_compile(_say_compiling):
+        return _simulate(args, experiments)
+
+
+def _simulate(args: argparse.Namespace, experiments: list[tuple[str, Scenario]]) -> int:
     from planner.adaptive import simulate_adaptive, true_loss_curve, truth_metrics
     from planner.geo_export import geo_summary
     from planner.importance import truth_from_scenario
     from planner.lab.summary import details, summarise
     from planner.strategies import StrategyError, simulate
 
-    experiments = load_experiments(args.scenario)
-    _check_out_dir(args.out)
-    _check_geo_outputs(args)
     strategies = [args.strategy] if args.command == "simulate" else list(STRATEGIES)
     adaptive = args.command == "simulate" and args.adaptive
-    if adaptive and args.strategy != "two-layer":
-        raise UsageError("planner simulate: --adaptive needs --strategy two-layer")
     results: dict[str, Any] = {}
     for name, scenario in experiments:
         runs = []
@@ -243,7 +254,8 @@ def _run(args: argparse.Namespace) -> int:
             full = [{**s, **details(r)} for s, r in zip(summaries, records, strict=True)]
             _write_out(out_dir, records,
                        full[0] if args.command == "simulate" else {"strategies": full},
-                       scenario, figures=not args.no_figures, geo_axes=args.geo_axes)
+                       scenario, figures=not args.no_figures, geo_axes=args.geo_axes,
+                       form=figure_format_of(args))
         if args.command == "simulate":
             _write_geo(args, records[0], scenario, name, several=len(experiments) > 1)
         if not args.json:
@@ -269,12 +281,12 @@ def _say_compiling() -> None:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
-        from planner.jit import notify_first_compile  # numba only past the flags
+        if args.command == "sweep":
+            from planner.jit import notify_first_compile
 
-        with notify_first_compile(_say_compiling):
-            if args.command == "sweep":
+            with notify_first_compile(_say_compiling):
                 return int(args.func(args))
-            return _run(args)
+        return _run(args)
     except UsageError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_USAGE

@@ -32,6 +32,7 @@ from planner.lab.plotting import (  # noqa: E402
     STRATEGY_STYLE,
     TYPE_MARKER,
     CellCache,
+    FigureFormat,
     ImportanceGrid,
     agent_colors,
     agent_legend,
@@ -367,8 +368,10 @@ def _is_number(text: Any) -> bool:
     return True
 
 
-def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out_dir) -> list:
-    """One `sweep_<param>.png` per varied parameter (axes: planner.lab.sweep.Axis)."""
+def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out_dir, *,
+                        form: FigureFormat | None = None) -> list:
+    """One `sweep_<param>.png` (or `form`'s kind) per varied parameter (axes:
+    planner.lab.sweep.Axis)."""
     out = Path(out_dir)
     written = []
     for axis in axes:
@@ -377,7 +380,7 @@ def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out
         if others:
             title += f"\nline: median over {', '.join(others)}; band: min to max"
         fig = plot_sweep_parameter(rows, axis.name, axis.labels(), title=title)
-        written.append(save(fig, out / f"sweep_{axis.name.replace('.', '_')}.png"))
+        written.append(save(fig, out / f"sweep_{axis.name.replace('.', '_')}.png", form))
     return written
 
 
@@ -386,9 +389,10 @@ def write_sweep_figures(rows: Sequence[dict[str, Any]], axes: Sequence[Any], out
 
 def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
                       animation: bool = True, prefix: str | None = None,
-                      geo_axes: bool = False) -> list[Path]:
+                      geo_axes: bool = False, form: FigureFormat | None = None) -> list[Path]:
     """Every single-run figure (and the animation) of one record into out_dir; `geo_axes`:
-    the map figures with latitude/longitude ticks (planner.lab.geo_axes)."""
+    the map figures with latitude/longitude ticks (planner.lab.geo_axes); `form`: the
+    figures' kind and dpi (PNG at DPI without one)."""
     from planner.lab.geo_axes import apply_geo_axes
 
     out = Path(out_dir)
@@ -401,15 +405,16 @@ def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
 
     written = [
         save(mapped(plot_importance(record, scenario, cache, grid)),
-             out / f"{stem}_importance.png"),
-        save(plot_three_panel(record, scenario), out / f"{stem}_three_panel.png"),
+             out / f"{stem}_importance.png", form),
+        save(plot_three_panel(record, scenario), out / f"{stem}_three_panel.png", form),
         save(mapped(plot_trajectories(record, scenario, grid)),
-             out / f"{stem}_trajectories.png"),
+             out / f"{stem}_trajectories.png", form),
         save(mapped(plot_voronoi_evolution(record, scenario, cache)),
-             out / f"{stem}_voronoi.png"),
+             out / f"{stem}_voronoi.png", form),
     ]
     if "air" in record.agent_layers:
-        written.append(save(plot_two_layer_3d(record, scenario, cache), out / f"{stem}_3d.png"))
+        written.append(save(plot_two_layer_3d(record, scenario, cache), out / f"{stem}_3d.png",
+                            form))
     if animation:
         from planner.lab.animation import write_animation
 
@@ -418,13 +423,14 @@ def write_run_figures(record: RunRecord, scenario: Scenario, out_dir, *,
 
 
 def write_comparison_figures(records: Sequence[RunRecord], scenario: Scenario, out_dir, *,
-                             animation: bool = True, geo_axes: bool = False) -> list[Path]:
+                             animation: bool = True, geo_axes: bool = False,
+                             form: FigureFormat | None = None) -> list[Path]:
     """The comparison figure, then every record's own figures; with `animation`, the GIF
     (and MP4) of the two-layer run only, the one whose drop is worth watching."""
     out = Path(out_dir)
-    written = [save(plot_comparison(records, scenario), out / "comparison.png")]
+    written = [save(plot_comparison(records, scenario), out / "comparison.png", form)]
     animated = next((r for r in records if r.strategy == "two-layer"), None)
     for rec in records:
         written += write_run_figures(rec, scenario, out, animation=animation and rec is animated,
-                                     geo_axes=geo_axes)
+                                     geo_axes=geo_axes, form=form)
     return written

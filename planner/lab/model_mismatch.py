@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from planner.lab.figure_format import FigureFormat, add_figure_flags, figure_format_of
+
 BASE = Path(__file__).resolve().parents[2] / "configs" / "sarasota_chlorine.yaml"
 PRIOR_SOURCE = (-150.0, -100.0)
 TRUE_SOURCE = (-50.0, 11.8)  # 150 m from the prior
@@ -195,11 +197,8 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(rows: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def figure(rows: list[dict[str, Any]], path: Path, form: FigureFormat | None = None) -> Path:
+    from planner.lab.plotting import plt, save  # headless, the figures' one face
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     width = 0.38
@@ -239,8 +238,7 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
     axes[2].legend(fontsize=7)
     fig.suptitle("Estimator model x truth model: source 150 m from the prior, rate x0.6")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return save(fig, path, form)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -252,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", action="append", default=[],
                     help="ESTIMATOR:TRUTH cells to run (default: all)")
     ap.add_argument("--report", action="store_true", help="write the table and figure only")
+    add_figure_flags(ap)
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     results = args.out / "results.jsonl"
@@ -270,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps(row), flush=True)
     rows = _rows(results)
     (args.out / "table.md").write_text(table(rows))
-    figure(rows, args.out / "mismatch.png")
+    figure(rows, args.out / "mismatch.png", figure_format_of(args))
     return 0
 
 

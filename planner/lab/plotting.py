@@ -14,6 +14,12 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
+# One face in every figure, the one matplotlib ships (the same on every machine), and for
+# mathematical text too.
+FONT_FAMILY = "DejaVu Sans"
+FIGURE_STYLE = {"font.family": FONT_FAMILY, "font.sans-serif": [FONT_FAMILY],
+                "mathtext.fontset": "dejavusans"}
+matplotlib.rcParams.update(FIGURE_STYLE)
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
@@ -21,11 +27,11 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from planner.lab.figure_format import DPI, FigureFormat  # noqa: E402
 from planner.record import RunRecord  # noqa: E402
 from planner.scenario import Scenario  # noqa: E402
 
 LOSS_LEVELS = (0.5, 0.185)
-DPI = 130
 HEATMAP_CMAP = "viridis"
 STRATEGY_STYLE = {
     "ground-only": {"color": "tab:blue", "label": "ground-only"},
@@ -221,11 +227,14 @@ def title(record: RunRecord, scenario: Scenario, what: str) -> str:
     return f"{scenario.name} ({record.strategy})\n{what}"
 
 
-def save(fig: Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+def save(fig: Figure, path: str | Path, form: FigureFormat | None = None) -> Path:
+    """Write and close `fig`: in `form`'s kind (replacing the suffix) and dpi, or without a
+    form in the kind the suffix names, at DPI. Returns the path written."""
+    out = form.path(path) if form is not None else Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=form.dpi if form is not None else DPI, bbox_inches="tight")
     plt.close(fig)
-    return path
+    return out
 
 
 def bounds_figsize(bounds, width: float = 8.0) -> tuple[float, float]:

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from planner.lab import sweep_cli
+from planner.lab.figure_format import FigureFormat, add_figure_flags, figure_format_of
 
 # (group, the sweep's --vary arguments): the issue's ranges, source 0-200 m, wind 0-60 deg,
 # rate x0.2-x5, and one combined point.
@@ -126,12 +127,11 @@ def markdown(table: dict[str, dict[str, dict[str, list[float]]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(table: dict[str, dict[str, dict[str, list[float]]]], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def figure(table: dict[str, dict[str, dict[str, list[float]]]], path: Path, title: str,
+           form: FigureFormat | None = None) -> Path:
     import numpy as np
+
+    from planner.lab.plotting import plt, save  # headless, the figures' one face
 
     labels = list(table)
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8), sharey=False)
@@ -153,22 +153,17 @@ def figure(table: dict[str, dict[str, dict[str, list[float]]]], path: Path, titl
     axes[0].legend(fontsize=8)
     fig.suptitle(title + " (adaptive: median of the seeds, bars span min-max)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return save(fig, path, form)
 
 
 def error_figure(scenario_path: str, path: Path, seeds: int, t_final: float | None,
-                 assignment: dict[str, float]) -> None:
+                 assignment: dict[str, float], form: FigureFormat | None = None) -> Path:
     """The estimate's source and wind errors over time at one prior error, one line per seed
     (the sweep rows keep only the final errors)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from planner import adaptive
     from planner import scenario as scenario_mod
     from planner.lab import sweep
+    from planner.lab.plotting import plt, save  # headless, the figures' one face
 
     base = scenario_mod.load(scenario_path)
     fig, (ax_s, ax_w) = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -189,8 +184,7 @@ def error_figure(scenario_path: str, path: Path, seeds: int, t_final: float | No
     label = ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in assignment.items())
     fig.suptitle(f"the estimate over time, prior error {label} (grey: drops)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return save(fig, path, form)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -204,6 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="run only these groups of prior errors (default: all)")
     p.add_argument("--t-final", type=float, default=None, metavar="S",
                    help="override control.t_final_s")
+    add_figure_flags(p)
     args = p.parse_args(argv)
     if args.seeds < 1:
         print("plume_study: --seeds must be at least 1", file=sys.stderr)
@@ -217,12 +212,15 @@ def main(argv: list[str] | None = None) -> int:
             return code
     table = aggregate(load_rows(args.out))
     (args.out / "table.md").write_text(markdown(table), encoding="utf-8")
-    figure(table, args.out / "study.png", args.title or Path(args.scenario).stem)
-    written = [args.out / "table.md", args.out / "study.png"]
+    form = figure_format_of(args)
+    written = [args.out / "table.md",
+               figure(table, args.out / "study.png", args.title or Path(args.scenario).stem,
+                      form)]
     if not args.group or "both" in args.group:
-        error_figure(args.scenario, args.out / "estimate_over_time.png", args.seeds,
-                     args.t_final, {"prior.source_off_m": 100.0, "prior.wind_off_deg": 30.0})
-        written.append(args.out / "estimate_over_time.png")
+        written.append(error_figure(args.scenario, args.out / "estimate_over_time.png",
+                                    args.seeds, args.t_final,
+                                    {"prior.source_off_m": 100.0, "prior.wind_off_deg": 30.0},
+                                    form))
     for path in written:
         print(path)
     return 0

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from planner.lab import sweep
+from planner.lab.figure_format import add_figure_flags, figure_format_of
 from planner.scenario import Scenario, ScenarioError, load
 
 
@@ -60,6 +61,7 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
         "--t-final", type=float, default=None, metavar="S", help="override control.t_final_s"
     )
     p.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+    add_figure_flags(p)
 
 
 def _error(message: str) -> int:
@@ -162,7 +164,7 @@ def _run_and_summarise(
     if not args.no_figures and axes:
         from planner.lab import figures
 
-        written += figures.write_sweep_figures(rows, axes, out)
+        written += figures.write_sweep_figures(rows, axes, out, form=figure_format_of(args))
     for path in written:
         print(path)
     if failed:
