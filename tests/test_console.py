@@ -123,3 +123,42 @@ def test_a_held_drone_reads_held_with_its_mode_in_the_table_and_the_status_line(
     line = view.status_line()
     assert "drone-1 HELD (BRAKE) alt" in line and "drone-2 AUTO alt" in line
     assert _status(held=True, lost=True).mode_shown == "LOST"  # a lost one is lost first
+
+
+def test_a_landed_drone_reads_landed_not_the_mode_it_ended_in():
+    con = _recorded()
+    view = RunConsole(con, live=True)
+    view.update_vehicle(_status(mode="AUTO", alt=0.0, armed=False, landed=True))
+    view.update_vehicle(_status(id="drone-2", mode="AUTO"))
+    con.print(view.render())
+    row = next(line for line in con.export_text().splitlines() if "drone-1" in line)
+    assert "LANDED" in row and "AUTO" not in row
+    line = view.status_line()
+    assert "| drone-1 LANDED |" in line and "drone-2 AUTO alt 30.2m" in line
+
+
+def test_the_console_feed_marks_a_drone_landed_once_its_machine_has_landed():
+    import threading
+    from types import SimpleNamespace
+
+    from gcs.core.drone_machine import DroneMachine, Phase
+    from gcs.mavlink.autopilot import Autopilot
+    from gcs.modules.console_feed import ConsoleFeed
+
+    view = RunConsole(_recorded(), live=True)
+    state = SimpleNamespace(sysid=1, mode="AUTO", armed=False, position=None,
+                            ground_speed_mps=0.0, battery_pct=80.0, heartbeat_age_s=0.1,
+                            lost=False)
+    machine = DroneMachine()
+    track = SimpleNamespace(name="drone-1", machine=machine, lock=threading.Lock(),
+                            vehicle=SimpleNamespace(state=lambda: state,
+                                                    autopilot=Autopilot.ARDUPILOT))
+    ctx = SimpleNamespace(console=view, drones=[track], bridge=None, ground=None,
+                          scenario=SimpleNamespace(ground_agents=[]),
+                          plan=SimpleNamespace(drops=[]))
+    feed = ConsoleFeed(ctx)
+    feed.on_tick(1.0)
+    assert view.vehicle("drone-1").mode_shown == "AUTO"
+    machine.phase = Phase.LANDED
+    feed.on_tick(2.0)
+    assert view.vehicle("drone-1").mode_shown == "LANDED"

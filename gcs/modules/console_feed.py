@@ -24,12 +24,14 @@ class ConsoleFeed(RunModule):
             if v is None:
                 continue
             p = v.position
+            with track.lock:
+                landed = track.machine.landed
             console.update_vehicle(VehicleStatus(
                 id=track.name, type="drone", sysid=v.sysid, mode=v.mode, armed=v.armed,
                 lat=p.lat if p else None, lon=p.lon if p else None,
                 alt=p.relative_alt_m if p else None, speed=v.ground_speed_mps,
                 battery_pct=v.battery_pct, last_seen=now_wall - v.heartbeat_age_s,
-                lost=v.lost, held=is_held(track, v.mode),
+                lost=v.lost, held=is_held(track, v.mode), landed=landed,
             ))
         bridge, ground = self.ctx.bridge, self.ctx.ground
         if bridge is None or ground is None:

@@ -51,11 +51,14 @@ class VehicleStatus:
     lost: bool = False
     ppm: float | None = None  # its last concentration reading (sensing robots)
     held: bool = False  # held by the operator: shown as HELD (mode)
+    landed: bool = False  # down after its flight: LANDED (the mode it ends in says nothing)
 
     @property
     def mode_shown(self) -> str:
         if self.lost:
             return "LOST"
+        if self.landed:
+            return "LANDED"
         return f"HELD ({self.mode or '-'})" if self.held else (self.mode or "-")
 
 
@@ -229,7 +232,8 @@ class RunConsole:
                 if v.type != "drone":
                     ground += 0 if v.lost else 1
                     continue
-                parts.append(f"| {v.id} {v.mode_shown} alt {_fmt(v.alt, '.1f', 'm')}")
+                alt = "" if v.landed else f" alt {_fmt(v.alt, '.1f', 'm')}"
+                parts.append(f"| {v.id} {v.mode_shown}{alt}")
             parts.append(f"| {ground} ground robots")
         return " ".join(parts)
 
