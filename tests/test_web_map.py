@@ -28,8 +28,10 @@ from tests.support.incidents import retarget_incident, wide_incident
 from tests.support.ports import free_port
 from tests.support.process_helpers import interrupt_then_kill
 from tests.support.web_stand_in import (
+    ONE_PIXEL_PNG,
     http,
     stand_in_server,
+    stand_in_state,
 )
 
 HERE = Path(__file__).parent
@@ -128,15 +130,132 @@ def test_commands_are_json_from_this_origin_and_abort_is_confirmed() -> None:
         assert sent == [("abort", "drone-1"), ("hold", None)]
 
 
-def test_the_page_greys_the_commands_without_an_operator() -> None:
-    with stand_in_server() as server, browser_page() as (page, outside):
-        page.goto(f"http://127.0.0.1:{server.port}/")
+EVIL_ID = '<img src=x onerror="window.__xss=1">'
+SLOW_PNG_S = 3.0  # the first importance drawing took ~2 s and held the page's state back
+
+
+def tidy_state(with_events: bool = False) -> dict[str, Any]:
+    """The stand-in state with a crowd at one spot: a held drone, a landed one (still in
+    AUTO, heading 0), a moving one, robots (one past a level, one named with markup)."""
+    state = stand_in_state(with_events)
+    here = {"lat": 27.338, "lon": -82.528}
+    drone = {"type": "drone", "armed": True, "battery_pct": 80, "link_age_s": 0.2, "alt": 10}
+    state["vehicles"] = [
+        {**drone, **here, "id": "drone-1", "status": "airborne", "mode": "BRAKE", "held": True,
+         "heading_deg": 0.0, "speed": 0.0, "alarm": "mode: <b>LAND</b> nobody asked for"},
+        {**drone, **here, "id": "drone-2", "status": "landed", "mode": "AUTO", "armed": False,
+         "heading_deg": 0.0, "speed": 0.0, "alt": 0.0},
+        {**drone, "id": "drone-3", "status": "airborne", "mode": "AUTO", "heading_deg": 90.0,
+         "speed": 6.0, "lat": 27.3381, "lon": -82.5279},
+        *({"id": f"ugv-{i}", "type": "ground_robot", "status": "covering", "lost": False,
+           "lat": 27.338 + 1e-6 * i, "lon": -82.528, "link_age_s": 0.3} for i in range(6)),
+        {"id": "sensor-1", "type": "dropped_sensor", "status": "covering", "lost": False,
+         "lat": 27.3379, "lon": -82.5281, "ppm": 3.1, "c_mg_m3": 9.0, "level_alarm": "AEGL-2"},
+        {"id": EVIL_ID, "type": "ground_robot", "status": "<i>covering</i>", "lost": False,
+         "lat": 27.3382, "lon": -82.5282},
+    ]
+    if with_events:
+        state["events"] = [{"t": 0.5, "type": "robot_lost", "vehicle": EVIL_ID,
+                            "message": "<script>window.__xss=2</script>"}]
+    return state
+
+
+# When the page first holds a vehicle marker, and when the importance image has arrived.
+LOAD_WATCH_JS = """
+window.__load = { markerAt: null };
+new MutationObserver(() => {
+  if (window.__load.markerAt === null && document.querySelector(".veh[data-vehicle]"))
+    window.__load.markerAt = performance.now();
+}).observe(document, { childList: true, subtree: true });
+"""
+
+
+def _visible_label_boxes(page: Any) -> list[dict[str, float]]:
+    return page.evaluate("""[...document.querySelectorAll('.veh-label')]
+      .filter((l) => getComputedStyle(l).visibility === 'visible')
+      .map((l) => { const r = l.getBoundingClientRect();
+                    return {x: r.x, y: r.y, w: r.width, h: r.height, text: l.textContent}; })""")
+
+
+def test_the_page_greys_the_commands_without_an_operator_and_reads_tidily() -> None:
+    def slow_png() -> bytes:
+        time.sleep(SLOW_PNG_S)
+        return ONE_PIXEL_PNG
+
+    token = "t0ken-of-the-stand-in-map"
+    with stand_in_server(token=token, state=tidy_state, importance_png=slow_png) as server, \
+            browser_page() as (page, outside):
+        page.add_init_script(LOAD_WATCH_JS)
+        page.goto(f"http://127.0.0.1:{server.port}/?token={token}")
         page.wait_for_selector('[data-card="drone-1"]')
+        # Abort takes no drone: it is in the all-drones row only, even with one card.
         buttons = page.locator('button[data-command][data-vehicle="drone-1"]')
-        assert buttons.count() == 5
-        assert all(buttons.nth(i).is_disabled() for i in range(5))
+        assert buttons.count() == 4
+        assert all(buttons.nth(i).is_disabled() for i in range(4))
+        abort = page.locator('#all-commands button[data-command="abort"]')
+        assert abort.count() == 1 and abort.is_disabled()
+        assert page.locator('button[data-command="abort"][data-vehicle]').count() == 0
         assert page.locator("#operator-note").is_visible()
         assert page.locator('.veh[data-vehicle="drone-1"]').count() == 1  # the marker
+
+        # The last state is drawn at once, not after the importance image (SLOW_PNG_S).
+        page.wait_for_function("performance.getEntriesByType('resource')"
+                               ".some((e) => e.name.includes('importance.png'))",
+                               timeout=30_000)
+        png_end = page.evaluate("performance.getEntriesByType('resource')"
+                                ".find((e) => e.name.includes('importance.png')).responseEnd")
+        marker_at = page.evaluate("window.__load.markerAt")
+        assert marker_at is not None and marker_at < png_end, (marker_at, png_end)
+
+        # The words: HELD, LANDED (not AUTO), no heading when stopped, the level and alarm.
+        def shown(vid: str) -> str | None:
+            return page.locator(f'.veh[data-vehicle="{vid}"]').get_attribute("data-shown")
+
+        assert (shown("drone-1"), shown("drone-2"), shown("drone-3")) == ("HELD", "LANDED", "AUTO")
+        assert drone_mode(page) == "HELD"
+        card2 = page.locator('[data-card="drone-2"]')
+        assert card2.locator('[data-field="mode"]').inner_text() == "LANDED"
+        assert card2.locator('[data-field="heading"]').inner_text() == "—"
+        assert page.locator('.veh[data-vehicle="drone-2"]').get_attribute("data-heading") == ""
+        assert page.locator('.veh[data-vehicle="drone-3"]').get_attribute("data-heading") == "90"
+        assert page.locator('[data-card="drone-3"] [data-field="heading"]').inner_text() == "90°"
+        assert "nobody asked for" in page.locator('[data-card="drone-1"] .alarm-line').inner_text()
+        assert page.locator('[data-robot="sensor-1"] .level').inner_text() == "AEGL-2 exceeded"
+        assert shown("sensor-1") == "AEGL-2 exceeded"
+
+        # Every text from a vehicle is text, never markup.
+        page.wait_for_selector('#log li[data-type="robot_lost"]')
+        assert page.evaluate("window.__xss") is None
+        assert page.locator("#robots img, #log img, #log script, .veh-icon img, "
+                            "[data-card] b b").count() == 0
+        assert EVIL_ID in page.locator("#robots").inner_text()
+        assert EVIL_ID in page.locator('#log li[data-type="robot_lost"]').inner_text()
+
+        # The legend names every symbol; the staging point is on the map.
+        legend = page.locator(".map-legend").inner_text()
+        for word in ("staging point", "goal", "stopped", "dropped sensor", "planned drop"):
+            assert word in legend, word
+
+        # Labels: none covers another, the drones' are shown; more room on a zoom in.
+        boxes = _visible_label_boxes(page)
+        assert not any(a["x"] < b["x"] + b["w"] and b["x"] < a["x"] + a["w"]
+                       and a["y"] < b["y"] + b["h"] and b["y"] < a["y"] + a["h"]
+                       for i, a in enumerate(boxes) for b in boxes[i + 1:]), boxes
+        texts = " ".join(b["text"] for b in boxes)
+        assert "drone-1 · HELD" in texts and "drone-2 · LANDED" in texts
+        hidden_before = page.locator('.veh-label[data-placed="hidden"]').count()
+        assert hidden_before > 0  # the crowd of robots at one spot
+        page.evaluate("document.querySelector('.leaflet-control-zoom-in').click()")
+        page.wait_for_timeout(600)
+        page.evaluate("document.querySelector('.leaflet-control-zoom-in').click()")
+        page.wait_for_function(f"document.querySelectorAll('.veh-label[data-placed=\"hidden\"]')"
+                               f".length < {hidden_before}", timeout=10_000)
+
+        # Abort's question says what abort does: every drone goes home (RTL).
+        page.evaluate("confirmAbort(null)")
+        text = page.locator("#confirm-text").inner_text()
+        assert "every drone" in text and "RTL" in text and "comes down" not in text
+        page.locator("#confirm-cancel").click()
         assert outside == []
 
 
@@ -232,20 +351,23 @@ def test_the_live_map_follows_an_embedded_run(tmp_path: Path) -> None:
                 "!document.querySelector('button[data-command=\"hold\"]"
                 "[data-vehicle=\"drone-1\"]').disabled", timeout=10_000)
             hold.click()
-            page.wait_for_function(
+            page.wait_for_function(  # held by the operator, in ArduCopter's BRAKE
                 "document.querySelector('[data-card=\"drone-1\"] [data-field=\"mode\"]')"
-                ".textContent === 'BRAKE'", timeout=20_000)
+                ".textContent === 'HELD'", timeout=20_000)
+            assert marker.get_attribute("data-mode") == "BRAKE"
+            assert marker.get_attribute("data-shown") == "HELD"
             status, state = http(f"{base}api/state?token={token}")
-            assert next(v for v in state["vehicles"] if v["id"] == "drone-1")["mode"] == "BRAKE"
+            held = next(v for v in state["vehicles"] if v["id"] == "drone-1")
+            assert (held["mode"], held["held"]) == ("BRAKE", True)
             save_shot(page, tmp_path, "live-map-after-drop.png")
 
             # Abort asks first; cancelled, nothing is sent.
-            page.locator('button[data-command="abort"][data-vehicle="drone-1"]').click()
+            page.locator('#all-commands button[data-command="abort"]').click()
             assert page.locator("#confirm").is_visible()
             page.locator("#confirm-cancel").click()
             assert not page.locator("#confirm").is_visible()
             page.wait_for_timeout(500)
-            assert drone_mode(page) == "BRAKE"
+            assert drone_mode(page) == "HELD"
 
             # Land: the drone comes down where it is and the run ends as usual.
             page.locator('button[data-command="land"][data-vehicle="drone-1"]').click()

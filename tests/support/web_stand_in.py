@@ -7,7 +7,7 @@ import contextlib
 import json
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from gcs.modules.web.server import WebServer
@@ -57,16 +57,18 @@ def stand_in_state(with_events: bool = False) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def stand_in_server(token: str | None = None, commands: list | None = None
-                    ) -> Iterator[WebServer]:
+def stand_in_server(token: str | None = None, commands: list | None = None, *,
+                    state: Callable[..., dict[str, Any]] = stand_in_state,
+                    importance_png: Callable[[], bytes] = lambda: ONE_PIXEL_PNG,
+                    static: dict[str, Any] | None = None) -> Iterator[WebServer]:
     def command(name: str, vehicle: str | None) -> tuple[int, dict[str, Any]]:
         if commands is not None:
             commands.append((name, vehicle))
         return 200, {"results": []}
 
     server = WebServer(host="127.0.0.1", port=0, token=token,
-                       static=lambda: json.dumps(STATIC).encode(),
-                       importance_png=lambda: ONE_PIXEL_PNG, state=stand_in_state,
+                       static=lambda: json.dumps(static or STATIC).encode(),
+                       importance_png=importance_png, state=state,
                        events_since=lambda seq: (seq, []), command=command)
     server.start()
     try:

@@ -16,6 +16,7 @@ from typing import Any
 
 from gcs.core.module import DroneTrack, RunModule
 from gcs.mavlink.link import statustext
+from gcs.modules.operator import is_held
 from gcs.modules.web.address import WebAddress
 from gcs.modules.web.server import COMMANDS, WebServer
 from gcs.modules.web.snapshot import (
@@ -62,6 +63,7 @@ class WebMap(RunModule):
         self._cells_cache: tuple[Any, dict[str, Any]] | None = None
         self._curve_cache: tuple[int, dict[str, Any]] | None = None
         self._zones_cache: tuple[int, dict[str, Any] | None] = (-1, None)
+        self._level_alarms: dict[str, str] = {}  # robot -> the last level it exceeded
         self.token = address.new_token()
         self.server = WebServer(host=address.host, port=address.port, token=self.token,
                                 static=lambda: self._static_json,
@@ -87,6 +89,9 @@ class WebMap(RunModule):
         kind = ev.get("type")
         if kind == "statustext":
             self._statustext_from_log = True
+        elif kind == "level_exceeded" and ev.get("vehicle"):
+            with self._lock:
+                self._level_alarms[str(ev["vehicle"])] = str(ev.get("level") or "level")
         elif kind == "estimate":
             layer = estimate_layer(ev, self.ctx.scenario)
             with self._lock:
@@ -188,6 +193,8 @@ class WebMap(RunModule):
         layer = ground.layer_ids() if ground is not None else set()
         wall = time.time()
         readings = ctx.last_readings()
+        with self._lock:
+            level_alarms = dict(self._level_alarms)
         out = []
         for vid, entry in entries.items():
             live: dict[str, Any] = {}
@@ -204,6 +211,8 @@ class WebMap(RunModule):
                 if vid in readings:
                     ppm, mg, _t = readings[vid]
                     live.update(ppm=round(ppm, 4), c_mg_m3=round(mg, 4))
+                if vid in level_alarms:
+                    live["level_alarm"] = level_alarms[vid]
             elif entry.get("type") == "drone":
                 live = {"status": "not connected"}
             else:
@@ -224,6 +233,7 @@ class WebMap(RunModule):
         if state is None:
             return fields
         fields.update(mode=state.mode, armed=state.armed, battery_pct=state.battery_pct,
+                      held=is_held(track, state.mode),
                       heading_deg=finite_or_none(state.heading_deg, 1),
                       speed=finite_or_none(state.ground_speed_mps, 2),
                       link_age_s=round(state.heartbeat_age_s, 2))

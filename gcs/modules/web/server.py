@@ -245,8 +245,11 @@ class WebServer:
         return web.Response(body=self._static(), content_type="application/json")
 
     async def _get_importance(self, _request: web.Request) -> web.Response:
-        # The page asks for it again, with ?v=N, when the live estimate replaces phi.
-        return web.Response(body=self._importance_png(), content_type="image/png",
+        # The page asks for it again, with ?v=N, when the live estimate replaces phi. Drawn
+        # off the event loop: the first drawing (matplotlib's import and phi on a grid) took
+        # ~2 s, in which the page's state and WebSocket waited and the map stayed empty.
+        png = await asyncio.get_running_loop().run_in_executor(None, self._importance_png)
+        return web.Response(body=png, content_type="image/png",
                             headers={"Cache-Control": "max-age=3600"})
 
     async def _get_state(self, _request: web.Request) -> web.Response:

@@ -14,6 +14,8 @@ const COLORS = {
 const COMMAND_LABELS = { hold: "Hold", resume: "Resume", rtl: "Return", land: "Land", abort: "Abort" };
 const ALARM_EVENTS = new Set(["lost", "link_lost", "robot_lost", "rejected_release", "error", "aborted", "level_exceeded"]);
 const STALE_LINK_S = 3;
+const STOPPED_DRONE_SHAPE = (color) =>
+  `<circle r="9" fill="${color}" stroke="#fff" stroke-width="2"/><circle r="3" fill="#fff"/>`;
 
 const map = L.map("map", { zoomControl: false, attributionControl: false });
 L.control.zoom({ position: "bottomleft" }).addTo(map);
@@ -22,7 +24,10 @@ const legend = L.control({ position: "bottomright" });
 legend.onAdd = () => {
   const div = L.DomUtil.create("div", "map-legend");
   div.innerHTML = [
-    `<svg width="16" height="16" viewBox="-15 -15 30 30"><path d="M0,-13 L9,10 L0,5 L-9,10 Z" fill="${COLORS.air}"/></svg> drone`,
+    `<svg width="16" height="16" viewBox="-15 -15 30 30"><path d="M0,-13 L9,10 L0,5 L-9,10 Z" fill="${COLORS.air}"/></svg> drone (pointing where it flies)`,
+    `<svg width="16" height="16" viewBox="-15 -15 30 30">${STOPPED_DRONE_SHAPE(COLORS.air)}</svg> drone, stopped (no heading)`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="6" fill="#fff" stroke="#1d2733" stroke-width="2"/></svg> staging point`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="2.5" fill="none" stroke="#444" stroke-width="1.5"/></svg> ground robot's goal (its cell's centre)`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="${COLORS.robot}"/></svg> ground robot`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><rect x="-6" y="-6" width="12" height="12" fill="${COLORS.sensor}"/></svg> dropped sensor`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="none" stroke="${COLORS.dropped}" stroke-width="2" stroke-dasharray="4 3"/></svg> planned drop`,
@@ -92,12 +97,12 @@ function drawStatic(s) {
   const region = L.geoJSON(s.region, { style: { color: "#1d2733", weight: 2, fill: false } }).addTo(map);
   map.fitBounds(region.getBounds(), { padding: [30, 30] });
   if (s.staging) {
-    L.circleMarker([s.staging.lat, s.staging.lon], { radius: 6, color: "#1d2733", weight: 2, fillColor: "#fff", fillOpacity: 1 })
-      .bindTooltip("staging").addTo(map);
+    L.circleMarker([s.staging.lat, s.staging.lon], { radius: 6, color: "#1d2733", weight: 2, fillColor: "#fff", fillOpacity: 1,
+      className: "staging" }).bindTooltip("staging point").addTo(map);
   }
   for (const d of s.planned_drops) {
     L.circleMarker([d.lat, d.lon], { radius: 11, color: COLORS.dropped, weight: 2, dashArray: "4 3", fill: false })
-      .bindTooltip(`planned drop of ${d.vehicle} (${d.sensor})`).addTo(layers.drops);
+      .bindTooltip(`planned drop of ${esc(d.vehicle)} (${esc(d.sensor)})`).addTo(layers.drops);
     L.circleMarker([d.lat, d.lon], { radius: 2, color: COLORS.dropped, fillOpacity: 1 }).addTo(layers.drops);
   }
   drawGrid();
@@ -120,7 +125,8 @@ function vehicleColor(v) {
   return v.type === "dropped_sensor" ? COLORS.sensor : COLORS.robot;
 }
 function droneSvg(color, heading) {
-  return `<svg width="30" height="30" viewBox="-15 -15 30 30" style="transform: rotate(${heading || 0}deg)">` +
+  if (heading == null) return `<svg width="30" height="30" viewBox="-15 -15 30 30">${STOPPED_DRONE_SHAPE(color)}</svg>`;
+  return `<svg width="30" height="30" viewBox="-15 -15 30 30" style="transform: rotate(${heading}deg)">` +
     `<path d="M0,-13 L9,10 L0,5 L-9,10 Z" fill="${color}" stroke="#fff" stroke-width="2"/></svg>`;
 }
 function robotSvg(color, sensor) {
@@ -131,14 +137,21 @@ function robotSvg(color, sensor) {
 function vehicleIcon(v) {
   const color = vehicleColor(v);
   const drone = v.type === "drone";
-  const svg = drone ? droneSvg(color, v.heading_deg) : robotSvg(color, v.type === "dropped_sensor");
+  const heading = drone ? headingShown(v) : null;
+  const svg = drone ? droneSvg(color, heading) : robotSvg(color, v.type === "dropped_sensor");
   const size = drone ? 30 : 18;
-  const html = `<div class="veh veh-${v.type} s-${v.status}" data-vehicle="${v.id}" data-lat="${v.lat}" ` +
-    `data-lon="${v.lon}" data-status="${v.status}" data-mode="${v.mode || ""}">${svg}` +
-    `<span class="veh-label">${v.id}${drone && v.mode ? " · " + v.mode : ""}</span></div>`;
+  const shown = drone ? modeShown(v) : (v.level_alarm ? `${v.level_alarm} exceeded` : "");
+  const html = `<div class="veh veh-${esc(v.type)} s-${esc(v.status)}${v.level_alarm || v.alarm ? " alarm" : ""}" ` +
+    `data-vehicle="${esc(v.id)}" data-lat="${v.lat}" data-lon="${v.lon}" data-status="${esc(v.status)}" ` +
+    `data-mode="${esc(v.mode)}" data-shown="${esc(shown)}" data-heading="${heading == null ? "" : heading}">${svg}` +
+    `<span class="veh-label">${esc(v.id)}${shown ? " · " + esc(shown) : ""}</span></div>`;
   return L.divIcon({ className: "veh-icon", html, iconSize: [size, size], iconAnchor: [size / 2, size / 2] });
 }
-function iconKey(v) { return [v.status, v.mode, v.armed, Math.round(v.heading_deg || 0), v.lost].join("|"); }
+function iconKey(v) {
+  const heading = headingShown(v);
+  return [v.status, v.mode, v.armed, heading == null ? "-" : Math.round(heading), v.lost, v.held,
+    v.level_alarm, v.alarm].join("|");
+}
 
 function drawVehicles(state) {
   for (const v of state.vehicles) {
@@ -169,8 +182,10 @@ function drawVehicles(state) {
   }
 }
 function tooltipOf(v) {
-  const parts = [`<b>${v.id}</b> (${v.type.replace("_", " ")})`, v.status];
-  if (v.mode) parts.push(`mode ${v.mode}`);
+  const parts = [`<b>${esc(v.id)}</b> (${esc(v.type.replace("_", " "))})`, esc(v.status)];
+  if (v.mode) parts.push(`mode ${esc(v.mode)}${v.held ? " (held by the operator)" : ""}`);
+  if (v.alarm) parts.push(`<b>alarm</b>: ${esc(v.alarm)}`);
+  if (v.level_alarm) parts.push(`<b>${esc(v.level_alarm)} exceeded</b>`);
   if (v.alt != null) parts.push(`alt ${v.alt.toFixed(1)} m`);
   if (v.battery_pct != null) parts.push(`battery ${v.battery_pct} %`);
   if (v.ppm != null) parts.push(`${v.ppm.toPrecision(3)} ppm (${v.c_mg_m3.toPrecision(3)} mg/m³)`);
@@ -180,11 +195,11 @@ function tooltipOf(v) {
 function drawDrops(state) {
   for (const d of state.drops) {
     if (!d.actual || dropMarkers[d.vehicle]) continue;
-    const html = `<div class="drop" data-drop="${d.vehicle}" data-t="${d.t}"><div class="diamond"></div>` +
-      `<span class="veh-label">${d.sensor || "sensor"} dropped${d.error_m != null ? ` · ${d.error_m.toFixed(1)} m off` : ""}</span></div>`;
+    const html = `<div class="drop" data-drop="${esc(d.vehicle)}" data-t="${d.t}"><div class="diamond"></div>` +
+      `<span class="veh-label">${esc(d.sensor || "sensor")} dropped${d.error_m != null ? ` · ${d.error_m.toFixed(1)} m off` : ""}</span></div>`;
     dropMarkers[d.vehicle] = L.marker([d.actual.lat, d.actual.lon], { zIndexOffset: 500,
       icon: L.divIcon({ className: "drop-icon", html, iconSize: [22, 22], iconAnchor: [11, 11] }) })
-      .bindTooltip(`drop of ${d.vehicle} at t = ${d.t} s`).addTo(layers.drops);
+      .bindTooltip(`drop of ${esc(d.vehicle)} at t = ${d.t} s`).addTo(layers.drops);
   }
 }
 
@@ -230,7 +245,7 @@ function drawZones(state) {
     const pct = p.p == null ? "footprint" : `p-${Math.round(100 * p.p)}`;
     L.geoJSON(f, { style: { className: `zone zone-${p.level} ${pct}`, color: p.stroke, weight: p.dashed ? 2 : 1.5,
       dashArray: p.dashed ? "6 4" : null, fillColor: p.fill, fillOpacity: p["fill-opacity"] } })
-      .bindTooltip(`<b>${p.name}</b><br>${(p.area_m2 / 1e6).toFixed(3)} km² · ${p.downwind_m.toFixed(0)} m downwind<br>${z.basis} at t = ${z.t != null ? z.t.toFixed(1) : "0"} s`)
+      .bindTooltip(`<b>${esc(p.name)}</b><br>${(p.area_m2 / 1e6).toFixed(3)} km² · ${p.downwind_m.toFixed(0)} m downwind<br>${esc(z.basis)} at t = ${z.t != null ? z.t.toFixed(1) : "0"} s`)
       .addTo(layers.zones);
   }
   const w = z.wind;
@@ -251,10 +266,10 @@ function drawPlanned(state) {
     const key = `${d.planned.lat},${d.planned.lon}`;
     if (plannedMarkers[d.vehicle] && plannedMarkers[d.vehicle]._key === key) continue;
     if (plannedMarkers[d.vehicle]) plannedMarkers[d.vehicle].remove();
-    const html = `<div class="retargeted" data-retargeted="${d.vehicle}" data-lat="${d.planned.lat}" data-lon="${d.planned.lon}"></div>`;
+    const html = `<div class="retargeted" data-retargeted="${esc(d.vehicle)}" data-lat="${d.planned.lat}" data-lon="${d.planned.lon}"></div>`;
     plannedMarkers[d.vehicle] = L.marker([d.planned.lat, d.planned.lon], {
       icon: L.divIcon({ className: "retarget-icon", html, iconSize: [22, 22], iconAnchor: [11, 11] }) })
-      .bindTooltip(`drop of ${d.vehicle} re-targeted by the estimate (${d.retargets.length}x)`).addTo(layers.drops);
+      .bindTooltip(`drop of ${esc(d.vehicle)} re-targeted by the estimate (${d.retargets.length}x)`).addTo(layers.drops);
     plannedMarkers[d.vehicle]._key = key;
   }
 }
@@ -321,31 +336,35 @@ function drawPanel(state) {
   const drones = state.vehicles.filter((v) => v.type === "drone");
   const box = document.getElementById("drones");
   for (const v of drones) {
-    let card = box.querySelector(`[data-card="${v.id}"]`);
+    let card = [...box.children].find((c) => c.dataset.card === v.id);
     if (!card) {
       card = document.createElement("div");
       card.dataset.card = v.id;
-      card.innerHTML = `<div class="top"><span class="name">${v.id}</span><span class="badge"></span></div>` +
-        `<div class="facts"></div><div class="commands"></div>`;
+      card.innerHTML = `<div class="top"><span class="name">${esc(v.id)}</span><span class="badge"></span></div>` +
+        `<div class="facts"></div><div class="alarm-line" hidden></div><div class="commands"></div>`;
       box.appendChild(card);
       addCommandButtons(card.querySelector(".commands"), v.id);
     }
-    card.className = `card s-${v.status}`;
-    card.querySelector(".badge").textContent = v.status;
+    card.className = `card s-${v.status}${v.held ? " held" : ""}`;
+    card.querySelector(".badge").textContent = v.held && v.status !== "landed" ? `${v.status} · held` : v.status;
+    const alarm = card.querySelector(".alarm-line");
+    alarm.hidden = !v.alarm;
+    alarm.textContent = v.alarm ? `alarm: ${v.alarm}` : "";
+    const heading = headingShown(v), mode = modeShown(v);
     const bat = v.battery_pct == null ? "—" : `${v.battery_pct} %`;
     const age = v.link_age_s == null ? "—" : `${v.link_age_s.toFixed(1)} s`;
     card.querySelector(".facts").innerHTML =
-      `<div><span>mode</span><b data-field="mode">${v.mode || "—"}</b></div>` +
+      `<div><span>mode</span><b data-field="mode">${esc(mode || "—")}</b></div>` +
       `<div><span>armed</span><b>${v.armed ? "ARMED" : "no"}</b></div>` +
       `<div><span>battery</span><b class="${v.battery_pct != null && v.battery_pct < 25 ? "battery-low" : ""}">${bat}</b></div>` +
       `<div><span>link</span><b class="${v.link_age_s > STALE_LINK_S ? "stale" : ""}">${age}</b></div>` +
       `<div><span>alt</span><b>${v.alt == null ? "—" : v.alt.toFixed(0) + " m"}</b></div>` +
       `<div><span>speed</span><b>${v.speed == null ? "—" : v.speed.toFixed(1) + " m/s"}</b></div>` +
-      `<div><span>heading</span><b>${v.heading_deg == null ? "—" : v.heading_deg.toFixed(0) + "°"}</b></div>` +
+      `<div><span>heading</span><b data-field="heading">${heading == null ? "—" : heading.toFixed(0) + "°"}</b></div>` +
       `<div><span>drop</span><b>${v.dropped ? "done" : "pending"}</b></div>`;
   }
   const all = document.getElementById("all-commands");
-  if (!all.childElementCount && drones.length > 1) {
+  if (!all.childElementCount && drones.length) {  // abort is here only: it takes no drone
     all.innerHTML = `<span class="who">all drones:</span>`;
     addCommandButtons(all, null);
   }
@@ -353,8 +372,9 @@ function drawPanel(state) {
 
   const robots = state.vehicles.filter((v) => v.type !== "drone");
   document.getElementById("robots").innerHTML = robots.map((r) =>
-    `<div class="robot-row ${r.type === "dropped_sensor" ? "sensor" : ""} ${r.lost ? "lost" : ""}" data-robot="${r.id}">` +
-    `<span><span class="dot"></span>${r.id}</span><span>${r.status}</span>` +
+    `<div class="robot-row ${r.type === "dropped_sensor" ? "sensor" : ""} ${r.lost ? "lost" : ""} ${r.level_alarm ? "level-alarm" : ""}" data-robot="${esc(r.id)}">` +
+    `<span><span class="dot"></span>${esc(r.id)}</span><span>${esc(r.status)}</span>` +
+    `<span class="level" data-level="${esc(r.level_alarm)}">${r.level_alarm ? esc(r.level_alarm) + " exceeded" : ""}</span>` +
     `<span>${r.link_age_s == null ? "" : r.link_age_s.toFixed(1) + " s"}</span>` +
     `<span class="ppm" data-ppm="${r.ppm ?? ""}">${r.ppm == null ? "" : r.ppm.toPrecision(3) + " ppm"}</span></div>`).join("");
   drawChart(state);
@@ -362,6 +382,7 @@ function drawPanel(state) {
 
 function addCommandButtons(container, vehicle) {
   for (const [cmd, label] of Object.entries(COMMAND_LABELS)) {
+    if (cmd === "abort" && vehicle) continue;  // abort sends every drone home (gcs.modules.operator)
     const b = document.createElement("button");
     b.type = "button";
     b.textContent = label;
@@ -375,10 +396,14 @@ function addCommandButtons(container, vehicle) {
   }
 }
 
+// What abort does (gcs.modules.operator): every drone returns to its launch point (RTL) and
+// no drop is expected of it any more; resume sends a drone on with its mission again.
+const ABORT_TEXT = "Abort every drone? Each one stops its mission and flies back to its launch " +
+  "point (RTL), where it lands; no drop is expected of it any more. Resume sends a drone on " +
+  "with its mission again.";
 function confirmAbort(vehicle) {
   const box = document.getElementById("confirm");
-  document.getElementById("confirm-text").textContent =
-    `Abort ${vehicle || "every drone"}? The flight stops and the drone comes down; this cannot be undone in this run.`;
+  document.getElementById("confirm-text").textContent = ABORT_TEXT;
   box.hidden = false;
   const yes = document.getElementById("confirm-yes"), no = document.getElementById("confirm-cancel");
   const close = () => { box.hidden = true; yes.onclick = no.onclick = null; };
@@ -458,14 +483,14 @@ function addEvents(events) {
     li.className = ev.type === "drop" ? "ev-drop" : ev.type === "statustext" ? "ev-statustext"
       : ALARM_EVENTS.has(ev.type) ? "ev-alarm" : ev.type.startsWith("operator") ? "ev-command" : "";
     li.dataset.type = ev.type;
-    li.innerHTML = `<span class="t">${ev.t.toFixed(1)} s</span>${ev.vehicle ? `<span class="v">${ev.vehicle}</span>` : ""}`;
+    li.innerHTML = `<span class="t">${ev.t.toFixed(1)} s</span>${ev.vehicle ? `<span class="v">${esc(ev.vehicle)}</span>` : ""}`;
     li.appendChild(document.createTextNode(eventText(ev)));
     log.prepend(li);
     if (ev.type === "level_exceeded" && ev.lat != null && ev.lon != null) {
-      const html = `<div class="level-exceeded" data-level="${ev.level}" data-robot="${ev.vehicle}">!</div>`;
+      const html = `<div class="level-exceeded" data-level="${esc(ev.level)}" data-robot="${esc(ev.vehicle)}">!</div>`;
       L.marker([ev.lat, ev.lon], { zIndexOffset: 600,
         icon: L.divIcon({ className: "level-icon", html, iconSize: [16, 16], iconAnchor: [8, 8] }) })
-        .bindTooltip(`${ev.vehicle}: ${eventText(ev)} at t = ${ev.t.toFixed(1)} s`).addTo(layers.drops);
+        .bindTooltip(`${esc(ev.vehicle)}: ${esc(eventText(ev))} at t = ${ev.t.toFixed(1)} s`).addTo(layers.drops);
     }
   }
   while (log.childElementCount > 400) log.lastElementChild.remove();
@@ -493,7 +518,38 @@ function onState(state) {
   drawPlanned(state);
   drawDrops(state);
   drawPanel(state);
+  declutterLabels();
 }
+
+// Labels of markers (drones first, then drops, then the ground layer) placed so that none
+// covers another label or a marker; those that find no room are hidden until a zoom or a
+// move makes some (map_text.js: placeLabels).
+function declutterLabels() {
+  const items = [], labels = {};
+  const add = (key, marker, rank) => {
+    const el = marker.getElement(), label = el && el.querySelector(".veh-label");
+    if (!label || !map.hasLayer(marker)) return;
+    const p = map.latLngToContainerPoint(marker.getLatLng());
+    const size = marker.options.icon.options.iconSize || [18, 18];
+    label.style.visibility = "hidden";  // measured where it is; shown once placed
+    items.push({ id: key, rank, keep: rank === 0, x: p.x, y: p.y, r: size[0] / 2, w: label.offsetWidth,
+      h: label.offsetHeight });
+    labels[key] = { label, size };
+  };
+  for (const [id, m] of Object.entries(markers)) add(`v:${id}`, m, m.options.zIndexOffset >= 1000 ? 0 : 2);
+  for (const [id, m] of Object.entries(dropMarkers)) add(`d:${id}`, m, 1);
+  items.sort((a, b) => a.rank - b.rank);
+  const placed = placeLabels(items);
+  for (const [key, { label, size }] of Object.entries(labels)) {
+    const at = placed[key];
+    label.dataset.placed = at ? "yes" : "hidden";
+    if (!at) continue;
+    label.style.left = `${size[0] / 2 + at[0]}px`;
+    label.style.top = `${size[1] / 2 + at[1]}px`;
+    label.style.visibility = "visible";
+  }
+}
+map.on("zoomend moveend", declutterLabels);
 function connect() {
   const url = new URL(withToken("api/ws"), location.href);
   url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
@@ -514,5 +570,9 @@ function connect() {
   };
 }
 
-fetch(withToken("api/static")).then((r) => r.json()).then((s) => { drawStatic(s); connect(); })
+// The fixed layer and the last state are asked for together and drawn at once; the
+// WebSocket follows for what changes (the importance image loads on its own meanwhile).
+Promise.all([fetch(withToken("api/static")).then((r) => r.json()),
+  fetch(withToken("api/state")).then((r) => r.json())])
+  .then(([s, state]) => { drawStatic(s); onState(state); window.gcsMap.firstStateAt = performance.now(); connect(); })
   .catch((e) => { document.getElementById("headline").textContent = `cannot load the map: ${e}`; });
