@@ -103,6 +103,15 @@ def test_the_map_draws_the_zones_and_the_report_keeps_them(tmp_path: Path) -> No
             assert any(t.endswith(" ppm") for t in shown), shown
             page.wait_for_selector('li[data-type="level_exceeded"].ev-alarm', timeout=30_000)
             assert page.locator(".level-exceeded").count() >= 1
+            # and on that robot's row and marker label, until the run ends
+            page.wait_for_selector(".robot-row.level-alarm", timeout=10_000)
+            row = page.locator(".robot-row.level-alarm").first
+            level = row.locator(".level").get_attribute("data-level")
+            assert level.startswith("AEGL-") and row.locator(".level").inner_text() == (
+                f"{level} exceeded")
+            robot = row.get_attribute("data-robot")
+            assert page.locator(f'.veh[data-vehicle="{robot}"]').get_attribute(
+                "data-shown") == f"{level} exceeded"
             assert outside == [], f"requests left 127.0.0.1: {outside}"
         proc.wait(timeout=300)
     finally:
