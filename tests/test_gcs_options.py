@@ -39,7 +39,8 @@ def test_every_refused_flag_says_why():
 
 
 def test_the_given_fields_are_the_ones_gcs_app_resume_reads():
-    assert resume_given_fields() == {"connect", "zenoh", "yes", "signing_key", "web", "tiles"}
+    assert resume_given_fields() == {"connect", "zenoh", "yes", "signing_key", "web", "tiles",
+                                     "figure_format", "figure_dpi"}
     assert set(plan_defaults()) >= {dest_of(f.metadata["flag"])
                                     for f in dataclasses.fields(RunOptions)
                                     if f.metadata["flag"]}

@@ -123,6 +123,39 @@ def test_loss_plot_is_a_png(tmp_path):
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 
 
+def test_gcs_plan_writes_its_loss_figure_in_the_format_and_dpi_asked_for(tmp_path,
+                                                                        scenario_file):
+    from types import SimpleNamespace
+
+    from gcs.app.cli import build_parser, options_from_args
+    from gcs.modules.ground_layer import GroundLayer
+    from planner.scenario import load
+
+    scenario = load(scenario_file)
+    args = build_parser().parse_args(["plan", "--scenario", str(scenario_file), "--format",
+                                      "svg", "--dpi", "72", "--run-dir", str(tmp_path)])
+    options = options_from_args(args, scenario, tmp_path)
+    assert (options.figure_format, options.figure_dpi) == ("svg", 72)
+    t = [0.0, 10.0, 20.0]
+    report = RunReport(scenario="s", mode="embedded")
+    layer = SimpleNamespace(  # what the ground layer's closing reads of itself and the run
+        ctx=SimpleNamespace(report=report, options=options, scenario=scenario,
+                            plan=SimpleNamespace(offline=SimpleNamespace(
+                                t=t, loss=[1.0, 0.6, 0.3], drop_time_s=5.0))),
+        coverage=SimpleNamespace(write_csv=lambda p: p, curve=lambda: (t, [1.0, 0.5, 0.2])))
+    GroundLayer._write_loss_outputs(layer)
+    assert report.extra["loss_plot"] == str(tmp_path / "loss.svg")
+    assert (tmp_path / "loss.svg").read_text().lstrip().startswith("<?xml")
+    pdf = write_loss_plot(str(tmp_path / "loss.pdf"), t, [1.0, 0.5, 0.2], dpi=50)  # a str too
+    assert pdf.read_bytes().startswith(b"%PDF")
+    small = write_loss_plot(tmp_path / "small.png", t, [1.0, 0.5, 0.2], dpi=50)
+    big = write_loss_plot(tmp_path / "big.png", t, [1.0, 0.5, 0.2], dpi=200)
+    from PIL import Image
+
+    with Image.open(small) as a, Image.open(big) as b:
+        assert (a.width, b.width) == (400, 1600)  # 8 in wide
+
+
 def test_boot_time_map_keeps_the_vehicles_time_through_a_stalled_link():
     """A drop's t is the vehicle's time of it: a link that held the release line back for
     0.2 s of wall time (8 s at 40x) must not make the drop 8 s late."""

@@ -23,6 +23,7 @@ from gcs.app.keys import add_keys_parser, run_keys
 from gcs.app.plan_flags import signing_key_of, web_options_of
 from gcs.app.router import add_router_parser, run_router
 from gcs.app.zones import add_zones_parser, run_zones
+from gcs.core.options import FIGURE_DPI, FIGURE_KINDS
 from gcs.errors import (
     EXIT_USER_ERROR,
     Interrupted,
@@ -51,6 +52,16 @@ def _positive_float(flag: str):
         return value
 
     return parse
+
+
+def _dpi(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--dpi {text!r}: expected a whole number") from None
+    if not 10 <= value <= 2400:
+        raise argparse.ArgumentTypeError(f"--dpi {value}: expected 10 to 2400")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -176,6 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("--dry-run", action="store_true", help="plan and write, do not connect")
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
+    plan.add_argument("--format", choices=FIGURE_KINDS, default="png",
+                      help="the loss figure's file format: RUN_DIR/loss.png, .pdf or .svg")
+    plan.add_argument("--dpi", type=_dpi, default=FIGURE_DPI, metavar="N",
+                      help=f"the loss figure's resolution in dots per inch (default {FIGURE_DPI})")
     plan.add_argument(
         "--resume",
         metavar="RUN_DIR",
@@ -276,6 +291,8 @@ def options_from_args(args: argparse.Namespace, scenario: Any, default_run_dir: 
         web=web,
         tiles=tiles,
         simulate_ground=bool(args.simulate_ground),
+        figure_format=args.format,
+        figure_dpi=args.dpi,
     )
     _check_writable(options)
     return options

@@ -73,7 +73,8 @@ def given_options(args: argparse.Namespace) -> dict[str, Any]:
             raise UserError(str(exc)) from None
     web, tiles = web_options_of(args)
     given = {"connect": list(args.connect), "zenoh": args.zenoh, "yes": bool(args.yes),
-             "signing_key": signing_key_of(args), "web": web, "tiles": tiles}
+             "signing_key": signing_key_of(args), "web": web, "tiles": tiles,
+             "figure_format": args.format, "figure_dpi": args.dpi}
     assert set(given) == resume_given_fields(), "a GIVEN option without its reader"
     return given
 

@@ -19,6 +19,8 @@ from typing import Any
 from planner.scenario import Scenario
 
 LOCAL_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
+FIGURE_KINDS = ("png", "pdf", "svg")  # as the lab's figures (planner.lab.figure_format)
+FIGURE_DPI = 110
 
 
 class Resume(Enum):
@@ -84,6 +86,9 @@ class RunOptions:
         Resume.GIVEN, "--tiles", default=None)
     simulate_ground: bool = _opt(  # --connect: simulated ground robots asked for (no warning)
         Resume.REFUSED, "--simulate-ground", default=False)
+    figure_format: str = _opt(  # the loss figure's kind: png, pdf or svg (RUN_DIR/loss.*)
+        Resume.GIVEN, "--format", default="png")
+    figure_dpi: int = _opt(Resume.GIVEN, "--dpi", default=FIGURE_DPI)
 
     @property
     def joins_zenoh(self) -> bool:

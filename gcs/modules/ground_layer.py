@@ -312,7 +312,8 @@ class GroundLayer(RunModule):
         self._write_loss_outputs()
 
     def _write_loss_outputs(self) -> None:
-        """loss.csv and loss.png beside the report (a plot is not worth losing it over)."""
+        """loss.csv and loss.png (or --format's kind) beside the report (a plot is not worth
+        losing it over)."""
         from gcs.output.loss_plot import write_loss_plot
 
         report, run_dir = self.ctx.report, self.ctx.options.run_dir
@@ -323,9 +324,11 @@ class GroundLayer(RunModule):
         t, loss = self.coverage.curve()
         offline = self.ctx.plan.offline
         live_drops = [d["t"] for d in report.drops if d.get("t") is not None]
-        path = run_dir / "loss.png"
+        options = self.ctx.options
+        path = run_dir / f"loss.{options.figure_format}"
         try:
             write_loss_plot(path, t, loss, offline.t, offline.loss, live_drops=live_drops,
+                            dpi=options.figure_dpi,
                             offline_drop=offline.drop_time_s,
                             title=f"{self.ctx.scenario.name}: sensor loss, live run vs "
                                   "offline two-layer simulation")

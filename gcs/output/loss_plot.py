@@ -28,8 +28,10 @@ def write_loss_plot(
     live_drops: Sequence[float] = (),
     offline_drop: float | None = None,
     title: str = "",
+    dpi: int = 110,
 ) -> Path:
-    """Draw both curves (loss vs vehicle time, log scale) and save a PNG at `path`."""
+    """Draw both curves (loss vs vehicle time, log scale) and save them at `path`, in the
+    kind its suffix names (png, pdf, svg) at `dpi`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,7 +39,7 @@ def write_loss_plot(
 
     path = Path(path)
     with matplotlib.rc_context(FIGURE_STYLE):  # text takes the face when it is made
-        fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+        fig, ax = plt.subplots(figsize=(8, 4.5), dpi=dpi)
         try:
             if offline_t is not None and offline_loss is not None and len(offline_t):
                 ax.plot(offline_t, offline_loss, color="0.45", lw=1.5, ls="--",
