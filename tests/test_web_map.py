@@ -135,8 +135,9 @@ SLOW_PNG_S = 3.0  # the first importance drawing took ~2 s and held the page's s
 
 
 def tidy_state(with_events: bool = False) -> dict[str, Any]:
-    """The stand-in state with a crowd at one spot: a held drone, a landed one (still in
-    AUTO, heading 0), a moving one, robots (one past a level, one named with markup)."""
+    """The stand-in state with crowds: a held drone and a landed one (still in AUTO, heading
+    0) at one spot, a moving one, six robots 3 m apart (one label each once zoomed in), a
+    sensor past a level and a robot named with markup."""
     state = stand_in_state(with_events)
     here = {"lat": 27.338, "lon": -82.528}
     drone = {"type": "drone", "armed": True, "battery_pct": 80, "link_age_s": 0.2, "alt": 10}
@@ -148,7 +149,7 @@ def tidy_state(with_events: bool = False) -> dict[str, Any]:
         {**drone, "id": "drone-3", "status": "airborne", "mode": "AUTO", "heading_deg": 90.0,
          "speed": 6.0, "lat": 27.3381, "lon": -82.5279},
         *({"id": f"ugv-{i}", "type": "ground_robot", "status": "covering", "lost": False,
-           "lat": 27.338 + 1e-6 * i, "lon": -82.528, "link_age_s": 0.3} for i in range(6)),
+           "lat": 27.338 + 3e-5 * i, "lon": -82.5284, "link_age_s": 0.3} for i in range(6)),
         {"id": "sensor-1", "type": "dropped_sensor", "status": "covering", "lost": False,
          "lat": 27.3379, "lon": -82.5281, "ppm": 3.1, "c_mg_m3": 9.0, "level_alarm": "AEGL-2"},
         {"id": EVIL_ID, "type": "ground_robot", "status": "<i>covering</i>", "lost": False,
@@ -233,14 +234,19 @@ def test_the_page_greys_the_commands_without_an_operator_and_reads_tidily() -> N
 
         # The legend names every symbol; the staging point is on the map.
         legend = page.locator(".map-legend").inner_text()
-        for word in ("staging point", "goal", "stopped", "dropped sensor", "planned drop"):
+        for word in ("staging point", "goal", "stopped", "dropped sensor", "planned drop",
+                     "lost", "level of concern", "trail", "cell (Voronoi)", "region", "fence"):
             assert word in legend, word
 
         # Labels: none covers another, the drones' are shown; more room on a zoom in.
         boxes = _visible_label_boxes(page)
+        legend_box = page.locator(".map-legend").bounding_box()
+        boxes_and_legend = [*boxes, {**legend_box, "w": legend_box["width"],
+                                     "h": legend_box["height"], "text": "legend"}]
         assert not any(a["x"] < b["x"] + b["w"] and b["x"] < a["x"] + a["w"]
                        and a["y"] < b["y"] + b["h"] and b["y"] < a["y"] + a["h"]
-                       for i, a in enumerate(boxes) for b in boxes[i + 1:]), boxes
+                       for i, a in enumerate(boxes_and_legend)
+                       for b in boxes_and_legend[i + 1:]), boxes_and_legend
         texts = " ".join(b["text"] for b in boxes)
         assert "drone-1 · HELD" in texts and "drone-2 · LANDED" in texts
         hidden_before = page.locator('.veh-label[data-placed="hidden"]').count()

@@ -91,6 +91,10 @@ def test_labels_overlap_no_label_and_no_marker_and_the_rest_hide() -> None:
     assert crowded["drone-2"] is not None and crowded["drone-2"] not in ([17, -8], [-128, -8])
     assert not any(_overlap(a, b) for i, a in enumerate(_rects([items[0], second], crowded))
                    for b in _rects([items[0], second], crowded)[i + 1:])
+    # Nor under the legend: a box no label may cover.
+    legend = {"x0": 310, "y0": 150, "x1": 600, "y1": 400}
+    beside = js(f"placeLabels({json.dumps(items[:1])}, [{json.dumps(legend)}])")
+    assert beside["drone-1"] == [-128, -8]  # left of its marker, off the legend
     # Spread out (zoomed in), every label finds its first place.
     far = [{**it, "x": 100 + 150 * k, "y": 100} for k, it in enumerate(items[:5])]
     assert all(p is not None and p[0] > 0 for p in _placed(far).values())

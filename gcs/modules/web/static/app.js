@@ -23,7 +23,9 @@ L.control.scale({ imperial: false, maxWidth: 160 }).addTo(map);
 const legend = L.control({ position: "bottomright" });
 legend.onAdd = () => {
   const div = L.DomUtil.create("div", "map-legend");
-  div.innerHTML = [
+  L.DomEvent.disableClickPropagation(div);
+  // Folds away (it is long): every symbol the map draws is in it.
+  div.innerHTML = "<details open><summary>legend</summary>" + [
     `<svg width="16" height="16" viewBox="-15 -15 30 30"><path d="M0,-13 L9,10 L0,5 L-9,10 Z" fill="${COLORS.air}"/></svg> drone (pointing where it flies)`,
     `<svg width="16" height="16" viewBox="-15 -15 30 30">${STOPPED_DRONE_SHAPE(COLORS.air)}</svg> drone, stopped (no heading)`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="6" fill="#fff" stroke="#1d2733" stroke-width="2"/></svg> staging point`,
@@ -33,13 +35,18 @@ legend.onAdd = () => {
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="none" stroke="${COLORS.dropped}" stroke-width="2" stroke-dasharray="4 3"/></svg> planned drop`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="rgba(142,36,170,0.12)" stroke="${COLORS.dropped}" stroke-width="2" stroke-dasharray="3 2"/></svg> re-targeted drop`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><rect x="-5" y="-5" width="10" height="10" transform="rotate(45)" fill="${COLORS.dropped}"/></svg> actual drop`,
+    `<svg width="16" height="16" viewBox="-9 -9 18 18"><circle r="7" fill="${COLORS.lost}"/></svg> lost (drone or robot)`,
+    `<svg width="16" height="16" viewBox="-8 -8 16 16"><circle r="7" fill="#d62728" stroke="#fff" stroke-width="1.5"/><text y="4" text-anchor="middle" font-size="11" font-weight="bold" fill="#fff">!</text></svg> reading above a level of concern`,
+    `<svg width="16" height="16"><path d="M1,13 C5,3 10,13 15,3" stroke="${COLORS.air}" stroke-width="2" fill="none"/></svg> trail`,
+    `<svg width="16" height="16"><rect x="1" y="3" width="14" height="10" fill="rgba(0,131,143,0.08)" stroke="${COLORS.robot}" stroke-width="1.5"/></svg> ground robot's cell (Voronoi)`,
+    `<svg width="16" height="16"><rect x="1" y="3" width="14" height="10" fill="none" stroke="#1d2733" stroke-width="2"/></svg> region`,
     `<svg width="16" height="16"><line x1="0" y1="8" x2="16" y2="8" stroke="${COLORS.lost}" stroke-width="2" stroke-dasharray="5 3"/></svg> fence`,
     `<svg width="16" height="16" viewBox="-9 -9 18 18"><ellipse rx="8" ry="4" fill="none" stroke="${COLORS.estimate}" stroke-width="2"/><path d="M-3,0 L3,0 M0,-3 L0,3" stroke="${COLORS.estimate}" stroke-width="2"/></svg> estimated source (2σ)`,
     `<svg width="16" height="16"><rect x="1" y="3" width="14" height="10" fill="rgba(214,39,40,0.35)" stroke="#d62728" stroke-width="2"/></svg> threat zone, p ≥ 0.5 (red / orange / yellow: highest level down)`,
     `<svg width="16" height="16"><rect x="1" y="3" width="14" height="10" fill="none" stroke="#ff7f0e" stroke-width="2" stroke-dasharray="4 3"/></svg> threat zone, p ≥ 0.05`,
     `<svg width="16" height="16"><path d="M1,8 L12,8 M8,4 L13,8 L8,12" stroke="#1d2733" stroke-width="2" fill="none"/></svg> wind`,
     `<span class="swatch"></span> importance (hazard; the estimate's once there is one)`,
-  ].map((x) => `<div>${x}</div>`).join("");
+  ].map((x) => `<div>${x}</div>`).join("") + "</details>";
   return div;
 };
 legend.addTo(map);
@@ -532,14 +539,20 @@ function declutterLabels() {
     const p = map.latLngToContainerPoint(marker.getLatLng());
     const size = marker.options.icon.options.iconSize || [18, 18];
     label.style.visibility = "hidden";  // measured where it is; shown once placed
-    items.push({ id: key, rank, keep: rank === 0, x: p.x, y: p.y, r: size[0] / 2, w: label.offsetWidth,
-      h: label.offsetHeight });
+    const r = label.getBoundingClientRect();  // offsetWidth/Height round: a pixel apart
+    items.push({ id: key, rank, keep: rank === 0, x: p.x, y: p.y, r: size[0] / 2, w: Math.ceil(r.width) + 1,
+      h: Math.ceil(r.height) + 1 });
     labels[key] = { label, size };
   };
   for (const [id, m] of Object.entries(markers)) add(`v:${id}`, m, m.options.zIndexOffset >= 1000 ? 0 : 2);
   for (const [id, m] of Object.entries(dropMarkers)) add(`d:${id}`, m, 1);
   items.sort((a, b) => a.rank - b.rank);
-  const placed = placeLabels(items);
+  const origin = map.getContainer().getBoundingClientRect();
+  const blocked = [...map.getContainer().querySelectorAll(".leaflet-control")].map((c) => {
+    const r = c.getBoundingClientRect();
+    return box(r.left - origin.left, r.top - origin.top, r.width, r.height);
+  });
+  const placed = placeLabels(items, blocked);
   for (const [key, { label, size }] of Object.entries(labels)) {
     const at = placed[key];
     label.dataset.placed = at ? "yes" : "hidden";

@@ -31,10 +31,11 @@ function modeShown(v) {
 // before it, or is hidden; one that must be read (`keep`: a drone's) also tries places
 // stacked further up and down beside its marker. items: [{id, x, y, w, h, r, keep}] in
 // screen pixels (x, y the marker's centre, r its radius, w x h the label), the most
-// important first. Returns {id: [dx, dy]} (the label's top-left corner from the marker's
+// important first; blocked: boxes ({x0, y0, x1, y1}) no label may cover (the legend, the
+// map's controls). Returns {id: [dx, dy]} (the label's top-left corner from the marker's
 // centre) or {id: null}.
-function placeLabels(items) {
-  const taken = items.map((it) => box(it.x - it.r, it.y - it.r, 2 * it.r, 2 * it.r));
+function placeLabels(items, blocked = []) {
+  const taken = [...blocked, ...items.map((it) => box(it.x - it.r, it.y - it.r, 2 * it.r, 2 * it.r))];
   const placed = {};
   for (const it of items) {
     placed[it.id] = null;
