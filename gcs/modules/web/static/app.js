@@ -538,7 +538,6 @@ function declutterLabels() {
     if (!label || !map.hasLayer(marker)) return;
     const p = map.latLngToContainerPoint(marker.getLatLng());
     const size = marker.options.icon.options.iconSize || [18, 18];
-    label.style.visibility = "hidden";  // measured where it is; shown once placed
     const r = label.getBoundingClientRect();  // offsetWidth/Height round: a pixel apart
     items.push({ id: key, rank, keep: rank === 0, x: p.x, y: p.y, r: size[0] / 2, w: Math.ceil(r.width) + 1,
       h: Math.ceil(r.height) + 1 });
@@ -553,13 +552,13 @@ function declutterLabels() {
     return box(r.left - origin.left, r.top - origin.top, r.width, r.height);
   });
   const placed = placeLabels(items, blocked);
-  for (const [key, { label, size }] of Object.entries(labels)) {
+  for (const [key, { label, size }] of Object.entries(labels)) {  // every read above, writes here
     const at = placed[key];
     label.dataset.placed = at ? "yes" : "hidden";
+    label.style.visibility = at ? "visible" : "hidden";
     if (!at) continue;
     label.style.left = `${size[0] / 2 + at[0]}px`;
     label.style.top = `${size[1] / 2 + at[1]}px`;
-    label.style.visibility = "visible";
   }
 }
 map.on("zoomend moveend", declutterLabels);
