@@ -71,6 +71,10 @@ class WebMap(RunModule):
                                 events_since=self.events_since, command=self.command,
                                 tiles=tiles, push_hz=push_hz)
         self.server.start()
+        # The importance image drawn now, before a page asks: its first drawing (matplotlib's
+        # import, phi on a grid) took 1.25 s on Sarasota, in the page's first second.
+        threading.Thread(target=self._importance_bytes, name="web-importance",
+                         daemon=True).start()
         ctx.events.add_listener(self._on_event)
         self.url = self._url(address)
         # The token is the page's key: printed once here, never logged or reported.
