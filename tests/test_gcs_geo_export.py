@@ -122,7 +122,8 @@ def test_a_dry_run_with_no_fly_zones_routes_round_them_in_every_output(tmp_path,
     assert len(fence["polygons"][1]["polygon"]) == 4
     (circle,) = fence["circles"]
     assert circle["inclusion"] is False and circle["circle"]["radius"] == 20.0
-    waypoints = [it for it in read_plan_items(doc) if it.command == 16]
+    # NAV_WAYPOINT (16) turns and the drop, a payload place (94) by default
+    waypoints = [it for it in read_plan_items(doc) if it.command in (16, 94)]
     assert len(waypoints) == 2 * len(turns) + 1  # out, the drop, back
 
     # GeoJSON and KML: each zone a polygon, the route a line that clears them.
