@@ -68,6 +68,9 @@ class StateLink:
     def clock_rate(self, sysid: int) -> float:
         return 1.0
 
+    def signing_counts(self, sysid: int, compid: int) -> tuple[int, int]:
+        return (0, 0)
+
 
 def bench_run(scenario: Scenario, tmp: Path) -> LiveRun:
     """A LiveRun whose parts the benchmark wires up itself (no planning, no fleets)."""

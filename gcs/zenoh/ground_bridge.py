@@ -29,6 +29,7 @@ dropped, counted by key and reason, and warned about once per robot and reason.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import queue
@@ -40,6 +41,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from gcs.zenoh.event_publisher import EventPublisher
 from gcs.zenoh.ground_types import MAX_PENDING_READINGS, RobotChange, RobotPose, RobotReading
 from gcs.zenoh.intake import (
     POSE_T_SLACK_S,
@@ -136,9 +138,7 @@ class GroundBridge:
         self._ros2: dict[str, Ros2RobotLink] = {}
         self._session = open_session(zenoh_config)
         try:
-            self._events_pub = self._session.declare_publisher(
-                proto.events_key(self.incident), encoding="application/json"
-            )
+            self._events = EventPublisher(self._session, self.incident)
             self._pose_sub = self._session.declare_subscriber(
                 proto.all_poses_key(self.incident), self._on_pose
             )
@@ -173,14 +173,15 @@ class GroundBridge:
         threading.Thread(target=self._query_tokens, name="zenoh-tokens", daemon=True).start()
 
     def _query_tokens(self) -> None:
+        # A callback, not the default channel (256 deep): get() answers from the session's
+        # token cache before returning, and a full channel stalled the session (>256 robots).
+        def on_reply(reply: zenoh.Reply) -> None:
+            if not self._closed and reply.ok is not None:
+                self._on_token(reply.ok)
+
         try:
-            replies = self._session.liveliness().get(proto.all_tokens_key(self.incident),
-                                                     timeout=5.0)
-            for reply in replies:
-                if self._closed:
-                    return
-                if reply.ok is not None:
-                    self._on_token(reply.ok)
+            self._session.liveliness().get(proto.all_tokens_key(self.incident), on_reply,
+                                           timeout=5.0)
         except Exception as exc:  # a closed session or a refused query: the subscriber stays
             log.debug("liveliness query: %s", exc)
 
@@ -500,7 +501,7 @@ class GroundBridge:
         """Republish a GCS event object on `hazmat/{incident}/events`."""
         if self._closed:
             raise RuntimeError("GroundBridge is closed")
-        self._events_pub.put(proto.encode_event(event))
+        self._events.publish(event)  # queued: it may come from a Zenoh callback
 
     def close(self) -> None:
         if self._closed:
@@ -508,6 +509,8 @@ class GroundBridge:
         self._closed = True
         for link in self._ros2.values():
             link.close()
+        with contextlib.suppress(AttributeError):  # (a bridge that failed half-way up)
+            self._events.close()
         self._session.close()
 
     def __enter__(self) -> GroundBridge:
