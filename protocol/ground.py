@@ -283,6 +283,15 @@ def encode_goal(
     ).encode()
 
 
+def encode_goal_fields(east: float, north: float, lat: float, lon: float,
+                       speed_mps: float | None, seq: int, t_text: str) -> bytes:
+    """encode_goal's bytes for values already checked finite (a batch checked at once);
+    `t_text`: repr(float(t))."""
+    speed = "" if speed_mps is None else f',"speed_mps":{speed_mps!r}'
+    return (f'{{"lat":{lat!r},"lon":{lon!r},"enu":[{east!r},{north!r}],"seq":{seq},'
+            f'"t":{t_text}{speed}}}').encode()
+
+
 def encode_pose(
     enu: tuple[float, float], lat: float, lon: float, speed_mps: float, t: float
 ) -> bytes:

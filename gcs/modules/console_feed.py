@@ -15,6 +15,7 @@ class ConsoleFeed(RunModule):
         super().__init__(ctx)
         self._types = {a.id: a.type for a in ctx.scenario.ground_agents}
         self._types.update({d.sensor_id: "dropped_sensor" for d in ctx.plan.drops})
+        self._shown: dict[str, tuple[Any, ...]] = {}  # robot -> what its row was made of
 
     def on_tick(self, t: float) -> None:
         console = self.ctx.console
@@ -37,11 +38,18 @@ class ConsoleFeed(RunModule):
         poses, alive, layer = bridge.poses(), bridge.alive(), ground.layer_ids()
         wall = time.time()
         readings = self.ctx.last_readings()
+        rows = []
         for rid, pose in poses.items():
-            console.update_vehicle(VehicleStatus(
+            ppm = readings[rid][0] if rid in readings else None
+            basis = (rid in alive, rid in layer, ppm)
+            shown = self._shown.get(rid)
+            if shown is not None and shown[0] is pose and shown[1] == basis:
+                continue  # only the rows that changed: 500 robots, most between two poses
+            self._shown[rid] = (pose, basis)
+            rows.append(VehicleStatus(
                 id=rid, type=self._types.get(rid, "ground_robot"), lat=pose.lat, lon=pose.lon,
                 enu=pose.enu, speed=pose.speed_mps,
                 last_seen=now_wall - max(0.0, wall - pose.received_wall),
-                lost=rid not in alive, mode="layer" if rid in layer else None,
-                ppm=readings[rid][0] if rid in readings else None,
+                lost=rid not in alive, mode="layer" if rid in layer else None, ppm=ppm,
             ))
+        console.update_vehicles(rows)

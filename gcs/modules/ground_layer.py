@@ -30,6 +30,9 @@ ROBOTS_WAIT_S = 10.0  # wall seconds for the initial ground robots to announce t
 # stream (poses or readings, per simulated second), times the speedup; at least the floor.
 KEY_RATE_MARGIN = 4.0
 KEY_RATE_FLOOR_HZ = 20.0
+# A robot's goal is sent again only when it moved more than the control deadband, or this
+# many vehicle seconds after it was last sent (a robot that missed it, or restarted).
+GOAL_REFRESH_S = 1.0
 
 
 class GroundLayer(RunModule):
@@ -41,6 +44,8 @@ class GroundLayer(RunModule):
         self.converged_t: float | None = None
         self.robots_lost: list[str] = []
         self._throttle = GoalThrottle()
+        self._sent: dict[str, tuple[tuple[float, float], float]] = {}  # robot -> (goal, t)
+        self._resend_m = ctx.scenario.control.deadband_m
         self._lock = threading.Lock()
         self._speeds = {a.id: a.speed_mps for a in ctx.scenario.ground_agents}
         self._speeds.update({d.sensor_id: d.sensor_speed_mps for d in ctx.plan.drops})
@@ -99,6 +104,7 @@ class GroundLayer(RunModule):
         self.bridge.molar_mass_g_mol = chem.molar_mass_g_mol if chem is not None else None
         self.ctx.bridge = self.bridge
         self.ctx.events.set_publisher(self.bridge.publish_event)
+        self.bridge.prepare_goals(self._known - set(self.ctx.scenario.ground.ros2_robots()))
         self._wait_initial_robots(all_required)
 
     def _key_rate_hz(self) -> float:
@@ -219,15 +225,31 @@ class GroundLayer(RunModule):
             self.ctx.hooks.call("on_robot_joined", rid, positions[rid], t)
         for rid in sorted(self.layer - joined):
             self._throttle.forget(rid)
+            self._sent.pop(rid, None)
             self.ctx.emit("layer_left", rid, at=t, layer_size=len(joined))
         self.layer = joined
         assert self.bridge is not None
-        self.bridge.set_goals(step.goals,
-                              {r: self._speeds[r] for r in step.goals if r in self._speeds})
+        due = self._due_goals(step.goals, t)
+        self.bridge.set_goals(due, {r: self._speeds[r] for r in due if r in self._speeds})
         for rid, goal in step.goals.items():
             if self._throttle.should_emit(rid, goal):
                 self.ctx.emit("ground_goal", rid, at=t, enu=goal)
         self.ctx.console.update_loss(t, step.loss)
+
+    def _due_goals(self, goals: dict[str, tuple[float, float]],
+                   t: float) -> dict[str, tuple[float, float]]:
+        """The goals worth a put: new, moved beyond the deadband, or due a refresh."""
+        due: dict[str, tuple[float, float]] = {}
+        sent, limit_sq = self._sent, self._resend_m ** 2
+        for rid, goal in goals.items():
+            last = sent.get(rid)
+            if last is not None and t - last[1] < GOAL_REFRESH_S:
+                (e0, n0), (e1, n1) = last[0], goal
+                if (e1 - e0) ** 2 + (n1 - n0) ** 2 <= limit_sq:
+                    continue
+            due[rid] = goal
+            sent[rid] = (goal, t)
+        return due
 
     def set_importance(self, importance: Any) -> None:
         """Cover `importance` from the next tick on (gcs.modules.estimator's live estimate)."""

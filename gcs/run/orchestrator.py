@@ -42,6 +42,7 @@ from gcs.errors import Interrupted, RunFailed
 from gcs.mavlink.link import LinkError, LinkEvent, MavLink
 from gcs.modules.flight_watch import describe_drones
 from gcs.modules.geo_outputs import write_plan_export
+from gcs.output.loop_stats import LoopStats
 from gcs.output.report import RunReport
 from gcs.plan.air_plan import AirPlan, plan_air_layer
 from gcs.plan.qgc_file import write_mission_plans
@@ -100,6 +101,7 @@ class LiveRun:
         self._unsubscribe: list[Any] = []
         self._ticker: threading.Thread | None = None
         self._tick_stop = threading.Event()
+        self.loop_stats: LoopStats | None = None
         report.extra["events_file"] = str(options.events_path)
         report.extra["run_dir"] = str(options.run_dir)
 
@@ -275,16 +277,21 @@ class LiveRun:
             self._ticker = None
 
     def _tick_loop(self) -> None:
-        """Every replan period of vehicle time: every module's on_tick."""
+        """Every replan period of vehicle time: every module's on_tick (timed: `loop`)."""
         ctx = self.ctx
         step_s = ctx.scenario.ground.replan_period_s
+        stats = self.loop_stats = LoopStats(ctx.wall_s(step_s))
         next_t = ctx.now()
         while not self._tick_stop.is_set():
+            started = time.perf_counter()
             try:
                 self.hooks.call("on_tick", ctx.now())
             except Exception as exc:  # surfaced by _wait_end as the run's failure
                 ctx.tick_error = f"run loop: {type(exc).__name__}: {exc}"
                 return
+            took = time.perf_counter() - started
+            if stats.record(took):
+                ctx.console.info(stats.warning(took, ctx.rate))
             next_t += step_s
             now = ctx.now()
             if next_t < now - step_s:  # fell behind (a loaded machine): skip, do not burst
@@ -325,6 +332,8 @@ class LiveRun:
     def _write_report_in_progress(self) -> None:
         report = self.ctx.report
         report.extra["in_progress"] = {"t": round(self.ctx.now(), 3)}
+        if self.loop_stats is not None:
+            report.extra["loop"] = self.loop_stats.summary()
         # RuntimeError: a drop was recorded mid-copy; the next refresh writes it.
         with contextlib.suppress(OSError, RuntimeError):
             report.write(self.ctx.options.report_path)
@@ -337,6 +346,8 @@ class LiveRun:
             # A second Ctrl-C must not cut the report short.
             restore = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
         report.extra.pop("in_progress", None)
+        if self.loop_stats is not None:
+            report.extra["loop"] = self.loop_stats.summary()
         try:
             self.hooks.call("on_finish")  # a module's failure: report.extra["finish_errors"]
         finally:

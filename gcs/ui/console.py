@@ -184,6 +184,11 @@ class RunConsole:
         with self._lock:
             self._vehicles[status.id] = status
 
+    def update_vehicles(self, statuses: list[VehicleStatus]) -> None:
+        with self._lock:
+            for status in statuses:
+                self._vehicles[status.id] = status
+
     def vehicle(self, vehicle_id: str) -> VehicleStatus | None:
         with self._lock:
             return self._vehicles.get(vehicle_id)

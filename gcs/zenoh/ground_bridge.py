@@ -38,10 +38,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from gcs.zenoh.event_publisher import EventPublisher
+from gcs.zenoh.goal_sender import GoalSender
 from gcs.zenoh.ground_types import MAX_PENDING_READINGS, RobotChange, RobotPose, RobotReading
 from gcs.zenoh.intake import (
     POSE_T_SLACK_S,
@@ -56,7 +56,6 @@ from gcs.zenoh.intake import (
     call_user,
 )
 from gcs.zenoh.ros2_robot import Ros2RobotLink
-from planner.geo import enu_to_geodetic
 from planner.scenario import Origin, Ros2Robot
 from protocol import ground as proto
 from protocol.zenoh_session import ZenohSettings, open_session
@@ -127,10 +126,6 @@ class GroundBridge:
         self._warn_limiter = WarnLimiter()
         self._readings: list[RobotReading] = []
         self._readings_warned: set[tuple[str, str]] = set()
-        self._send_lock = threading.Lock()
-        self._seq_base = time.time_ns() // 1_000_000
-        self._seq: dict[str, int] = {}
-        self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
         self._command_handler: Callable[[proto.OperatorCommand], None] | None = None
         # Set before any subscriber can call back: these robots' hazmat keys are refused.
@@ -167,6 +162,8 @@ class GroundBridge:
         except Exception:
             self.close()
             raise
+        self._goals = GoalSender(self._session, self.incident, origin,
+                                 {r: link.send_goal for r, link in self._ros2.items()})
         # The subscriber's history is a query that can miss a token declared while it is in
         # flight (about 1 in 10 in a tight loop); a second query after the subscriber is up
         # catches it. Replies go through _on_token, which ignores robots already known.
@@ -447,55 +444,23 @@ class GroundBridge:
     def set_goals(
         self, goals: dict[str, tuple[float, float]], speeds: dict[str, float] | None = None
     ) -> dict[str, int]:
-        """Send each robot its goal ([east, north] m); returns the seq used per robot."""
+        """Send each robot its goal ([east, north] m); returns the seq used per robot
+        (gcs.zenoh.goal_sender)."""
         if self._closed:
             raise RuntimeError("GroundBridge is closed")
-        t = float(self._clock())
-        # Validate everything before sending anything: a bad entry sends no goal at all.
-        keys = {robot: proto.goal_key(self.incident, robot) for robot in goals}
-        points = np.array([[float(e), float(n)] for e, n in goals.values()], dtype=float)
-        if points.size and not np.all(np.abs(points) <= proto.MAX_ENU_M):
-            raise ValueError(f"goals must be finite and within {proto.MAX_ENU_M:g} m of the origin")
-        for robot, speed in (speeds or {}).items():
-            if not 0.0 <= float(speed) <= proto.MAX_SPEED_MPS:
-                raise ValueError(f"speed of {robot} = {speed}: expected 0-{proto.MAX_SPEED_MPS}")
-        if not goals:
-            return {}
-        sent: dict[str, int] = {}
-        now_ms = time.time_ns() // 1_000_000
-        if self._ros2:
-            with self._send_lock:
-                for robot in [r for r in keys if r in self._ros2]:  # in their own frames
-                    self._ros2[robot].send_goal(goals[robot], t)
-                    sent[robot] = self._seq[robot] = self._seq.get(robot, self._seq_base) + 1
-                    del keys[robot]
-            if not keys:
-                return sent
-            points = np.array([goals[r] for r in keys], dtype=float).reshape(-1, 2)
-        # One vectorised conversion for the whole batch (a replan sends every robot a goal).
-        lats, lons, _ = enu_to_geodetic(
-            points[:, 0], points[:, 1], np.zeros(len(points)), self.origin
-        )
-        encode = proto.encode_goal
-        speeds = speeds or {}
-        # Its own lock: pose callbacks (self._lock) must not wait for a whole batch.
-        with self._send_lock:
-            for (robot, key), (east, north), lat, lon in zip(
-                keys.items(), points.tolist(), np.atleast_1d(lats).tolist(),
-                np.atleast_1d(lons).tolist(), strict=True,
-            ):
-                seq = max(self._seq.get(robot, self._seq_base) + 1, now_ms)
-                self._seq[robot] = seq
-                publisher = self._publishers.get(robot)
-                if publisher is None:
-                    publisher = self._session.declare_publisher(key, encoding="application/json")
-                    self._publishers[robot] = publisher
-                speed = speeds.get(robot)
-                speed = None if speed is None else float(speed)
-                # Put as soon as encoded: the first robots need not wait for the last.
-                publisher.put(encode((east, north), lat, lon, speed, seq, t))
-                sent[robot] = seq
-        return sent
+        return self._goals.send(goals, speeds, float(self._clock()))
+
+    def prepare_goals(self, robots: set[str] | list[str]) -> None:
+        """Declare these robots' goal publishers now, not in the first replan."""
+        self._goals.prepare(robots)
+
+    @property
+    def _seq_base(self) -> int:
+        return self._goals.seq_base
+
+    @_seq_base.setter
+    def _seq_base(self, value: int) -> None:
+        self._goals.seq_base = value
 
     def publish_event(self, event: dict[str, Any]) -> None:
         """Republish a GCS event object on `hazmat/{incident}/events`."""
