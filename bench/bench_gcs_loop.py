@@ -1,15 +1,18 @@
 """The live run's loop step at scale, against the bare partition measured in the same run.
 
-One step is every RunModule's `on_tick` (gcs.run.orchestrator): flight phases of every drone from
-its
-latest state, the ground layer (partition at the reported poses, goals published over
-Zenoh, events), the console table. Ground robots are real (a GroundFleet in this process on
-a loopback Zenoh session); drone states are synthetic copies on several links, as gcs.mavlink.link
-hands them out, so the numbers are the GCS's own work, not the simulators'.
+One step is every RunModule's `on_tick` (gcs.run.orchestrator): flight phases of every drone
+from its latest state, the ground layer (partition at the reported poses, goals published
+over Zenoh, events), the console table. Ground robots are real: a GroundFleet in a process of
+its own (python -m vehicles_sim.ground_fleet) on a loopback Zenoh endpoint, at 1x, so every
+step sees the poses that came in during the replan period before it, as in a live run at 1x;
+drone states are synthetic copies on several links, as gcs.mavlink.link hands them out. The
+numbers are the GCS's own work (and RSS its own memory), not the simulators'.
 
-Teams: 10 drones + 100 robots (1 link), 50 drones on 5 links + 500 robots. Prints median
-and p99 of the step and of each module, the bare partition of the same positions, and the
-step against the replan budget at 20x.
+Teams: 10 drones + 100 robots (1 link), 50 drones on 5 links + 500 robots, 250 drones on 10
+links + 2,000 robots (BENCH_BIG=0 leaves the last out). Prints median and p99 of the step
+and of each module, the bare partition of the same positions in the same steps, the step
+against the replan period at 1x and the budget at 20x, late steps, the GCS's RSS and the
+load average.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import io
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -28,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
-from teams import big_team, free_port  # noqa: E402
+from teams import big_team, big_team_data, free_port  # noqa: E402
 
 from gcs.core.clock import RunClock  # noqa: E402
 from gcs.core.module import DroneTrack  # noqa: E402
@@ -36,6 +40,7 @@ from gcs.core.options import RunOptions  # noqa: E402
 from gcs.mavlink.autopilot import Autopilot  # noqa: E402
 from gcs.mavlink.vehicle import Vehicle  # noqa: E402
 from gcs.mavlink.vehicle_state import Position, VehicleState  # noqa: E402
+from gcs.modules import ground_layer as gl  # noqa: E402
 from gcs.modules.ground_layer import GroundLayer  # noqa: E402
 from gcs.output.events import EventLog  # noqa: E402
 from gcs.output.report import RunReport  # noqa: E402
@@ -46,10 +51,10 @@ from planner.importance import from_scenario  # noqa: E402
 from planner.integrals import partition  # noqa: E402
 from planner.scenario import Scenario  # noqa: E402
 from protocol.zenoh_session import loopback_config  # noqa: E402
-from vehicles_sim.clock import SimClock  # noqa: E402
-from vehicles_sim.ground_fleet import GroundFleet  # noqa: E402
 
-STEPS = int(os.environ.get("BENCH_STEPS", "120"))
+STEPS = int(os.environ.get("BENCH_STEPS", "100"))
+BIG = os.environ.get("BENCH_BIG", "1") != "0"
+FLEET_UP_S = 120.0  # wall seconds for the robot process to announce every robot
 
 
 
@@ -100,20 +105,39 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
 
+def rss_mib() -> float:
+    with open("/proc/self/status", encoding="ascii") as f:
+        line = next(x for x in f if x.startswith("VmRSS:"))
+    return int(line.split()[1]) / 1024.0
+
+
+def robot_process(scenario_path: Path, endpoint: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "vehicles_sim.ground_fleet", "--scenario", str(scenario_path),
+         "--listen", endpoint], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
 def bench_loop(n_drones: int, n_ground: int, n_links: int) -> None:
+    import yaml
+
     scenario = big_team(n_drones, n_ground)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    clock = SimClock(1.0)
-    fleet = GroundFleet(scenario, clock=clock, zenoh_config=loopback_config(listen=[endpoint]))
-    fleet.start()
+    period = scenario.ground.replan_period_s  # 1x: vehicle seconds are wall seconds
     with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "team.yaml"
+        path.write_text(yaml.safe_dump(big_team_data(n_drones, n_ground)), encoding="utf-8")
+        fleet = robot_process(path, endpoint)
         run = bench_run(scenario, Path(tmp))
         ctx = run.ctx
         ground = next(m for m in run.modules if isinstance(m, GroundLayer))
         try:
-            ctx.clock = RunClock(clock.now)
+            ctx.clock = RunClock.of_rate(1.0)
             ground.warm_up()
+            ground_wait = time.monotonic()
+            gl.ROBOTS_WAIT_S = FLEET_UP_S
             ground.connect(loopback_config(connect=[endpoint]), all_required=True)
+            ground_wait = time.monotonic() - ground_wait
             links = [StateLink(f"synthetic-{k}", {}) for k in range(n_links)]
             for i, d in enumerate(scenario.drones):
                 sysid = scenario.sysid_of(d)
@@ -131,7 +155,7 @@ def bench_loop(n_drones: int, n_ground: int, n_links: int) -> None:
             per_module: dict[str, list[float]] = {type(m).__name__: [] for m in run.modules}
             step_s, part_s = [], []
             phi = from_scenario(scenario)
-            pts = np.array(list(ground.positions().values()))
+            next_wall = time.monotonic()
             for _ in range(STEPS):
                 t = ctx.now()
                 t0 = time.perf_counter()
@@ -140,21 +164,33 @@ def bench_loop(n_drones: int, n_ground: int, n_links: int) -> None:
                     module.on_tick(t)
                     per_module[type(module).__name__].append(time.perf_counter() - m0)
                 step_s.append(time.perf_counter() - t0)
+                pts = np.array(list(ground.positions().values()))
                 t0 = time.perf_counter()
                 partition(pts, scenario.region.bounds, phi)
                 part_s.append(time.perf_counter() - t0)
-                time.sleep(0.005)
+                next_wall += period
+                time.sleep(max(0.0, next_wall - time.monotonic()))
+            rss = rss_mib()
+            puts = ground.goal_puts
         finally:
             ground.close()
             ctx.events.close()
-            fleet.stop()
+            fleet.terminate()
+            try:
+                fleet.wait(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                fleet.kill()
+                fleet.wait()
     step, part = statistics.median(step_s), statistics.median(part_s)
-    budget = scenario.ground.replan_period_s / 20.0
-    print(f"{n_drones} drones on {n_links} link(s) + {n_ground} robots: step median "
-          f"{1e3 * step:.2f} ms, p99 {1e3 * pct(step_s, 99):.2f} ms; bare partition median "
-          f"{1e3 * part:.2f} ms, p99 {1e3 * pct(part_s, 99):.2f} ms (step / partition "
-          f"{step / part:.1f}x); {100 * step / budget:.0f} % of the {1e3 * budget:.0f} ms "
-          "budget at 20x")
+    late = sum(1 for x in step_s if x > period)
+    print(f"{n_drones} drones on {n_links} link(s) + {n_ground} robots "
+          f"(load {os.getloadavg()[0]:.1f}): step median {1e3 * step:.2f} ms, p99 "
+          f"{1e3 * pct(step_s, 99):.2f} ms; bare partition median {1e3 * part:.2f} ms, p99 "
+          f"{1e3 * pct(part_s, 99):.2f} ms (step / partition {step / part:.1f}x, p99 "
+          f"{pct(step_s, 99) / pct(part_s, 99):.1f}x); {late} of {len(step_s)} steps longer than "
+          f"the {1e3 * period:.0f} ms period at 1x; median {100 * step / (period / 20):.0f} % "
+          f"of the budget at 20x; GCS RSS {rss:.0f} MiB; {puts / len(step_s):.0f} goal puts a "
+          f"step; robots up in {ground_wait:.1f} s")
     for name, values in per_module.items():
         if statistics.median(values) > 1e-5:
             print(f"   {name:16s} median {1e3 * statistics.median(values):7.3f} ms, "
@@ -164,6 +200,8 @@ def bench_loop(n_drones: int, n_ground: int, n_links: int) -> None:
 def main() -> None:
     bench_loop(10, 100, 1)
     bench_loop(50, 500, 5)
+    if BIG:
+        bench_loop(250, 2000, 10)
 
 
 if __name__ == "__main__":

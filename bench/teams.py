@@ -21,6 +21,12 @@ def free_port() -> int:
 def big_team(n_drones: int, n_ground: int, seed: int = 1,
              incident: str = "bench-gcs") -> Scenario:
     """Sarasota with n drones (sysid 1..n) and n ground robots spread over the region."""
+    return from_dict(big_team_data(n_drones, n_ground, seed, incident))
+
+
+def big_team_data(n_drones: int, n_ground: int, seed: int = 1,
+                  incident: str = "bench-gcs") -> dict:
+    """big_team's scenario as the mapping a scenario file holds."""
     data = read_mapping(SARASOTA)
     rng = np.random.default_rng(seed)
     r = data["region"]
@@ -34,4 +40,4 @@ def big_team(n_drones: int, n_ground: int, seed: int = 1,
                        "start": start})
     data["agents"] = agents
     data["incident"] = incident
-    return from_dict(data)
+    return data

@@ -9,7 +9,7 @@ A scenario file is untrusted input, so the loader has limits (all checked before
 arithmetic on the values): a regular file (not a FIFO or device) of at most
 MAX_FILE_BYTES (1 MiB); no YAML aliases (a scenario never needs them, and their expansion
 is the "billion laughs"); nesting at most MAX_DEPTH (32) deep; integers of at most
-MAX_INT_DIGITS (18) digits; at most MAX_AGENTS (1000) agents; and every number inside the
+MAX_INT_DIGITS (18) digits; at most MAX_AGENTS (4000) agents; and every number inside the
 range of its field (see the Field bounds below and the README's scenario section).
 """
 
@@ -63,7 +63,7 @@ MAX_DISTANCE_M = 10_000.0  # deadband, tolerance, acceptance radius
 MAX_HOLD_S = 3600.0
 MAX_FLIGHT_ALT_M = 500.0  # above home: no HazMat sortie flies higher
 MAX_STAGGER_S = 600.0
-MAX_AGENTS = 1000
+MAX_AGENTS = 4000  # a fleet: 250 drones and 2,000 robots fit, with room
 MAX_FILE_BYTES = 1 << 20
 MAX_DEPTH = 32
 MAX_INT_DIGITS = 18

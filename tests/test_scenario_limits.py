@@ -92,7 +92,7 @@ def test_120001_agents_are_refused_by_count_before_validation(tmp_path):
     data = _sarasota()
     agent = {"id": "r", "type": "ground_robot", "speed_mps": 1.0}
     data["agents"] = [dict(agent, id=f"r{i}") for i in range(120_001)]
-    with pytest.raises(ScenarioError, match="agents: 120001 agents, at most 1000"):
+    with pytest.raises(ScenarioError, match="agents: 120001 agents, at most 4000"):
         from_dict(data, "many.json")
     path = tmp_path / "many.json"  # as a file it is over the size limit already
     path.write_text(json.dumps(data), encoding="utf-8")

@@ -111,6 +111,10 @@ class RunContext:
         """Log an event at vehicle time `at` (default: now)."""
         self.events.emit(self.now() if at is None else at, type_, vehicle, **fields)
 
+    def emit_many(self, items: list[tuple[float, str, str | None, dict[str, Any]]]) -> None:
+        """Several events (at, type, vehicle, fields) at once (gcs.output.events.emit_many)."""
+        self.events.emit_many(items)
+
     def wall_s(self, vehicle_s: float) -> float:
         return vehicle_s / self.rate
 

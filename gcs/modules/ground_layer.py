@@ -46,6 +46,7 @@ class GroundLayer(RunModule):
         self._throttle = GoalThrottle()
         self._sent: dict[str, tuple[tuple[float, float], float]] = {}  # robot -> (goal, t)
         self._resend_m = ctx.scenario.control.deadband_m
+        self.goal_puts = 0  # goals sent so far (the others had not moved)
         self._lock = threading.Lock()
         self._speeds = {a.id: a.speed_mps for a in ctx.scenario.ground_agents}
         self._speeds.update({d.sensor_id: d.sensor_speed_mps for d in ctx.plan.drops})
@@ -230,10 +231,11 @@ class GroundLayer(RunModule):
         self.layer = joined
         assert self.bridge is not None
         due = self._due_goals(step.goals, t)
+        self.goal_puts += len(due)
         self.bridge.set_goals(due, {r: self._speeds[r] for r in due if r in self._speeds})
-        for rid, goal in step.goals.items():
-            if self._throttle.should_emit(rid, goal):
-                self.ctx.emit("ground_goal", rid, at=t, enu=goal)
+        self.ctx.emit_many([(t, "ground_goal", rid, {"enu": goal})
+                            for rid, goal in step.goals.items()
+                            if self._throttle.should_emit(rid, goal)])
         self.ctx.console.update_loss(t, step.loss)
 
     def _due_goals(self, goals: dict[str, tuple[float, float]],

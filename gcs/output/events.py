@@ -91,22 +91,31 @@ class EventLog:
         self._listeners.append(listener)
 
     def emit(self, t: float, type_: str, vehicle: str | None = None, **fields: Any) -> Event:
-        ev = make_event(t, type_, vehicle, **fields)
+        return self.emit_many([(t, type_, vehicle, fields)])[0]
+
+    def emit_many(self, items: Sequence[tuple[float, str, str | None, dict[str, Any]]]
+                  ) -> list[Event]:
+        """Several events (t, type, vehicle, fields) in order: one write and one flush of
+        the file for all (a replan of 500 robots can give hundreds of ground_goal events)."""
+        evs = [make_event(t, type_, vehicle, **fields) for t, type_, vehicle, fields in items]
         with self._lock:
-            self._events.append(ev)
-            if self._file is not None:
-                self._file.write(json.dumps(ev, separators=(",", ":")) + "\n")
+            self._events.extend(evs)
+            if self._file is not None and evs:
+                self._file.write("".join(json.dumps(ev, separators=(",", ":")) + "\n"
+                                         for ev in evs))
                 self._file.flush()
-        for listener in self._listeners:
-            listener(ev)
-        if self._publish is not None:
-            try:
-                self._publish(ev)
-            except Exception as exc:  # a lost Zenoh session is not a reason to stop the run
-                if not self._publish_warned:
-                    self._publish_warned = True
-                    print(f"gcs: warning: cannot publish events on Zenoh: {exc}", file=sys.stderr)
-        return ev
+        for ev in evs:
+            for listener in self._listeners:
+                listener(ev)
+            if self._publish is not None:
+                try:
+                    self._publish(ev)
+                except Exception as exc:  # a lost Zenoh session is no reason to stop the run
+                    if not self._publish_warned:
+                        self._publish_warned = True
+                        print(f"gcs: warning: cannot publish events on Zenoh: {exc}",
+                              file=sys.stderr)
+        return evs
 
     @property
     def events(self) -> list[Event]:
