@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -425,12 +426,28 @@ class OperatorCommand:
     vehicle: str | None  # a drone id, or None for every drone
     id: str  # the request id: the GCS's operator_command events carry it back
     t: float  # the sender's wall clock (time.time()), to refuse stale replays
+    vehicles: tuple[str, ...] | None = None  # several drone ids (round 3), instead of vehicle
 
 
-def _command_fields(command: Any, vehicle: Any, request_id: Any) -> None:
+MAX_COMMAND_VEHICLES = 1000
+
+
+def _command_fields(command: Any, vehicle: Any, request_id: Any,
+                    vehicles: Any = None) -> None:
     if command not in OPERATOR_COMMANDS:
         raise ProtocolError(f"command {json.dumps(command)[:40]}: expected one of "
                             f"{', '.join(OPERATOR_COMMANDS)}")
+    if vehicles is not None:
+        if vehicle is not None:
+            raise ProtocolError("vehicles: give vehicle or vehicles, not both")
+        if not isinstance(vehicles, list | tuple) or not 1 <= len(vehicles) \
+                <= MAX_COMMAND_VEHICLES:
+            raise ProtocolError(f"vehicles: expected a list of 1-{MAX_COMMAND_VEHICLES} "
+                                "drone ids")
+        for v in vehicles:
+            validate_id(v, "vehicles[]")
+        if command == "abort":
+            raise ProtocolError("abort sends every drone home: it takes no vehicle")
     if vehicle is not None:
         validate_id(vehicle, "vehicle")
         if command == "abort":
@@ -438,12 +455,17 @@ def _command_fields(command: Any, vehicle: Any, request_id: Any) -> None:
     validate_id(request_id, "id")
 
 
-def encode_command(command: str, vehicle: str | None, request_id: str, t: float) -> bytes:
-    """An operator command as UTF-8 JSON; ProtocolError naming a bad field."""
-    _command_fields(command, vehicle, request_id)
+def encode_command(command: str, vehicle: str | None, request_id: str, t: float,
+                   vehicles: Sequence[str] | None = None) -> bytes:
+    """An operator command as UTF-8 JSON; ProtocolError naming a bad field. `vehicles`:
+    several drones (instead of one `vehicle`; neither: every drone)."""
+    listed = list(vehicles) if vehicles is not None else None
+    _command_fields(command, vehicle, request_id, listed)
     obj: dict[str, Any] = {"command": command, "id": request_id, "t": float(_num("t", t))}
     if vehicle is not None:
         obj["vehicle"] = vehicle
+    if listed is not None:
+        obj["vehicles"] = listed
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
@@ -453,7 +475,8 @@ def decode_command(payload: bytes) -> OperatorCommand:
     for name in ("command", "id", "t"):
         if name not in obj:
             raise ProtocolError(f"{name}: missing")
-    vehicle = obj.get("vehicle")
-    _command_fields(obj["command"], vehicle, obj["id"])
+    vehicle, vehicles = obj.get("vehicle"), obj.get("vehicles")
+    _command_fields(obj["command"], vehicle, obj["id"], vehicles)
     t = _number("t", obj["t"], 0.0, 1e11)
-    return OperatorCommand(obj["command"], vehicle, obj["id"], t)
+    return OperatorCommand(obj["command"], vehicle, obj["id"], t,
+                           tuple(vehicles) if vehicles is not None else None)

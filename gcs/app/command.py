@@ -1,7 +1,7 @@
 """`gcs command`: steer the drones of a running `gcs plan` from another process, over Zenoh.
 
-    gcs command --incident ID [--zenoh ENDPOINT] [--zenoh-config FILE] [--vehicle ID] [--yes]
-                [--timeout S] hold|resume|rtl|land|abort
+    gcs command --incident ID [--zenoh ENDPOINT] [--zenoh-config FILE] [--vehicle ID[,ID...]]
+                [--yes] [--timeout S] hold|resume|rtl|land|abort
 
 Joins as a Zenoh client (loopback, no scouting): at `--zenoh`; without it, where the local
 GCS of that incident says it takes commands (its discovery file,
@@ -9,8 +9,9 @@ GCS of that incident says it takes commands (its discovery file,
 else `tcp/127.0.0.1:7447`, where the embedded default listens, and a failure names the file
 it looked for. publishes the command on `hazmat/{incident}/commands` with a request
 id, and waits on `hazmat/{incident}/events` for the run's `operator_command` results with
-that id: one line per drone. `abort` (every drone RTL) asks on the terminal unless `--yes`.
-Exit 0 when every drone acked, 1 when one did not (or no GCS answered), 2 on bad input.
+that id: one line per drone, then the drones that did not acknowledge, by name. `abort`
+(every drone RTL) asks on the terminal unless `--yes`. Exit 0 when every drone acked, 1 when
+one did not (or no GCS answered), 2 on bad input.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ def add_command_parser(sub: Any) -> None:
                    f"of the incident wrote in its discovery file, else {DEFAULT_ENDPOINT})")
     p.add_argument("--zenoh-config", metavar="FILE.json5",
                    help="Zenoh JSON5 configuration to join with (TLS, access control)")
-    p.add_argument("--vehicle", metavar="ID", help="one drone (default: every drone)")
+    p.add_argument("--vehicle", metavar="ID[,ID...]",
+                   help="one drone, or several separated by commas (default: every drone)")
     p.add_argument("--yes", action="store_true", help="abort without asking")
     p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, metavar="S",
                    help=f"seconds to wait for the acknowledgements (default "
@@ -61,14 +63,17 @@ def run_command(args: argparse.Namespace, *, ask: Any = None) -> int:
     from protocol.ground import ProtocolError, validate_id
     from protocol.zenoh_session import ZenohConfigError, config_from_args
 
-    command, vehicle = args.action, args.vehicle
+    command = args.action
+    listed = None if args.vehicle is None else args.vehicle.split(",")
     try:
         validate_id(args.incident, "--incident")
-        if vehicle is not None:
-            validate_id(vehicle, "--vehicle")
+        for name in listed or []:
+            validate_id(name, "--vehicle")
     except ProtocolError as exc:
         return _fail(str(exc), EXIT_USER_ERROR)
-    if command == "abort" and vehicle is not None:
+    vehicle = listed[0] if listed is not None and len(listed) == 1 else None
+    vehicles = listed if listed is not None and len(listed) > 1 else None
+    if command == "abort" and listed is not None:
         return _fail("--vehicle: abort sends every drone home; for one drone use rtl",
                      EXIT_USER_ERROR)
     if not (args.timeout > 0 and args.timeout < 3600):
@@ -100,11 +105,11 @@ def run_command(args: argparse.Namespace, *, ask: Any = None) -> int:
         if not ask(f"Abort incident {args.incident}: every drone returns home (RTL). "
                    "Send? [y/N] "):
             return _fail("abort not sent", EXIT_RUN_FAILED)
-    return _send(settings, args.incident, command, vehicle, args.timeout, looked)
+    return _send(settings, args.incident, command, vehicle, args.timeout, looked, vehicles)
 
 
 def _send(settings: Any, incident: str, command: str, vehicle: str | None,
-          timeout: float, looked: str = "") -> int:
+          timeout: float, looked: str = "", vehicles: list[str] | None = None) -> int:
     from protocol.ground import commands_key, encode_command, events_key
     from protocol.zenoh_session import ZenohConfigError, open_session
 
@@ -144,7 +149,7 @@ def _send(settings: Any, incident: str, command: str, vehicle: str | None,
                              f"{settings.describe()} (is gcs plan running?){looked}",
                              EXIT_RUN_FAILED)
             time.sleep(0.02)
-        publisher.put(encode_command(command, vehicle, request_id, time.time()))
+        publisher.put(encode_command(command, vehicle, request_id, time.time(), vehicles))
         done.wait(max(0.0, deadline - time.monotonic()))
     finally:
         session.close()
@@ -158,7 +163,11 @@ def _send(settings: Any, incident: str, command: str, vehicle: str | None,
     if want is None or len(got) < want:
         return _fail(f"{len(got)} of {want if want is not None else '?'} acknowledgements "
                      f"within {timeout:g} s", EXIT_RUN_FAILED)
-    return EXIT_OK if all(ev.get("acked") for ev in got) else EXIT_RUN_FAILED
+    silent = [str(ev.get("vehicle")) for ev in got if not ev.get("acked")]
+    if silent:
+        return _fail(f"{command}: {len(got) - len(silent)} of {len(got)} acked; not acked: "
+                     f"{', '.join(silent)}", EXIT_RUN_FAILED)
+    return EXIT_OK
 
 
 def _ask(question: str) -> bool:

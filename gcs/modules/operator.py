@@ -57,11 +57,16 @@ MODES: dict[Autopilot, dict[str, str]] = {
     Autopilot.PX4: {"hold": "AUTO.LOITER", "resume": "AUTO.MISSION", "rtl": "AUTO.RTL",
                     "land": "AUTO.LAND", "abort": "AUTO.RTL"},
 }
-ACK_WINDOW_S = 1.0  # vehicle seconds for each attempt's COMMAND_ACK or HEARTBEAT
-MIN_ATTEMPT_WALL_S = 0.3  # a busy machine's scheduling, whatever the speedup
+# Every drone answers, or is named as not answering, within ANSWER_S of vehicle time (3 s at
+# 1x): ATTEMPTS sends of the COMMAND_LONG, ACK_WINDOW_S apart (the command protocol's
+# resend on no ACK, confirmation counting up), then what is left to see the new mode in a
+# HEARTBEAT (an ACK lost on a lossy link). The floors are a busy machine's scheduling.
+ACK_WINDOW_S = 0.8
+MIN_ATTEMPT_WALL_S = 0.3
 ATTEMPTS = 3
-CONFIRM_S = 2.0  # vehicle seconds to see the new mode in a HEARTBEAT when no ACK came
-MIN_CONFIRM_WALL_S = 1.5
+ANSWER_S = 2.9
+MIN_ANSWER_WALL_S = 2.4
+MAX_PARALLEL = 64  # drones commanded at once (threads); a fleet of 250 in four waves at most
 STALE_COMMAND_S = 60.0  # a command sent longer ago (sender's wall clock) is refused
 ENDS_MISSION = frozenset({"rtl", "land", "abort"})
 
@@ -81,39 +86,50 @@ class OperatorCommands(RunModule):
 
     # Entry points ------------------------------------------------------------------------
     def execute(self, command: str, vehicle: str | None = None, *, source: str = "api",
-                request_id: str | None = None) -> list[dict[str, Any]]:
-        """Send `command` to `vehicle` (a drone id) or to every drone (None); wait for the
-        acks. One result per drone: {"vehicle", "command", "acked", "detail", "mode"}."""
+                request_id: str | None = None,
+                vehicles: list[str] | tuple[str, ...] | None = None) -> list[dict[str, Any]]:
+        """Send `command` to `vehicle` (a drone id), to `vehicles` (several) or to every drone
+        (neither); wait for the acks. One result per drone: {"vehicle", "command", "acked",
+        "detail", "mode"}; a drone that did not answer is named on the console too."""
         if command not in OPERATOR_COMMANDS:
             raise ValueError(f"command {command!r}: expected one of {', '.join(OPERATOR_COMMANDS)}")
-        if command == "abort" and vehicle is not None:
+        wanted = [vehicle] if vehicle is not None else list(vehicles or [])
+        if command == "abort" and wanted:
             raise ValueError("abort sends every drone home: it takes no vehicle")
         drones = list(self.ctx.drones)
-        targets = drones if vehicle is None else [d for d in drones if d.name == vehicle]
-        if vehicle is not None and not targets:
-            known = ", ".join(d.name for d in drones) or "none"
-            results = [self._result(vehicle, command, False, f"no drone {vehicle} in this "
-                                    f"run (drones: {known})")]
-        elif not targets:
+        by_name = {d.name: d for d in drones}
+        wanted = list(dict.fromkeys(wanted))  # each drone once, in the order given
+        targets = drones if not wanted else [by_name[n] for n in wanted if n in by_name]
+        unknown = [n for n in wanted if n not in by_name]
+        results = [self._result(n, command, False, f"no drone {n} in this run (drones: "
+                                f"{', '.join(by_name) or 'none'})") for n in unknown[:20]]
+        if not targets and not wanted:
             results = [self._result(None, command, False, "no drone in this run")]
         elif self.ctx.launch_t is None:
-            results = [self._result(d.name, command, False, "the run has not started its "
-                                    "drones yet") for d in targets]
-        else:
-            with ThreadPoolExecutor(max_workers=len(targets)) as pool:
-                results = list(pool.map(lambda d: self._one(d, command), targets))
+            results += [self._result(d.name, command, False, "the run has not started its "
+                                     "drones yet") for d in targets]
+        elif targets:
+            with ThreadPoolExecutor(max_workers=min(len(targets), MAX_PARALLEL)) as pool:
+                results += list(pool.map(lambda d: self._one(d, command), targets))
         extra: dict[str, Any] = {"source": source}
         if request_id is not None:
             extra.update(id=request_id, of=len(results))
         for r in results:
             self._log(r, extra)
+        silent = not_answered(results)
+        if len(results) > 1 and silent:
+            self.ctx.console.info(f"gcs plan: {command}: {len(results) - len(silent)} of "
+                                  f"{len(results)} drones acked; not acked: "
+                                  f"{', '.join(silent)}")
         return results
 
     def submit(self, command: str, vehicle: str | None, *, source: str,
-               request_id: str | None = None) -> None:
+               request_id: str | None = None,
+               vehicles: list[str] | tuple[str, ...] | None = None) -> None:
         """Queue a command for the worker thread (callers that must not block)."""
         self._ensure_worker()
-        self._queue.put((command, vehicle, {"source": source, "request_id": request_id}))
+        self._queue.put((command, vehicle, {"source": source, "request_id": request_id,
+                                            "vehicles": vehicles}))
 
     def on_remote_command(self, cmd: OperatorCommand) -> None:
         """GroundBridge (a Zenoh thread): a valid command from `gcs command` or the like."""
@@ -127,7 +143,8 @@ class OperatorCommands(RunModule):
                                   f"ago by the sender's clock (more than {STALE_COMMAND_S:g} s)")
             self._log(result, {"source": "zenoh", "id": cmd.id, "of": 1})
             return
-        self.submit(cmd.command, cmd.vehicle, source="zenoh", request_id=cmd.id)
+        self.submit(cmd.command, cmd.vehicle, source="zenoh", request_id=cmd.id,
+                    vehicles=cmd.vehicles)
 
     # One drone -----------------------------------------------------------------------
     def _one(self, track: DroneTrack, command: str) -> dict[str, Any]:
@@ -180,7 +197,8 @@ class OperatorCommands(RunModule):
         p1, p2, p3 = set_mode_params(v.autopilot, mode)
         want = custom_mode_of(v.autopilot, mode)
         rate = max(v.clock_rate(), self.ctx.rate, 1e-3)
-        attempt_s = max(MIN_ATTEMPT_WALL_S, ACK_WINDOW_S / rate)
+        attempt_s, answer_s = answer_windows(rate)
+        deadline = time.monotonic() + answer_s
         try:
             ack = command_long(v.link, v.sysid, v.compid, MAV_CMD_DO_SET_MODE, [p1, p2, p3],
                                timeout=attempt_s, retries=ATTEMPTS - 1)
@@ -189,7 +207,6 @@ class OperatorCommands(RunModule):
         if ack is not None and ack.accepted:
             return True, f"{mode}: COMMAND_ACK {result_name(ack.result)}"
         # Every ACK lost (a lossy link, a busy machine): the mode in a HEARTBEAT says it.
-        deadline = time.monotonic() + max(MIN_CONFIRM_WALL_S, CONFIRM_S / rate)
         while True:
             state = v.state()
             seen = state is not None and state.custom_mode == want
@@ -304,6 +321,17 @@ class OperatorCommands(RunModule):
         if self._worker is not None:
             self._queue.put(None)
             self._worker.join(timeout=5.0)
+
+
+def answer_windows(rate: float) -> tuple[float, float]:
+    """(wall seconds of one attempt, wall seconds for the whole answer) at clock `rate`."""
+    attempt_s = max(MIN_ATTEMPT_WALL_S, ACK_WINDOW_S / rate)
+    return attempt_s, max(MIN_ANSWER_WALL_S, ANSWER_S / rate, ATTEMPTS * attempt_s)
+
+
+def not_answered(results: list[dict[str, Any]]) -> list[str]:
+    """The drones of `results` that did not acknowledge, by name."""
+    return [str(r["vehicle"]) for r in results if not r.get("acked") and r.get("vehicle")]
 
 
 def is_held(track: DroneTrack, mode: str | None) -> bool:
