@@ -79,6 +79,8 @@ class RunContext:
         self.clock: RunClock | None = None
         self.rate = options.speedup  # vehicle seconds per wall second
         self.drones: list[DroneTrack] = []
+        self._track_index: dict[tuple[int, int, int], DroneTrack] = {}
+        self._track_index_n = 0
         self.bridge: Any = None  # gcs.zenoh.ground_bridge.GroundBridge once the ground side is up
         self.embedded = options.embedded
         self.hooks = HookBus(report)  # every module, in hook order (gcs.run.registry)
@@ -119,7 +121,15 @@ class RunContext:
         return vehicle_s / self.rate
 
     def track_of(self, link: Any, sender: tuple[int, int]) -> DroneTrack | None:
-        return next((d for d in self.drones if d.vehicle.owns(link, sender)), None)
+        # Indexed: every MAVLink message asks, and a linear scan per message of 250 drones
+        # is quadratic in the fleet. Rebuilt when a drone joins (a track's vehicle is fixed).
+        drones = self.drones
+        if self._track_index_n != len(drones):
+            self._track_index = {(id(d.vehicle.link), d.vehicle.sysid, d.vehicle.compid): d
+                                 for d in list(drones)}
+            self._track_index_n = len(drones)
+        track = self._track_index.get((id(link), *sender))
+        return track if track is not None and track.vehicle.owns(link, sender) else None
 
     def position_fields(self, track: DroneTrack) -> dict[str, Any]:
         state = track.vehicle.state()

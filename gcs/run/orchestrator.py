@@ -241,9 +241,14 @@ class LiveRun:
     def _sent_dispatcher(self, link: MavLink) -> Any:
         def on_sent(msg: Any) -> None:
             target = getattr(msg, "target_system", None)
-            for track in list(self.ctx.drones):
-                if track.vehicle.link is link and track.vehicle.sysid == target:
-                    self.hooks.call("on_sent", track, msg)
+            if target is None:
+                return
+            track = self.ctx.track_of(link, (target, getattr(msg, "target_component", -1)))
+            tracks = [track] if track is not None else [
+                d for d in list(self.ctx.drones)
+                if d.vehicle.link is link and d.vehicle.sysid == target]
+            for track in tracks:
+                self.hooks.call("on_sent", track, msg)
 
         return on_sent
 
