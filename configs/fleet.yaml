@@ -1,0 +1,575 @@
+# A fleet on the Sarasota scenario (configs/sarasota.yaml): 50 drones (sysid 1-50), each
+# with a sensor, and 500 ground robots spread over the region (bench/teams.py big_team,
+# seed 1), for the fleet benchmarks and checks by hand, e.g.
+#   vehicles-sim --scenario configs/fleet.yaml, then gcs plan --connect ...
+name: 'Sarasota fleet: 50 drones, 500 ground robots'
+incident: fleet
+origin: {lat: 27.338, lon: -82.528, alt_m: 5.0}
+region: {xmin: -225, xmax: 325, ymin: -225, ymax: 225}
+importance:
+  kind: plume
+  spill: [266.5, 30.0]
+  sigma_x: 10
+  sigma_y: 120
+  wind: {k: 0.1, y0: 20}
+  attraction: true
+  offset: 1.0e-12
+chemical:
+  name: chlorine
+  molar_mass_g_mol: 70.9
+  levels_ppm: {AEGL-3: 20, AEGL-2: 2.0, AEGL-1: 0.5}
+control: {gain: 1.0, deadband_m: 0.02, t_final_s: 600, drop_tolerance_m: 0.1}
+staging: [-220, -140]
+flight: {climb_mps: 2.5, descent_mps: 1.5, accel_mps2: 5.0, acceptance_radius_m: 0.5, hold_s: 1.0}
+ground: {pose_rate_hz: 5, replan_period_s: 0.2}
+agents:
+  - {id: drone-1, type: drone, speed_mps: 15, sysid: 1, altitude_m: 30, payload: {id: sensor-1, speed_mps: 1.25}}
+  - {id: drone-2, type: drone, speed_mps: 15, sysid: 2, altitude_m: 30, payload: {id: sensor-2, speed_mps: 1.25}}
+  - {id: drone-3, type: drone, speed_mps: 15, sysid: 3, altitude_m: 30, payload: {id: sensor-3, speed_mps: 1.25}}
+  - {id: drone-4, type: drone, speed_mps: 15, sysid: 4, altitude_m: 30, payload: {id: sensor-4, speed_mps: 1.25}}
+  - {id: drone-5, type: drone, speed_mps: 15, sysid: 5, altitude_m: 30, payload: {id: sensor-5, speed_mps: 1.25}}
+  - {id: drone-6, type: drone, speed_mps: 15, sysid: 6, altitude_m: 30, payload: {id: sensor-6, speed_mps: 1.25}}
+  - {id: drone-7, type: drone, speed_mps: 15, sysid: 7, altitude_m: 30, payload: {id: sensor-7, speed_mps: 1.25}}
+  - {id: drone-8, type: drone, speed_mps: 15, sysid: 8, altitude_m: 30, payload: {id: sensor-8, speed_mps: 1.25}}
+  - {id: drone-9, type: drone, speed_mps: 15, sysid: 9, altitude_m: 30, payload: {id: sensor-9, speed_mps: 1.25}}
+  - {id: drone-10, type: drone, speed_mps: 15, sysid: 10, altitude_m: 30, payload: {id: sensor-10, speed_mps: 1.25}}
+  - {id: drone-11, type: drone, speed_mps: 15, sysid: 11, altitude_m: 30, payload: {id: sensor-11, speed_mps: 1.25}}
+  - {id: drone-12, type: drone, speed_mps: 15, sysid: 12, altitude_m: 30, payload: {id: sensor-12, speed_mps: 1.25}}
+  - {id: drone-13, type: drone, speed_mps: 15, sysid: 13, altitude_m: 30, payload: {id: sensor-13, speed_mps: 1.25}}
+  - {id: drone-14, type: drone, speed_mps: 15, sysid: 14, altitude_m: 30, payload: {id: sensor-14, speed_mps: 1.25}}
+  - {id: drone-15, type: drone, speed_mps: 15, sysid: 15, altitude_m: 30, payload: {id: sensor-15, speed_mps: 1.25}}
+  - {id: drone-16, type: drone, speed_mps: 15, sysid: 16, altitude_m: 30, payload: {id: sensor-16, speed_mps: 1.25}}
+  - {id: drone-17, type: drone, speed_mps: 15, sysid: 17, altitude_m: 30, payload: {id: sensor-17, speed_mps: 1.25}}
+  - {id: drone-18, type: drone, speed_mps: 15, sysid: 18, altitude_m: 30, payload: {id: sensor-18, speed_mps: 1.25}}
+  - {id: drone-19, type: drone, speed_mps: 15, sysid: 19, altitude_m: 30, payload: {id: sensor-19, speed_mps: 1.25}}
+  - {id: drone-20, type: drone, speed_mps: 15, sysid: 20, altitude_m: 30, payload: {id: sensor-20, speed_mps: 1.25}}
+  - {id: drone-21, type: drone, speed_mps: 15, sysid: 21, altitude_m: 30, payload: {id: sensor-21, speed_mps: 1.25}}
+  - {id: drone-22, type: drone, speed_mps: 15, sysid: 22, altitude_m: 30, payload: {id: sensor-22, speed_mps: 1.25}}
+  - {id: drone-23, type: drone, speed_mps: 15, sysid: 23, altitude_m: 30, payload: {id: sensor-23, speed_mps: 1.25}}
+  - {id: drone-24, type: drone, speed_mps: 15, sysid: 24, altitude_m: 30, payload: {id: sensor-24, speed_mps: 1.25}}
+  - {id: drone-25, type: drone, speed_mps: 15, sysid: 25, altitude_m: 30, payload: {id: sensor-25, speed_mps: 1.25}}
+  - {id: drone-26, type: drone, speed_mps: 15, sysid: 26, altitude_m: 30, payload: {id: sensor-26, speed_mps: 1.25}}
+  - {id: drone-27, type: drone, speed_mps: 15, sysid: 27, altitude_m: 30, payload: {id: sensor-27, speed_mps: 1.25}}
+  - {id: drone-28, type: drone, speed_mps: 15, sysid: 28, altitude_m: 30, payload: {id: sensor-28, speed_mps: 1.25}}
+  - {id: drone-29, type: drone, speed_mps: 15, sysid: 29, altitude_m: 30, payload: {id: sensor-29, speed_mps: 1.25}}
+  - {id: drone-30, type: drone, speed_mps: 15, sysid: 30, altitude_m: 30, payload: {id: sensor-30, speed_mps: 1.25}}
+  - {id: drone-31, type: drone, speed_mps: 15, sysid: 31, altitude_m: 30, payload: {id: sensor-31, speed_mps: 1.25}}
+  - {id: drone-32, type: drone, speed_mps: 15, sysid: 32, altitude_m: 30, payload: {id: sensor-32, speed_mps: 1.25}}
+  - {id: drone-33, type: drone, speed_mps: 15, sysid: 33, altitude_m: 30, payload: {id: sensor-33, speed_mps: 1.25}}
+  - {id: drone-34, type: drone, speed_mps: 15, sysid: 34, altitude_m: 30, payload: {id: sensor-34, speed_mps: 1.25}}
+  - {id: drone-35, type: drone, speed_mps: 15, sysid: 35, altitude_m: 30, payload: {id: sensor-35, speed_mps: 1.25}}
+  - {id: drone-36, type: drone, speed_mps: 15, sysid: 36, altitude_m: 30, payload: {id: sensor-36, speed_mps: 1.25}}
+  - {id: drone-37, type: drone, speed_mps: 15, sysid: 37, altitude_m: 30, payload: {id: sensor-37, speed_mps: 1.25}}
+  - {id: drone-38, type: drone, speed_mps: 15, sysid: 38, altitude_m: 30, payload: {id: sensor-38, speed_mps: 1.25}}
+  - {id: drone-39, type: drone, speed_mps: 15, sysid: 39, altitude_m: 30, payload: {id: sensor-39, speed_mps: 1.25}}
+  - {id: drone-40, type: drone, speed_mps: 15, sysid: 40, altitude_m: 30, payload: {id: sensor-40, speed_mps: 1.25}}
+  - {id: drone-41, type: drone, speed_mps: 15, sysid: 41, altitude_m: 30, payload: {id: sensor-41, speed_mps: 1.25}}
+  - {id: drone-42, type: drone, speed_mps: 15, sysid: 42, altitude_m: 30, payload: {id: sensor-42, speed_mps: 1.25}}
+  - {id: drone-43, type: drone, speed_mps: 15, sysid: 43, altitude_m: 30, payload: {id: sensor-43, speed_mps: 1.25}}
+  - {id: drone-44, type: drone, speed_mps: 15, sysid: 44, altitude_m: 30, payload: {id: sensor-44, speed_mps: 1.25}}
+  - {id: drone-45, type: drone, speed_mps: 15, sysid: 45, altitude_m: 30, payload: {id: sensor-45, speed_mps: 1.25}}
+  - {id: drone-46, type: drone, speed_mps: 15, sysid: 46, altitude_m: 30, payload: {id: sensor-46, speed_mps: 1.25}}
+  - {id: drone-47, type: drone, speed_mps: 15, sysid: 47, altitude_m: 30, payload: {id: sensor-47, speed_mps: 1.25}}
+  - {id: drone-48, type: drone, speed_mps: 15, sysid: 48, altitude_m: 30, payload: {id: sensor-48, speed_mps: 1.25}}
+  - {id: drone-49, type: drone, speed_mps: 15, sysid: 49, altitude_m: 30, payload: {id: sensor-49, speed_mps: 1.25}}
+  - {id: drone-50, type: drone, speed_mps: 15, sysid: 50, altitude_m: 30, payload: {id: sensor-50, speed_mps: 1.25}}
+  - {id: ugv-1, type: ground_robot, speed_mps: 1.25, start: [56.5, 202.7]}
+  - {id: ugv-2, type: ground_robot, speed_mps: 1.25, start: [-145.7, 201.9]}
+  - {id: ugv-3, type: ground_robot, speed_mps: 1.25, start: [-53.5, -34.5]}
+  - {id: ugv-4, type: ground_robot, speed_mps: 1.25, start: [230.2, -40.9]}
+  - {id: ugv-5, type: ground_robot, speed_mps: 1.25, start: [77.3, -212.6]}
+  - {id: ugv-6, type: ground_robot, speed_mps: 1.25, start: [189.4, 17.2]}
+  - {id: ugv-7, type: ground_robot, speed_mps: 1.25, start: [-43.6, 129.8]}
+  - {id: ugv-8, type: ground_robot, speed_mps: 1.25, start: [-58.2, -20.9]}
+  - {id: ugv-9, type: ground_robot, speed_mps: 1.25, start: [-151.3, -43.6]}
+  - {id: ugv-10, type: ground_robot, speed_mps: 1.25, start: [-113.1, -107.0]}
+  - {id: ugv-11, type: ground_robot, speed_mps: 1.25, start: [187.7, -98.8]}
+  - {id: ugv-12, type: ground_robot, speed_mps: 1.25, start: [41.9, 216.3]}
+  - {id: ugv-13, type: ground_robot, speed_mps: 1.25, start: [303.9, 101.2]}
+  - {id: ugv-14, type: ground_robot, speed_mps: 1.25, start: [72.7, -100.4]}
+  - {id: ugv-15, type: ground_robot, speed_mps: 1.25, start: [-136.6, 211.5]}
+  - {id: ugv-16, type: ground_robot, speed_mps: 1.25, start: [58.8, -172.9]}
+  - {id: ugv-17, type: ground_robot, speed_mps: 1.25, start: [117.9, 124.5]}
+  - {id: ugv-18, type: ground_robot, speed_mps: 1.25, start: [112.2, 187.8]}
+  - {id: ugv-19, type: ground_robot, speed_mps: 1.25, start: [-203.2, 12.9]}
+  - {id: ugv-20, type: ground_robot, speed_mps: 1.25, start: [27.6, -196.9]}
+  - {id: ugv-21, type: ground_robot, speed_mps: 1.25, start: [127.7, 158.7]}
+  - {id: ugv-22, type: ground_robot, speed_mps: 1.25, start: [101.1, -108.0]}
+  - {id: ugv-23, type: ground_robot, speed_mps: 1.25, start: [236.9, 4.3]}
+  - {id: ugv-24, type: ground_robot, speed_mps: 1.25, start: [56.0, 113.9]}
+  - {id: ugv-25, type: ground_robot, speed_mps: 1.25, start: [-143.6, 143.8]}
+  - {id: ugv-26, type: ground_robot, speed_mps: 1.25, start: [150.8, 129.2]}
+  - {id: ugv-27, type: ground_robot, speed_mps: 1.25, start: [-119.6, 136.1]}
+  - {id: ugv-28, type: ground_robot, speed_mps: 1.25, start: [-119.8, -188.3]}
+  - {id: ugv-29, type: ground_robot, speed_mps: 1.25, start: [245.4, 162.6]}
+  - {id: ugv-30, type: ground_robot, speed_mps: 1.25, start: [257.1, -12.6]}
+  - {id: ugv-31, type: ground_robot, speed_mps: 1.25, start: [-74.3, -221.8]}
+  - {id: ugv-32, type: ground_robot, speed_mps: 1.25, start: [130.1, 99.0]}
+  - {id: ugv-33, type: ground_robot, speed_mps: 1.25, start: [234.6, -98.2]}
+  - {id: ugv-34, type: ground_robot, speed_mps: 1.25, start: [-106.6, 62.7]}
+  - {id: ugv-35, type: ground_robot, speed_mps: 1.25, start: [217.8, 208.7]}
+  - {id: ugv-36, type: ground_robot, speed_mps: 1.25, start: [-142.2, -8.0]}
+  - {id: ugv-37, type: ground_robot, speed_mps: 1.25, start: [267.1, -34.8]}
+  - {id: ugv-38, type: ground_robot, speed_mps: 1.25, start: [99.2, -214.0]}
+  - {id: ugv-39, type: ground_robot, speed_mps: 1.25, start: [145.4, 188.6]}
+  - {id: ugv-40, type: ground_robot, speed_mps: 1.25, start: [229.8, 173.5]}
+  - {id: ugv-41, type: ground_robot, speed_mps: 1.25, start: [138.2, -114.5]}
+  - {id: ugv-42, type: ground_robot, speed_mps: 1.25, start: [197.7, -129.7]}
+  - {id: ugv-43, type: ground_robot, speed_mps: 1.25, start: [232.2, -196.8]}
+  - {id: ugv-44, type: ground_robot, speed_mps: 1.25, start: [229.0, -151.0]}
+  - {id: ugv-45, type: ground_robot, speed_mps: 1.25, start: [-18.7, -82.5]}
+  - {id: ugv-46, type: ground_robot, speed_mps: 1.25, start: [155.2, -144.6]}
+  - {id: ugv-47, type: ground_robot, speed_mps: 1.25, start: [-7.1, -222.4]}
+  - {id: ugv-48, type: ground_robot, speed_mps: 1.25, start: [-80.6, -35.5]}
+  - {id: ugv-49, type: ground_robot, speed_mps: 1.25, start: [-166.7, 59.9]}
+  - {id: ugv-50, type: ground_robot, speed_mps: 1.25, start: [-15.8, 101.4]}
+  - {id: ugv-51, type: ground_robot, speed_mps: 1.25, start: [134.6, -30.9]}
+  - {id: ugv-52, type: ground_robot, speed_mps: 1.25, start: [252.0, 59.5]}
+  - {id: ugv-53, type: ground_robot, speed_mps: 1.25, start: [220.7, -71.2]}
+  - {id: ugv-54, type: ground_robot, speed_mps: 1.25, start: [74.0, -136.7]}
+  - {id: ugv-55, type: ground_robot, speed_mps: 1.25, start: [322.9, -115.6]}
+  - {id: ugv-56, type: ground_robot, speed_mps: 1.25, start: [-83.7, -192.1]}
+  - {id: ugv-57, type: ground_robot, speed_mps: 1.25, start: [-83.2, 118.4]}
+  - {id: ugv-58, type: ground_robot, speed_mps: 1.25, start: [158.8, -167.1]}
+  - {id: ugv-59, type: ground_robot, speed_mps: 1.25, start: [-18.1, -35.6]}
+  - {id: ugv-60, type: ground_robot, speed_mps: 1.25, start: [140.7, -19.8]}
+  - {id: ugv-61, type: ground_robot, speed_mps: 1.25, start: [97.6, 152.9]}
+  - {id: ugv-62, type: ground_robot, speed_mps: 1.25, start: [174.6, -60.7]}
+  - {id: ugv-63, type: ground_robot, speed_mps: 1.25, start: [21.6, -59.5]}
+  - {id: ugv-64, type: ground_robot, speed_mps: 1.25, start: [-164.6, -133.5]}
+  - {id: ugv-65, type: ground_robot, speed_mps: 1.25, start: [-68.9, -83.6]}
+  - {id: ugv-66, type: ground_robot, speed_mps: 1.25, start: [-52.8, 34.5]}
+  - {id: ugv-67, type: ground_robot, speed_mps: 1.25, start: [309.4, 123.6]}
+  - {id: ugv-68, type: ground_robot, speed_mps: 1.25, start: [210.1, 116.7]}
+  - {id: ugv-69, type: ground_robot, speed_mps: 1.25, start: [103.3, 188.0]}
+  - {id: ugv-70, type: ground_robot, speed_mps: 1.25, start: [154.3, 0.2]}
+  - {id: ugv-71, type: ground_robot, speed_mps: 1.25, start: [-182.6, -5.2]}
+  - {id: ugv-72, type: ground_robot, speed_mps: 1.25, start: [-107.9, -165.3]}
+  - {id: ugv-73, type: ground_robot, speed_mps: 1.25, start: [53.3, 128.3]}
+  - {id: ugv-74, type: ground_robot, speed_mps: 1.25, start: [-62.7, 120.9]}
+  - {id: ugv-75, type: ground_robot, speed_mps: 1.25, start: [64.1, -157.9]}
+  - {id: ugv-76, type: ground_robot, speed_mps: 1.25, start: [305.7, -44.3]}
+  - {id: ugv-77, type: ground_robot, speed_mps: 1.25, start: [-62.6, 156.1]}
+  - {id: ugv-78, type: ground_robot, speed_mps: 1.25, start: [-156.5, 105.1]}
+  - {id: ugv-79, type: ground_robot, speed_mps: 1.25, start: [-121.7, -48.4]}
+  - {id: ugv-80, type: ground_robot, speed_mps: 1.25, start: [-97.5, 153.6]}
+  - {id: ugv-81, type: ground_robot, speed_mps: 1.25, start: [-10.5, 213.6]}
+  - {id: ugv-82, type: ground_robot, speed_mps: 1.25, start: [118.9, 87.1]}
+  - {id: ugv-83, type: ground_robot, speed_mps: 1.25, start: [61.8, -86.0]}
+  - {id: ugv-84, type: ground_robot, speed_mps: 1.25, start: [-7.4, 198.4]}
+  - {id: ugv-85, type: ground_robot, speed_mps: 1.25, start: [-114.3, 219.7]}
+  - {id: ugv-86, type: ground_robot, speed_mps: 1.25, start: [192.1, -63.1]}
+  - {id: ugv-87, type: ground_robot, speed_mps: 1.25, start: [127.8, -53.6]}
+  - {id: ugv-88, type: ground_robot, speed_mps: 1.25, start: [-15.2, 1.7]}
+  - {id: ugv-89, type: ground_robot, speed_mps: 1.25, start: [-215.8, -2.9]}
+  - {id: ugv-90, type: ground_robot, speed_mps: 1.25, start: [309.4, -96.5]}
+  - {id: ugv-91, type: ground_robot, speed_mps: 1.25, start: [186.5, -25.7]}
+  - {id: ugv-92, type: ground_robot, speed_mps: 1.25, start: [-109.9, 182.3]}
+  - {id: ugv-93, type: ground_robot, speed_mps: 1.25, start: [-215.7, -88.4]}
+  - {id: ugv-94, type: ground_robot, speed_mps: 1.25, start: [324.5, -107.0]}
+  - {id: ugv-95, type: ground_robot, speed_mps: 1.25, start: [242.0, 47.6]}
+  - {id: ugv-96, type: ground_robot, speed_mps: 1.25, start: [218.3, 58.6]}
+  - {id: ugv-97, type: ground_robot, speed_mps: 1.25, start: [-25.5, 117.4]}
+  - {id: ugv-98, type: ground_robot, speed_mps: 1.25, start: [-210.4, -23.9]}
+  - {id: ugv-99, type: ground_robot, speed_mps: 1.25, start: [-20.5, -10.3]}
+  - {id: ugv-100, type: ground_robot, speed_mps: 1.25, start: [-154.8, -124.9]}
+  - {id: ugv-101, type: ground_robot, speed_mps: 1.25, start: [84.1, -50.5]}
+  - {id: ugv-102, type: ground_robot, speed_mps: 1.25, start: [210.4, 47.3]}
+  - {id: ugv-103, type: ground_robot, speed_mps: 1.25, start: [248.7, 104.6]}
+  - {id: ugv-104, type: ground_robot, speed_mps: 1.25, start: [106.0, -95.6]}
+  - {id: ugv-105, type: ground_robot, speed_mps: 1.25, start: [205.5, -111.9]}
+  - {id: ugv-106, type: ground_robot, speed_mps: 1.25, start: [-183.6, 208.3]}
+  - {id: ugv-107, type: ground_robot, speed_mps: 1.25, start: [72.0, 123.3]}
+  - {id: ugv-108, type: ground_robot, speed_mps: 1.25, start: [66.1, 50.2]}
+  - {id: ugv-109, type: ground_robot, speed_mps: 1.25, start: [-206.4, -140.9]}
+  - {id: ugv-110, type: ground_robot, speed_mps: 1.25, start: [146.1, 31.8]}
+  - {id: ugv-111, type: ground_robot, speed_mps: 1.25, start: [-137.8, 203.4]}
+  - {id: ugv-112, type: ground_robot, speed_mps: 1.25, start: [-140.1, 4.6]}
+  - {id: ugv-113, type: ground_robot, speed_mps: 1.25, start: [-145.8, 97.8]}
+  - {id: ugv-114, type: ground_robot, speed_mps: 1.25, start: [-73.0, -164.6]}
+  - {id: ugv-115, type: ground_robot, speed_mps: 1.25, start: [-199.7, -146.3]}
+  - {id: ugv-116, type: ground_robot, speed_mps: 1.25, start: [-119.5, 16.6]}
+  - {id: ugv-117, type: ground_robot, speed_mps: 1.25, start: [23.1, 205.8]}
+  - {id: ugv-118, type: ground_robot, speed_mps: 1.25, start: [299.8, 133.4]}
+  - {id: ugv-119, type: ground_robot, speed_mps: 1.25, start: [144.4, 155.3]}
+  - {id: ugv-120, type: ground_robot, speed_mps: 1.25, start: [291.3, -214.8]}
+  - {id: ugv-121, type: ground_robot, speed_mps: 1.25, start: [-160.0, -62.9]}
+  - {id: ugv-122, type: ground_robot, speed_mps: 1.25, start: [-173.5, 44.8]}
+  - {id: ugv-123, type: ground_robot, speed_mps: 1.25, start: [-81.8, -106.0]}
+  - {id: ugv-124, type: ground_robot, speed_mps: 1.25, start: [-66.4, -181.0]}
+  - {id: ugv-125, type: ground_robot, speed_mps: 1.25, start: [182.5, 67.8]}
+  - {id: ugv-126, type: ground_robot, speed_mps: 1.25, start: [108.6, -209.7]}
+  - {id: ugv-127, type: ground_robot, speed_mps: 1.25, start: [11.2, 83.3]}
+  - {id: ugv-128, type: ground_robot, speed_mps: 1.25, start: [-139.0, -51.5]}
+  - {id: ugv-129, type: ground_robot, speed_mps: 1.25, start: [-214.1, -188.2]}
+  - {id: ugv-130, type: ground_robot, speed_mps: 1.25, start: [-106.0, -38.4]}
+  - {id: ugv-131, type: ground_robot, speed_mps: 1.25, start: [29.8, 173.0]}
+  - {id: ugv-132, type: ground_robot, speed_mps: 1.25, start: [-50.8, -215.3]}
+  - {id: ugv-133, type: ground_robot, speed_mps: 1.25, start: [229.4, -197.2]}
+  - {id: ugv-134, type: ground_robot, speed_mps: 1.25, start: [-173.9, 208.4]}
+  - {id: ugv-135, type: ground_robot, speed_mps: 1.25, start: [189.4, -73.0]}
+  - {id: ugv-136, type: ground_robot, speed_mps: 1.25, start: [-152.3, -51.0]}
+  - {id: ugv-137, type: ground_robot, speed_mps: 1.25, start: [-38.4, 168.5]}
+  - {id: ugv-138, type: ground_robot, speed_mps: 1.25, start: [5.3, -188.1]}
+  - {id: ugv-139, type: ground_robot, speed_mps: 1.25, start: [284.7, 55.0]}
+  - {id: ugv-140, type: ground_robot, speed_mps: 1.25, start: [-160.8, -174.1]}
+  - {id: ugv-141, type: ground_robot, speed_mps: 1.25, start: [31.3, -183.6]}
+  - {id: ugv-142, type: ground_robot, speed_mps: 1.25, start: [122.5, 52.4]}
+  - {id: ugv-143, type: ground_robot, speed_mps: 1.25, start: [-207.4, 138.3]}
+  - {id: ugv-144, type: ground_robot, speed_mps: 1.25, start: [207.7, 186.9]}
+  - {id: ugv-145, type: ground_robot, speed_mps: 1.25, start: [143.7, 86.8]}
+  - {id: ugv-146, type: ground_robot, speed_mps: 1.25, start: [-134.9, -214.3]}
+  - {id: ugv-147, type: ground_robot, speed_mps: 1.25, start: [-188.9, 209.0]}
+  - {id: ugv-148, type: ground_robot, speed_mps: 1.25, start: [130.1, 201.1]}
+  - {id: ugv-149, type: ground_robot, speed_mps: 1.25, start: [-32.8, 114.8]}
+  - {id: ugv-150, type: ground_robot, speed_mps: 1.25, start: [-189.0, -150.2]}
+  - {id: ugv-151, type: ground_robot, speed_mps: 1.25, start: [-72.6, 22.6]}
+  - {id: ugv-152, type: ground_robot, speed_mps: 1.25, start: [81.6, -0.5]}
+  - {id: ugv-153, type: ground_robot, speed_mps: 1.25, start: [8.5, 34.1]}
+  - {id: ugv-154, type: ground_robot, speed_mps: 1.25, start: [306.7, -18.9]}
+  - {id: ugv-155, type: ground_robot, speed_mps: 1.25, start: [235.6, -199.9]}
+  - {id: ugv-156, type: ground_robot, speed_mps: 1.25, start: [-12.9, 27.2]}
+  - {id: ugv-157, type: ground_robot, speed_mps: 1.25, start: [116.2, -112.5]}
+  - {id: ugv-158, type: ground_robot, speed_mps: 1.25, start: [-5.4, 201.2]}
+  - {id: ugv-159, type: ground_robot, speed_mps: 1.25, start: [131.9, 38.2]}
+  - {id: ugv-160, type: ground_robot, speed_mps: 1.25, start: [-189.1, -201.5]}
+  - {id: ugv-161, type: ground_robot, speed_mps: 1.25, start: [-108.7, -163.0]}
+  - {id: ugv-162, type: ground_robot, speed_mps: 1.25, start: [316.1, -223.8]}
+  - {id: ugv-163, type: ground_robot, speed_mps: 1.25, start: [-23.8, -198.7]}
+  - {id: ugv-164, type: ground_robot, speed_mps: 1.25, start: [127.0, -204.1]}
+  - {id: ugv-165, type: ground_robot, speed_mps: 1.25, start: [-187.4, -189.0]}
+  - {id: ugv-166, type: ground_robot, speed_mps: 1.25, start: [-75.5, 34.4]}
+  - {id: ugv-167, type: ground_robot, speed_mps: 1.25, start: [218.0, -104.8]}
+  - {id: ugv-168, type: ground_robot, speed_mps: 1.25, start: [-69.3, 146.0]}
+  - {id: ugv-169, type: ground_robot, speed_mps: 1.25, start: [185.3, -167.9]}
+  - {id: ugv-170, type: ground_robot, speed_mps: 1.25, start: [218.5, 149.1]}
+  - {id: ugv-171, type: ground_robot, speed_mps: 1.25, start: [-127.2, 57.1]}
+  - {id: ugv-172, type: ground_robot, speed_mps: 1.25, start: [-116.8, -115.4]}
+  - {id: ugv-173, type: ground_robot, speed_mps: 1.25, start: [46.7, 10.0]}
+  - {id: ugv-174, type: ground_robot, speed_mps: 1.25, start: [38.5, 18.5]}
+  - {id: ugv-175, type: ground_robot, speed_mps: 1.25, start: [-107.8, 125.4]}
+  - {id: ugv-176, type: ground_robot, speed_mps: 1.25, start: [-72.2, 185.7]}
+  - {id: ugv-177, type: ground_robot, speed_mps: 1.25, start: [58.3, -88.3]}
+  - {id: ugv-178, type: ground_robot, speed_mps: 1.25, start: [-129.1, -6.7]}
+  - {id: ugv-179, type: ground_robot, speed_mps: 1.25, start: [-18.0, 55.4]}
+  - {id: ugv-180, type: ground_robot, speed_mps: 1.25, start: [49.2, -208.4]}
+  - {id: ugv-181, type: ground_robot, speed_mps: 1.25, start: [233.2, -201.7]}
+  - {id: ugv-182, type: ground_robot, speed_mps: 1.25, start: [230.2, 140.7]}
+  - {id: ugv-183, type: ground_robot, speed_mps: 1.25, start: [283.2, 74.0]}
+  - {id: ugv-184, type: ground_robot, speed_mps: 1.25, start: [-136.7, -26.1]}
+  - {id: ugv-185, type: ground_robot, speed_mps: 1.25, start: [16.7, 59.5]}
+  - {id: ugv-186, type: ground_robot, speed_mps: 1.25, start: [-15.4, 79.1]}
+  - {id: ugv-187, type: ground_robot, speed_mps: 1.25, start: [-112.9, -66.0]}
+  - {id: ugv-188, type: ground_robot, speed_mps: 1.25, start: [73.8, -32.6]}
+  - {id: ugv-189, type: ground_robot, speed_mps: 1.25, start: [-157.6, 209.6]}
+  - {id: ugv-190, type: ground_robot, speed_mps: 1.25, start: [155.2, 149.9]}
+  - {id: ugv-191, type: ground_robot, speed_mps: 1.25, start: [-28.4, 200.2]}
+  - {id: ugv-192, type: ground_robot, speed_mps: 1.25, start: [221.8, 215.8]}
+  - {id: ugv-193, type: ground_robot, speed_mps: 1.25, start: [-116.4, -10.3]}
+  - {id: ugv-194, type: ground_robot, speed_mps: 1.25, start: [-12.8, 51.3]}
+  - {id: ugv-195, type: ground_robot, speed_mps: 1.25, start: [-87.4, -179.8]}
+  - {id: ugv-196, type: ground_robot, speed_mps: 1.25, start: [37.1, 62.8]}
+  - {id: ugv-197, type: ground_robot, speed_mps: 1.25, start: [-13.8, 219.3]}
+  - {id: ugv-198, type: ground_robot, speed_mps: 1.25, start: [-1.7, -90.1]}
+  - {id: ugv-199, type: ground_robot, speed_mps: 1.25, start: [222.6, -15.0]}
+  - {id: ugv-200, type: ground_robot, speed_mps: 1.25, start: [-74.7, -96.1]}
+  - {id: ugv-201, type: ground_robot, speed_mps: 1.25, start: [295.9, 207.8]}
+  - {id: ugv-202, type: ground_robot, speed_mps: 1.25, start: [130.4, -99.6]}
+  - {id: ugv-203, type: ground_robot, speed_mps: 1.25, start: [166.3, -127.5]}
+  - {id: ugv-204, type: ground_robot, speed_mps: 1.25, start: [-47.9, 18.8]}
+  - {id: ugv-205, type: ground_robot, speed_mps: 1.25, start: [-4.4, -67.0]}
+  - {id: ugv-206, type: ground_robot, speed_mps: 1.25, start: [310.8, -148.4]}
+  - {id: ugv-207, type: ground_robot, speed_mps: 1.25, start: [112.6, -207.7]}
+  - {id: ugv-208, type: ground_robot, speed_mps: 1.25, start: [-174.6, -130.5]}
+  - {id: ugv-209, type: ground_robot, speed_mps: 1.25, start: [320.4, 101.9]}
+  - {id: ugv-210, type: ground_robot, speed_mps: 1.25, start: [252.4, -202.7]}
+  - {id: ugv-211, type: ground_robot, speed_mps: 1.25, start: [149.8, -27.0]}
+  - {id: ugv-212, type: ground_robot, speed_mps: 1.25, start: [4.0, 93.7]}
+  - {id: ugv-213, type: ground_robot, speed_mps: 1.25, start: [-55.4, 6.1]}
+  - {id: ugv-214, type: ground_robot, speed_mps: 1.25, start: [-81.6, -48.9]}
+  - {id: ugv-215, type: ground_robot, speed_mps: 1.25, start: [68.3, -154.0]}
+  - {id: ugv-216, type: ground_robot, speed_mps: 1.25, start: [-73.1, -35.8]}
+  - {id: ugv-217, type: ground_robot, speed_mps: 1.25, start: [35.0, 135.0]}
+  - {id: ugv-218, type: ground_robot, speed_mps: 1.25, start: [128.6, 28.1]}
+  - {id: ugv-219, type: ground_robot, speed_mps: 1.25, start: [253.4, -136.2]}
+  - {id: ugv-220, type: ground_robot, speed_mps: 1.25, start: [-167.8, -47.8]}
+  - {id: ugv-221, type: ground_robot, speed_mps: 1.25, start: [-149.5, 25.2]}
+  - {id: ugv-222, type: ground_robot, speed_mps: 1.25, start: [90.5, -165.8]}
+  - {id: ugv-223, type: ground_robot, speed_mps: 1.25, start: [168.8, 25.4]}
+  - {id: ugv-224, type: ground_robot, speed_mps: 1.25, start: [7.8, 187.9]}
+  - {id: ugv-225, type: ground_robot, speed_mps: 1.25, start: [245.8, -125.6]}
+  - {id: ugv-226, type: ground_robot, speed_mps: 1.25, start: [-133.4, 187.0]}
+  - {id: ugv-227, type: ground_robot, speed_mps: 1.25, start: [-138.5, 115.7]}
+  - {id: ugv-228, type: ground_robot, speed_mps: 1.25, start: [-53.1, -62.5]}
+  - {id: ugv-229, type: ground_robot, speed_mps: 1.25, start: [79.5, 191.7]}
+  - {id: ugv-230, type: ground_robot, speed_mps: 1.25, start: [-223.9, -152.0]}
+  - {id: ugv-231, type: ground_robot, speed_mps: 1.25, start: [171.1, -47.5]}
+  - {id: ugv-232, type: ground_robot, speed_mps: 1.25, start: [-66.7, 208.3]}
+  - {id: ugv-233, type: ground_robot, speed_mps: 1.25, start: [-79.8, 96.4]}
+  - {id: ugv-234, type: ground_robot, speed_mps: 1.25, start: [305.3, 118.2]}
+  - {id: ugv-235, type: ground_robot, speed_mps: 1.25, start: [165.2, 100.4]}
+  - {id: ugv-236, type: ground_robot, speed_mps: 1.25, start: [217.9, -103.0]}
+  - {id: ugv-237, type: ground_robot, speed_mps: 1.25, start: [119.7, 136.3]}
+  - {id: ugv-238, type: ground_robot, speed_mps: 1.25, start: [263.5, 182.6]}
+  - {id: ugv-239, type: ground_robot, speed_mps: 1.25, start: [272.1, -181.1]}
+  - {id: ugv-240, type: ground_robot, speed_mps: 1.25, start: [-18.0, -19.6]}
+  - {id: ugv-241, type: ground_robot, speed_mps: 1.25, start: [265.4, -36.3]}
+  - {id: ugv-242, type: ground_robot, speed_mps: 1.25, start: [-79.3, -216.1]}
+  - {id: ugv-243, type: ground_robot, speed_mps: 1.25, start: [-66.2, 126.3]}
+  - {id: ugv-244, type: ground_robot, speed_mps: 1.25, start: [-213.9, -150.8]}
+  - {id: ugv-245, type: ground_robot, speed_mps: 1.25, start: [-54.0, 14.4]}
+  - {id: ugv-246, type: ground_robot, speed_mps: 1.25, start: [-25.3, 172.2]}
+  - {id: ugv-247, type: ground_robot, speed_mps: 1.25, start: [-110.9, 27.7]}
+  - {id: ugv-248, type: ground_robot, speed_mps: 1.25, start: [202.8, 193.3]}
+  - {id: ugv-249, type: ground_robot, speed_mps: 1.25, start: [255.4, -164.0]}
+  - {id: ugv-250, type: ground_robot, speed_mps: 1.25, start: [210.5, 78.9]}
+  - {id: ugv-251, type: ground_robot, speed_mps: 1.25, start: [6.9, -213.5]}
+  - {id: ugv-252, type: ground_robot, speed_mps: 1.25, start: [-132.6, 112.3]}
+  - {id: ugv-253, type: ground_robot, speed_mps: 1.25, start: [-178.8, -84.3]}
+  - {id: ugv-254, type: ground_robot, speed_mps: 1.25, start: [-84.6, 110.7]}
+  - {id: ugv-255, type: ground_robot, speed_mps: 1.25, start: [-27.5, -185.8]}
+  - {id: ugv-256, type: ground_robot, speed_mps: 1.25, start: [-21.3, -77.9]}
+  - {id: ugv-257, type: ground_robot, speed_mps: 1.25, start: [169.4, -80.9]}
+  - {id: ugv-258, type: ground_robot, speed_mps: 1.25, start: [156.5, 17.4]}
+  - {id: ugv-259, type: ground_robot, speed_mps: 1.25, start: [263.3, 105.0]}
+  - {id: ugv-260, type: ground_robot, speed_mps: 1.25, start: [-0.6, -6.8]}
+  - {id: ugv-261, type: ground_robot, speed_mps: 1.25, start: [34.3, 167.3]}
+  - {id: ugv-262, type: ground_robot, speed_mps: 1.25, start: [-149.1, -34.1]}
+  - {id: ugv-263, type: ground_robot, speed_mps: 1.25, start: [69.2, -28.7]}
+  - {id: ugv-264, type: ground_robot, speed_mps: 1.25, start: [103.9, -0.5]}
+  - {id: ugv-265, type: ground_robot, speed_mps: 1.25, start: [2.5, 84.1]}
+  - {id: ugv-266, type: ground_robot, speed_mps: 1.25, start: [-43.9, 48.1]}
+  - {id: ugv-267, type: ground_robot, speed_mps: 1.25, start: [175.7, -166.2]}
+  - {id: ugv-268, type: ground_robot, speed_mps: 1.25, start: [-45.5, 200.1]}
+  - {id: ugv-269, type: ground_robot, speed_mps: 1.25, start: [306.3, 221.6]}
+  - {id: ugv-270, type: ground_robot, speed_mps: 1.25, start: [-201.6, 146.9]}
+  - {id: ugv-271, type: ground_robot, speed_mps: 1.25, start: [289.4, 180.9]}
+  - {id: ugv-272, type: ground_robot, speed_mps: 1.25, start: [168.2, 79.0]}
+  - {id: ugv-273, type: ground_robot, speed_mps: 1.25, start: [170.8, 33.7]}
+  - {id: ugv-274, type: ground_robot, speed_mps: 1.25, start: [208.6, 0.9]}
+  - {id: ugv-275, type: ground_robot, speed_mps: 1.25, start: [-100.7, -182.5]}
+  - {id: ugv-276, type: ground_robot, speed_mps: 1.25, start: [274.5, 114.7]}
+  - {id: ugv-277, type: ground_robot, speed_mps: 1.25, start: [-127.5, 145.1]}
+  - {id: ugv-278, type: ground_robot, speed_mps: 1.25, start: [-59.8, 61.0]}
+  - {id: ugv-279, type: ground_robot, speed_mps: 1.25, start: [-29.1, -128.6]}
+  - {id: ugv-280, type: ground_robot, speed_mps: 1.25, start: [-128.4, -193.1]}
+  - {id: ugv-281, type: ground_robot, speed_mps: 1.25, start: [-184.1, -193.9]}
+  - {id: ugv-282, type: ground_robot, speed_mps: 1.25, start: [-175.5, 150.3]}
+  - {id: ugv-283, type: ground_robot, speed_mps: 1.25, start: [59.8, -167.1]}
+  - {id: ugv-284, type: ground_robot, speed_mps: 1.25, start: [63.7, 19.2]}
+  - {id: ugv-285, type: ground_robot, speed_mps: 1.25, start: [48.1, -132.1]}
+  - {id: ugv-286, type: ground_robot, speed_mps: 1.25, start: [13.9, 166.9]}
+  - {id: ugv-287, type: ground_robot, speed_mps: 1.25, start: [-13.9, 1.8]}
+  - {id: ugv-288, type: ground_robot, speed_mps: 1.25, start: [286.6, -120.2]}
+  - {id: ugv-289, type: ground_robot, speed_mps: 1.25, start: [174.0, -7.3]}
+  - {id: ugv-290, type: ground_robot, speed_mps: 1.25, start: [208.1, -63.1]}
+  - {id: ugv-291, type: ground_robot, speed_mps: 1.25, start: [73.3, -59.3]}
+  - {id: ugv-292, type: ground_robot, speed_mps: 1.25, start: [251.4, 186.7]}
+  - {id: ugv-293, type: ground_robot, speed_mps: 1.25, start: [122.5, 216.5]}
+  - {id: ugv-294, type: ground_robot, speed_mps: 1.25, start: [177.6, 148.7]}
+  - {id: ugv-295, type: ground_robot, speed_mps: 1.25, start: [267.1, -102.6]}
+  - {id: ugv-296, type: ground_robot, speed_mps: 1.25, start: [317.7, -49.3]}
+  - {id: ugv-297, type: ground_robot, speed_mps: 1.25, start: [48.5, -143.9]}
+  - {id: ugv-298, type: ground_robot, speed_mps: 1.25, start: [226.8, -73.4]}
+  - {id: ugv-299, type: ground_robot, speed_mps: 1.25, start: [154.1, -126.7]}
+  - {id: ugv-300, type: ground_robot, speed_mps: 1.25, start: [-31.8, -52.1]}
+  - {id: ugv-301, type: ground_robot, speed_mps: 1.25, start: [-94.9, -209.2]}
+  - {id: ugv-302, type: ground_robot, speed_mps: 1.25, start: [198.6, 202.7]}
+  - {id: ugv-303, type: ground_robot, speed_mps: 1.25, start: [-100.6, -151.8]}
+  - {id: ugv-304, type: ground_robot, speed_mps: 1.25, start: [-33.8, -187.8]}
+  - {id: ugv-305, type: ground_robot, speed_mps: 1.25, start: [132.4, -59.2]}
+  - {id: ugv-306, type: ground_robot, speed_mps: 1.25, start: [84.4, 182.6]}
+  - {id: ugv-307, type: ground_robot, speed_mps: 1.25, start: [248.9, 189.8]}
+  - {id: ugv-308, type: ground_robot, speed_mps: 1.25, start: [289.3, 40.4]}
+  - {id: ugv-309, type: ground_robot, speed_mps: 1.25, start: [51.3, -208.1]}
+  - {id: ugv-310, type: ground_robot, speed_mps: 1.25, start: [-168.7, 10.8]}
+  - {id: ugv-311, type: ground_robot, speed_mps: 1.25, start: [245.8, -30.3]}
+  - {id: ugv-312, type: ground_robot, speed_mps: 1.25, start: [-222.9, -129.5]}
+  - {id: ugv-313, type: ground_robot, speed_mps: 1.25, start: [193.0, -153.7]}
+  - {id: ugv-314, type: ground_robot, speed_mps: 1.25, start: [-115.2, -96.5]}
+  - {id: ugv-315, type: ground_robot, speed_mps: 1.25, start: [110.1, 151.4]}
+  - {id: ugv-316, type: ground_robot, speed_mps: 1.25, start: [-104.6, 44.8]}
+  - {id: ugv-317, type: ground_robot, speed_mps: 1.25, start: [66.5, -24.8]}
+  - {id: ugv-318, type: ground_robot, speed_mps: 1.25, start: [94.2, 141.4]}
+  - {id: ugv-319, type: ground_robot, speed_mps: 1.25, start: [-105.4, -1.2]}
+  - {id: ugv-320, type: ground_robot, speed_mps: 1.25, start: [-171.1, 6.0]}
+  - {id: ugv-321, type: ground_robot, speed_mps: 1.25, start: [210.1, 224.4]}
+  - {id: ugv-322, type: ground_robot, speed_mps: 1.25, start: [36.6, -91.5]}
+  - {id: ugv-323, type: ground_robot, speed_mps: 1.25, start: [93.7, -57.7]}
+  - {id: ugv-324, type: ground_robot, speed_mps: 1.25, start: [-160.6, 11.0]}
+  - {id: ugv-325, type: ground_robot, speed_mps: 1.25, start: [214.5, 176.0]}
+  - {id: ugv-326, type: ground_robot, speed_mps: 1.25, start: [313.0, -59.5]}
+  - {id: ugv-327, type: ground_robot, speed_mps: 1.25, start: [-86.6, -175.1]}
+  - {id: ugv-328, type: ground_robot, speed_mps: 1.25, start: [14.9, 138.2]}
+  - {id: ugv-329, type: ground_robot, speed_mps: 1.25, start: [-95.9, 157.3]}
+  - {id: ugv-330, type: ground_robot, speed_mps: 1.25, start: [166.5, -134.6]}
+  - {id: ugv-331, type: ground_robot, speed_mps: 1.25, start: [122.5, 143.9]}
+  - {id: ugv-332, type: ground_robot, speed_mps: 1.25, start: [288.1, -152.0]}
+  - {id: ugv-333, type: ground_robot, speed_mps: 1.25, start: [227.1, 124.1]}
+  - {id: ugv-334, type: ground_robot, speed_mps: 1.25, start: [-91.0, -92.4]}
+  - {id: ugv-335, type: ground_robot, speed_mps: 1.25, start: [301.4, -62.1]}
+  - {id: ugv-336, type: ground_robot, speed_mps: 1.25, start: [-66.1, 99.0]}
+  - {id: ugv-337, type: ground_robot, speed_mps: 1.25, start: [-151.9, -7.6]}
+  - {id: ugv-338, type: ground_robot, speed_mps: 1.25, start: [-28.0, 19.8]}
+  - {id: ugv-339, type: ground_robot, speed_mps: 1.25, start: [106.8, 63.0]}
+  - {id: ugv-340, type: ground_robot, speed_mps: 1.25, start: [12.8, 174.1]}
+  - {id: ugv-341, type: ground_robot, speed_mps: 1.25, start: [234.6, 195.0]}
+  - {id: ugv-342, type: ground_robot, speed_mps: 1.25, start: [20.2, 103.5]}
+  - {id: ugv-343, type: ground_robot, speed_mps: 1.25, start: [11.9, -99.5]}
+  - {id: ugv-344, type: ground_robot, speed_mps: 1.25, start: [133.5, 200.7]}
+  - {id: ugv-345, type: ground_robot, speed_mps: 1.25, start: [217.4, -96.7]}
+  - {id: ugv-346, type: ground_robot, speed_mps: 1.25, start: [-99.5, 122.2]}
+  - {id: ugv-347, type: ground_robot, speed_mps: 1.25, start: [162.8, 163.6]}
+  - {id: ugv-348, type: ground_robot, speed_mps: 1.25, start: [-144.5, 162.8]}
+  - {id: ugv-349, type: ground_robot, speed_mps: 1.25, start: [12.9, -102.0]}
+  - {id: ugv-350, type: ground_robot, speed_mps: 1.25, start: [-36.2, 222.1]}
+  - {id: ugv-351, type: ground_robot, speed_mps: 1.25, start: [300.8, -187.3]}
+  - {id: ugv-352, type: ground_robot, speed_mps: 1.25, start: [-51.6, 98.8]}
+  - {id: ugv-353, type: ground_robot, speed_mps: 1.25, start: [-205.6, -208.8]}
+  - {id: ugv-354, type: ground_robot, speed_mps: 1.25, start: [-200.3, 165.8]}
+  - {id: ugv-355, type: ground_robot, speed_mps: 1.25, start: [-41.4, -81.6]}
+  - {id: ugv-356, type: ground_robot, speed_mps: 1.25, start: [211.3, -81.6]}
+  - {id: ugv-357, type: ground_robot, speed_mps: 1.25, start: [181.1, -58.8]}
+  - {id: ugv-358, type: ground_robot, speed_mps: 1.25, start: [-61.4, -50.7]}
+  - {id: ugv-359, type: ground_robot, speed_mps: 1.25, start: [-132.6, -191.2]}
+  - {id: ugv-360, type: ground_robot, speed_mps: 1.25, start: [254.2, 165.8]}
+  - {id: ugv-361, type: ground_robot, speed_mps: 1.25, start: [28.5, 84.8]}
+  - {id: ugv-362, type: ground_robot, speed_mps: 1.25, start: [249.5, -49.2]}
+  - {id: ugv-363, type: ground_robot, speed_mps: 1.25, start: [166.5, 114.7]}
+  - {id: ugv-364, type: ground_robot, speed_mps: 1.25, start: [-182.1, -162.8]}
+  - {id: ugv-365, type: ground_robot, speed_mps: 1.25, start: [187.7, 92.5]}
+  - {id: ugv-366, type: ground_robot, speed_mps: 1.25, start: [-123.1, 147.0]}
+  - {id: ugv-367, type: ground_robot, speed_mps: 1.25, start: [215.5, -75.3]}
+  - {id: ugv-368, type: ground_robot, speed_mps: 1.25, start: [-37.8, -175.2]}
+  - {id: ugv-369, type: ground_robot, speed_mps: 1.25, start: [20.0, -175.6]}
+  - {id: ugv-370, type: ground_robot, speed_mps: 1.25, start: [73.9, 56.1]}
+  - {id: ugv-371, type: ground_robot, speed_mps: 1.25, start: [95.1, -192.8]}
+  - {id: ugv-372, type: ground_robot, speed_mps: 1.25, start: [116.9, 113.5]}
+  - {id: ugv-373, type: ground_robot, speed_mps: 1.25, start: [-147.0, 42.8]}
+  - {id: ugv-374, type: ground_robot, speed_mps: 1.25, start: [225.5, -137.9]}
+  - {id: ugv-375, type: ground_robot, speed_mps: 1.25, start: [277.4, 212.4]}
+  - {id: ugv-376, type: ground_robot, speed_mps: 1.25, start: [166.4, 167.4]}
+  - {id: ugv-377, type: ground_robot, speed_mps: 1.25, start: [-75.5, 74.2]}
+  - {id: ugv-378, type: ground_robot, speed_mps: 1.25, start: [284.4, -204.9]}
+  - {id: ugv-379, type: ground_robot, speed_mps: 1.25, start: [226.5, -118.4]}
+  - {id: ugv-380, type: ground_robot, speed_mps: 1.25, start: [215.6, 64.1]}
+  - {id: ugv-381, type: ground_robot, speed_mps: 1.25, start: [215.8, -44.6]}
+  - {id: ugv-382, type: ground_robot, speed_mps: 1.25, start: [22.6, 190.9]}
+  - {id: ugv-383, type: ground_robot, speed_mps: 1.25, start: [-185.8, -154.7]}
+  - {id: ugv-384, type: ground_robot, speed_mps: 1.25, start: [310.1, 186.0]}
+  - {id: ugv-385, type: ground_robot, speed_mps: 1.25, start: [-144.2, 213.1]}
+  - {id: ugv-386, type: ground_robot, speed_mps: 1.25, start: [-79.0, 176.4]}
+  - {id: ugv-387, type: ground_robot, speed_mps: 1.25, start: [272.6, -214.3]}
+  - {id: ugv-388, type: ground_robot, speed_mps: 1.25, start: [-219.7, -77.9]}
+  - {id: ugv-389, type: ground_robot, speed_mps: 1.25, start: [287.1, 131.1]}
+  - {id: ugv-390, type: ground_robot, speed_mps: 1.25, start: [-12.2, 161.1]}
+  - {id: ugv-391, type: ground_robot, speed_mps: 1.25, start: [-55.8, -68.7]}
+  - {id: ugv-392, type: ground_robot, speed_mps: 1.25, start: [-120.2, 206.8]}
+  - {id: ugv-393, type: ground_robot, speed_mps: 1.25, start: [217.0, -16.9]}
+  - {id: ugv-394, type: ground_robot, speed_mps: 1.25, start: [-79.6, 209.7]}
+  - {id: ugv-395, type: ground_robot, speed_mps: 1.25, start: [-6.7, -130.2]}
+  - {id: ugv-396, type: ground_robot, speed_mps: 1.25, start: [8.6, 98.6]}
+  - {id: ugv-397, type: ground_robot, speed_mps: 1.25, start: [198.9, -176.0]}
+  - {id: ugv-398, type: ground_robot, speed_mps: 1.25, start: [295.3, 78.6]}
+  - {id: ugv-399, type: ground_robot, speed_mps: 1.25, start: [-190.6, 151.8]}
+  - {id: ugv-400, type: ground_robot, speed_mps: 1.25, start: [309.5, 152.0]}
+  - {id: ugv-401, type: ground_robot, speed_mps: 1.25, start: [-219.6, -12.1]}
+  - {id: ugv-402, type: ground_robot, speed_mps: 1.25, start: [99.0, 174.6]}
+  - {id: ugv-403, type: ground_robot, speed_mps: 1.25, start: [51.5, -190.2]}
+  - {id: ugv-404, type: ground_robot, speed_mps: 1.25, start: [288.4, 203.3]}
+  - {id: ugv-405, type: ground_robot, speed_mps: 1.25, start: [42.4, -201.0]}
+  - {id: ugv-406, type: ground_robot, speed_mps: 1.25, start: [236.4, 108.8]}
+  - {id: ugv-407, type: ground_robot, speed_mps: 1.25, start: [309.2, -221.7]}
+  - {id: ugv-408, type: ground_robot, speed_mps: 1.25, start: [14.5, -97.3]}
+  - {id: ugv-409, type: ground_robot, speed_mps: 1.25, start: [-165.8, 105.8]}
+  - {id: ugv-410, type: ground_robot, speed_mps: 1.25, start: [-37.3, -207.5]}
+  - {id: ugv-411, type: ground_robot, speed_mps: 1.25, start: [-151.5, 137.7]}
+  - {id: ugv-412, type: ground_robot, speed_mps: 1.25, start: [108.2, -128.2]}
+  - {id: ugv-413, type: ground_robot, speed_mps: 1.25, start: [157.8, -166.3]}
+  - {id: ugv-414, type: ground_robot, speed_mps: 1.25, start: [145.3, 69.8]}
+  - {id: ugv-415, type: ground_robot, speed_mps: 1.25, start: [-222.0, 5.2]}
+  - {id: ugv-416, type: ground_robot, speed_mps: 1.25, start: [174.5, 116.3]}
+  - {id: ugv-417, type: ground_robot, speed_mps: 1.25, start: [163.1, 173.3]}
+  - {id: ugv-418, type: ground_robot, speed_mps: 1.25, start: [190.9, 189.9]}
+  - {id: ugv-419, type: ground_robot, speed_mps: 1.25, start: [3.1, -209.6]}
+  - {id: ugv-420, type: ground_robot, speed_mps: 1.25, start: [-125.4, -95.5]}
+  - {id: ugv-421, type: ground_robot, speed_mps: 1.25, start: [-202.0, -176.3]}
+  - {id: ugv-422, type: ground_robot, speed_mps: 1.25, start: [60.3, -111.4]}
+  - {id: ugv-423, type: ground_robot, speed_mps: 1.25, start: [-68.0, 108.7]}
+  - {id: ugv-424, type: ground_robot, speed_mps: 1.25, start: [245.1, 162.9]}
+  - {id: ugv-425, type: ground_robot, speed_mps: 1.25, start: [-21.2, 94.3]}
+  - {id: ugv-426, type: ground_robot, speed_mps: 1.25, start: [243.8, -157.1]}
+  - {id: ugv-427, type: ground_robot, speed_mps: 1.25, start: [-114.7, 66.6]}
+  - {id: ugv-428, type: ground_robot, speed_mps: 1.25, start: [-78.9, -138.3]}
+  - {id: ugv-429, type: ground_robot, speed_mps: 1.25, start: [-22.9, -217.8]}
+  - {id: ugv-430, type: ground_robot, speed_mps: 1.25, start: [16.1, -203.7]}
+  - {id: ugv-431, type: ground_robot, speed_mps: 1.25, start: [-90.4, -127.1]}
+  - {id: ugv-432, type: ground_robot, speed_mps: 1.25, start: [-43.8, -168.6]}
+  - {id: ugv-433, type: ground_robot, speed_mps: 1.25, start: [34.2, 84.5]}
+  - {id: ugv-434, type: ground_robot, speed_mps: 1.25, start: [-38.6, 192.2]}
+  - {id: ugv-435, type: ground_robot, speed_mps: 1.25, start: [247.9, -87.3]}
+  - {id: ugv-436, type: ground_robot, speed_mps: 1.25, start: [-203.6, 120.7]}
+  - {id: ugv-437, type: ground_robot, speed_mps: 1.25, start: [-93.0, -75.5]}
+  - {id: ugv-438, type: ground_robot, speed_mps: 1.25, start: [93.6, 224.5]}
+  - {id: ugv-439, type: ground_robot, speed_mps: 1.25, start: [-60.2, -14.2]}
+  - {id: ugv-440, type: ground_robot, speed_mps: 1.25, start: [120.1, 82.5]}
+  - {id: ugv-441, type: ground_robot, speed_mps: 1.25, start: [-108.3, 42.9]}
+  - {id: ugv-442, type: ground_robot, speed_mps: 1.25, start: [74.3, 71.4]}
+  - {id: ugv-443, type: ground_robot, speed_mps: 1.25, start: [-161.8, -168.2]}
+  - {id: ugv-444, type: ground_robot, speed_mps: 1.25, start: [311.5, 144.6]}
+  - {id: ugv-445, type: ground_robot, speed_mps: 1.25, start: [230.2, 195.3]}
+  - {id: ugv-446, type: ground_robot, speed_mps: 1.25, start: [303.4, -47.9]}
+  - {id: ugv-447, type: ground_robot, speed_mps: 1.25, start: [189.7, 63.7]}
+  - {id: ugv-448, type: ground_robot, speed_mps: 1.25, start: [82.9, 80.7]}
+  - {id: ugv-449, type: ground_robot, speed_mps: 1.25, start: [-49.3, 163.0]}
+  - {id: ugv-450, type: ground_robot, speed_mps: 1.25, start: [-1.1, -158.3]}
+  - {id: ugv-451, type: ground_robot, speed_mps: 1.25, start: [-219.0, 62.6]}
+  - {id: ugv-452, type: ground_robot, speed_mps: 1.25, start: [-97.6, 205.2]}
+  - {id: ugv-453, type: ground_robot, speed_mps: 1.25, start: [-117.7, -82.7]}
+  - {id: ugv-454, type: ground_robot, speed_mps: 1.25, start: [316.3, 8.9]}
+  - {id: ugv-455, type: ground_robot, speed_mps: 1.25, start: [282.1, 126.6]}
+  - {id: ugv-456, type: ground_robot, speed_mps: 1.25, start: [-159.6, -127.8]}
+  - {id: ugv-457, type: ground_robot, speed_mps: 1.25, start: [-12.1, 171.4]}
+  - {id: ugv-458, type: ground_robot, speed_mps: 1.25, start: [-41.3, -16.6]}
+  - {id: ugv-459, type: ground_robot, speed_mps: 1.25, start: [39.4, -78.9]}
+  - {id: ugv-460, type: ground_robot, speed_mps: 1.25, start: [207.6, -200.3]}
+  - {id: ugv-461, type: ground_robot, speed_mps: 1.25, start: [-100.7, 146.3]}
+  - {id: ugv-462, type: ground_robot, speed_mps: 1.25, start: [114.0, 5.3]}
+  - {id: ugv-463, type: ground_robot, speed_mps: 1.25, start: [-21.8, -166.4]}
+  - {id: ugv-464, type: ground_robot, speed_mps: 1.25, start: [26.2, 219.2]}
+  - {id: ugv-465, type: ground_robot, speed_mps: 1.25, start: [102.3, 34.5]}
+  - {id: ugv-466, type: ground_robot, speed_mps: 1.25, start: [319.6, 173.4]}
+  - {id: ugv-467, type: ground_robot, speed_mps: 1.25, start: [324.6, 204.1]}
+  - {id: ugv-468, type: ground_robot, speed_mps: 1.25, start: [142.1, -87.6]}
+  - {id: ugv-469, type: ground_robot, speed_mps: 1.25, start: [120.5, -68.3]}
+  - {id: ugv-470, type: ground_robot, speed_mps: 1.25, start: [220.9, -163.2]}
+  - {id: ugv-471, type: ground_robot, speed_mps: 1.25, start: [29.4, 153.3]}
+  - {id: ugv-472, type: ground_robot, speed_mps: 1.25, start: [25.0, 45.5]}
+  - {id: ugv-473, type: ground_robot, speed_mps: 1.25, start: [-170.9, -96.7]}
+  - {id: ugv-474, type: ground_robot, speed_mps: 1.25, start: [300.0, 70.6]}
+  - {id: ugv-475, type: ground_robot, speed_mps: 1.25, start: [-24.3, 7.6]}
+  - {id: ugv-476, type: ground_robot, speed_mps: 1.25, start: [201.2, 129.4]}
+  - {id: ugv-477, type: ground_robot, speed_mps: 1.25, start: [230.4, -94.7]}
+  - {id: ugv-478, type: ground_robot, speed_mps: 1.25, start: [-93.9, 62.3]}
+  - {id: ugv-479, type: ground_robot, speed_mps: 1.25, start: [65.0, 29.2]}
+  - {id: ugv-480, type: ground_robot, speed_mps: 1.25, start: [-107.0, -81.6]}
+  - {id: ugv-481, type: ground_robot, speed_mps: 1.25, start: [188.6, -63.8]}
+  - {id: ugv-482, type: ground_robot, speed_mps: 1.25, start: [191.6, -204.0]}
+  - {id: ugv-483, type: ground_robot, speed_mps: 1.25, start: [298.0, -131.4]}
+  - {id: ugv-484, type: ground_robot, speed_mps: 1.25, start: [38.0, 189.4]}
+  - {id: ugv-485, type: ground_robot, speed_mps: 1.25, start: [-85.6, -122.7]}
+  - {id: ugv-486, type: ground_robot, speed_mps: 1.25, start: [317.1, 182.0]}
+  - {id: ugv-487, type: ground_robot, speed_mps: 1.25, start: [67.7, -197.5]}
+  - {id: ugv-488, type: ground_robot, speed_mps: 1.25, start: [107.6, -111.8]}
+  - {id: ugv-489, type: ground_robot, speed_mps: 1.25, start: [-107.3, 194.5]}
+  - {id: ugv-490, type: ground_robot, speed_mps: 1.25, start: [115.7, -25.2]}
+  - {id: ugv-491, type: ground_robot, speed_mps: 1.25, start: [-190.5, -57.8]}
+  - {id: ugv-492, type: ground_robot, speed_mps: 1.25, start: [250.2, -88.8]}
+  - {id: ugv-493, type: ground_robot, speed_mps: 1.25, start: [-47.5, 48.1]}
+  - {id: ugv-494, type: ground_robot, speed_mps: 1.25, start: [-86.3, 25.6]}
+  - {id: ugv-495, type: ground_robot, speed_mps: 1.25, start: [197.8, -96.0]}
+  - {id: ugv-496, type: ground_robot, speed_mps: 1.25, start: [35.0, 34.3]}
+  - {id: ugv-497, type: ground_robot, speed_mps: 1.25, start: [-25.2, -124.4]}
+  - {id: ugv-498, type: ground_robot, speed_mps: 1.25, start: [-162.1, 29.5]}
+  - {id: ugv-499, type: ground_robot, speed_mps: 1.25, start: [290.6, -216.6]}
+  - {id: ugv-500, type: ground_robot, speed_mps: 1.25, start: [251.1, 208.1]}
