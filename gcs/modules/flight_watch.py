@@ -22,7 +22,22 @@ from gcs.mavlink.link import LinkEvent, statustext
 
 CLOCK_RATE_TOLERANCE = 0.2  # a vehicle clock this far off --speedup is worth a warning
 CLOCK_RATE_SETTLE_WALL_S = 1.0  # wall seconds of time_boot_ms before its rate is trusted
+# ... and this much of the vehicle's own time at --speedup: ArduCopter SITL at 1x, connected
+# from power-up on a loaded machine, advanced 0.3 s in its first wall second (0.60x measured
+# then, a false warning) and 0.99x over the whole run.
+CLOCK_RATE_SETTLE_VEHICLE_S = 10.0
 RECENT_LINES = 5  # STATUSTEXTs kept per drone: the reason of a disarm is among them
+
+
+def clock_rate_off(rate: float | None, speedup: float, wall_since_found: float) -> bool:
+    """A vehicle clock rate (measured since its first sample) worth a warning: off --speedup by
+    more than CLOCK_RATE_TOLERANCE once it has run long enough for a start-up stall not to
+    count (CLOCK_RATE_SETTLE_VEHICLE_S of its time at --speedup, CLOCK_RATE_SETTLE_WALL_S at
+    least)."""
+    settle = max(CLOCK_RATE_SETTLE_WALL_S, CLOCK_RATE_SETTLE_VEHICLE_S / speedup)
+    if wall_since_found < settle or not rate:
+        return False
+    return abs(rate - speedup) > CLOCK_RATE_TOLERANCE * speedup
 
 
 class FlightWatch(RunModule):
@@ -104,10 +119,8 @@ class FlightWatch(RunModule):
         """--connect: t is wall time x --speedup; say once if the vehicle's clock disagrees."""
         if self.ctx.embedded or track.name in self._rate_warned:
             return  # embedded drones run on the run's own clock
-        if time.monotonic() - track.found_wall < CLOCK_RATE_SETTLE_WALL_S:
-            return
         speedup = self.ctx.options.speedup
-        if not rate or abs(rate - speedup) <= CLOCK_RATE_TOLERANCE * speedup:
+        if not clock_rate_off(rate, speedup, time.monotonic() - track.found_wall):
             return
         self._rate_warned.add(track.name)
         sysid = track.vehicle.sysid
