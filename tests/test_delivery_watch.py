@@ -41,7 +41,8 @@ def _setup(method: str, wind_mps: float | None, drift=(0.0, 0.0), **limits):
                          position=Position(lat, lon, 15.0, 10.0, 0))
     machine = DroneMachine()
     track = SimpleNamespace(name="drone-1", items=items, machine=machine, drop=drop,
-                            vehicle=SimpleNamespace(state=lambda: state), lock=threading.Lock())
+                            vehicle=SimpleNamespace(state=lambda: state),
+                            lock=threading.RLock())
     report = RunReport("test", "connect")
     report.add_vehicle("drone-1", "drone", 3, None)
     report.add_planned_drop("drone-1", "sensor-1", lat, lon, (20.0, 10.0), 10.0)
@@ -143,3 +144,71 @@ def test_a_release_is_moved_upwind_by_the_vehicles_own_wind_estimate(monkeypatch
     assert drift[0] > 0.1  # blown east: released west of the point
     done = dict(events)["release_reoffset"]
     assert done["done"] is True and done["to_drift_m"] == [round(x, 2) for x in expected]
+
+
+def _statustext(text: str):
+    msg = ENC.statustext_encode(M.MAV_SEVERITY_INFO, text.encode())
+    msg._header = SimpleNamespace(srcSystem=3, srcComponent=1)  # pymavlink's get_srcSystem
+    return msg
+
+
+def _over_the_drop_point(monkeypatch) -> None:
+    """The drone is where a sensor may appear (gcs.modules.ground_admission's own rule is
+    tested in test_ground_admission_plan)."""
+    import gcs.modules.ground_admission as admission
+
+    monkeypatch.setattr(admission, "release_refusal", lambda track, enu: None)
+
+
+def test_a_sensor_that_talks_before_its_release_line_waits_for_the_line(monkeypatch):
+    """A place spawns the sensor at touch-down: over Zenoh it can beat the release line over
+    MAVLink. The line, when it comes within the grace, is the drop (with its release)."""
+    _over_the_drop_point(monkeypatch)
+    clock = {"t": 5.0}
+    ctx, track, report, events, _, _ = _setup("place", 3.0)
+    ctx.now = lambda: clock["t"]
+    watch = DropWatch(ctx)
+    watch.on_robot_joined("sensor-1", (20.3, 10.0), 5.0)
+    clock["t"] = 6.0
+    watch.on_tick(6.0)
+    assert not report.drops[0].get("actual")  # waiting for the MAVLink evidence
+    lat, lon = enu2_to_latlon((20.2, 10.0), ctx.scenario.origin)
+    watch.record(track, lat, lon, 0.4, "statustext")
+    entry = report.drops[0]
+    assert entry["evidence"] == "statustext" and entry["release"]["height_m"] == 0.4
+    assert entry["landing"]["source"] == "sensor_first_pose"
+    clock["t"] = 20.0
+    watch.on_tick(20.0)
+    assert [t for t, _ in events].count("drop") == 1
+
+
+def test_a_sensor_with_no_release_line_is_the_drop_after_the_grace(monkeypatch):
+    _over_the_drop_point(monkeypatch)
+    clock = {"t": 5.0}
+    ctx, track, report, events, _, _ = _setup("place", 3.0)
+    ctx.now = lambda: clock["t"]
+    watch = DropWatch(ctx)
+    watch.on_robot_joined("sensor-1", (20.3, 10.0), 5.0)
+    clock["t"] = 7.9
+    watch.on_tick(7.9)
+    assert not report.drops[0].get("actual")
+    clock["t"] = 8.1
+    watch.on_tick(8.1)
+    entry = report.drops[0]
+    assert entry["evidence"] == "sensor_appeared" and "release" not in entry
+    assert [t for t, _ in events].count("drop") == 1
+
+
+def test_a_touch_down_the_autopilot_reported_is_not_a_release_too_high():
+    """The last position sample can trail a delayed stream by seconds (10 m up); ArduCopter's
+    "PayloadPlace: Releasing the gripper" says the load touched down."""
+    ctx, track, report, events, _, _ = _setup("place", 3.0)
+    watch = DropWatch(ctx)
+    watch.on_prepared(SimpleNamespace(**{**vars(track), "vehicle": SimpleNamespace(
+        autopilot=Autopilot.ARDUPILOT, sysid=3, state=track.vehicle.state)}))
+    watch.on_message(track, _statustext("PayloadPlace: Releasing the gripper"))
+    lat, lon = enu2_to_latlon((20.5, 10.0), ctx.scenario.origin)
+    watch.record(track, lat, lon, 10.0, "statustext")
+    entry = report.drops[0]
+    assert "touch-down" in entry["release"]["height_source"]
+    assert "release_too_high" not in [t for t, _ in events] and not report.failures

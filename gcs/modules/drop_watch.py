@@ -11,12 +11,20 @@ Each drop is measured where it landed: the report entry's `release` (where the d
 go, its height above the ground: a downward rangefinder where the vehicle has one, else
 above home), `landing` (the sensor robot's first pose on the ground, else for a place the
 place point) and `landing_error_m` against the plan. A release higher than the method
-allows (`max_release_height_m`) is the event `release_too_high` and a failure.
+allows (`max_release_height_m`) is the event `release_too_high` and a failure; after
+ArduCopter's "PayloadPlace: Releasing the gripper" (its touch-down detection: the load is on
+the ground) the release height is the autopilot's word, not the last position sample, which a
+delayed telemetry stream can leave seconds and metres behind.
+
+A sensor robot that joins while its drone has not yet reported a release waits
+SENSOR_GRACE_S of run time for the MAVLink evidence (a place spawns the sensor at touch-down,
+and Zenoh can beat the release line over MAVLink); only then is it the drop's evidence.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 from gcs.core.module import DroneTrack, RunModule
@@ -27,6 +35,8 @@ from planner.geo import enu2_to_latlon, latlon_to_enu2
 
 # report.extra["rejected"]["releases"] keys: why a release was not believed.
 REJECT_CODES = ("before_takeoff", "before_drop_waypoint", "far_from_drop")
+SENSOR_GRACE_S = 3.0  # run seconds a joined sensor waits for its drone's release evidence
+_PLACE_RELEASING = "payloadplace: releasing the gripper"
 
 
 def release_refusal(*, airborne: bool, direct: bool, progress: int | None,
@@ -60,6 +70,10 @@ class DropWatch(RunModule):
         self._detectors: dict[str, DropDetector] = {}
         self.rejected: dict[str, int] = {}  # releases not believed, by reason code
         self._first_poses: dict[str, tuple[float, float]] = {}  # sensor id -> first pose
+        self._placed: set[str] = set()  # drones whose autopilot said it released on touch-down
+        # drone -> (sensor id, where it joined, run time): evidence waiting for MAVLink's
+        self._pending: dict[str, tuple[str, tuple[float, float], float]] = {}
+        self._pending_lock = threading.Lock()
 
     def on_prepared(self, track: DroneTrack) -> None:
         v = track.vehicle
@@ -70,6 +84,8 @@ class DropWatch(RunModule):
         detector = self._detectors.get(track.name)
         if detector is None:
             return
+        if msg.get_type() == "STATUSTEXT" and str(msg.text).lower().startswith(_PLACE_RELEASING):
+            self._placed.add(track.name)
         drop = detector.feed(msg)
         if drop is not None:
             self._on_drop(track, drop)
@@ -152,9 +168,30 @@ class DropWatch(RunModule):
         with track.lock:
             if track.machine.has_dropped or release_refusal(track, enu) is not None:
                 return
-        lat, lon = enu2_to_latlon(enu, self.ctx.scenario.origin)
-        self.record(track, lat, lon, None, "sensor_appeared",
-                    detail=f"{robot_id} announced itself with no release seen from {track.name}")
+        with self._pending_lock:
+            self._pending.setdefault(track.name, (robot_id, (float(enu[0]), float(enu[1])),
+                                                  self.ctx.now()))
+
+    def on_tick(self, t: float) -> None:
+        self._flush_pending(self.ctx.now() - SENSOR_GRACE_S)
+
+    def _flush_pending(self, joined_by: float) -> None:
+        """Sensors that joined by `joined_by` (run time) and still have no release from their
+        drone: their joining is the drop."""
+        with self._pending_lock:
+            due = [(name, p) for name, p in self._pending.items() if p[2] <= joined_by]
+            for name, _ in due:
+                del self._pending[name]
+        for name, (robot_id, enu, _) in due:
+            track = next((d for d in self.ctx.drones if d.name == name), None)
+            if track is None:
+                continue
+            with track.lock:
+                if track.machine.has_dropped:
+                    continue
+            lat, lon = enu2_to_latlon(enu, self.ctx.scenario.origin)
+            self.record(track, lat, lon, None, "sensor_appeared",
+                        detail=f"{robot_id} announced itself with no release seen from {name}")
 
     def record(self, track: DroneTrack, lat: float | None, lon: float | None,
                alt: float | None, evidence: str, *, at: float | None = None,
@@ -200,11 +237,15 @@ class DropWatch(RunModule):
             state = track.vehicle.state() if track.vehicle is not None else None
             ranged = state.rangefinder_m if state is not None else None
             height = ranged if ranged is not None else alt
+            source = "rangefinder" if ranged is not None else "above home"
+            touched_down = track.name in self._placed
+            if touched_down:
+                source = "autopilot touch-down (PayloadPlace); last position " + source
             entry["release"] = {
                 "enu": [round(enu[0], 3), round(enu[1], 3)], "lat": lat, "lon": lon,
                 "height_m": None if height is None else round(height, 2),
-                "height_source": "rangefinder" if ranged is not None else "above home"}
-            if height is not None and height > drop.max_release_height_m:
+                "height_source": source}
+            if not touched_down and height is not None and height > drop.max_release_height_m:
                 why = (f"{track.name} released {height:.1f} m above the ground, higher than "
                        f"its {drop.method} allows ({drop.max_release_height_m:g} m)")
                 self.ctx.emit("release_too_high", track.name, message=why,
@@ -234,6 +275,7 @@ class DropWatch(RunModule):
         self.record(track, lat, lon, None, evidence, detail=detail)
 
     def on_finish(self) -> None:
+        self._flush_pending(math.inf)
         report = self.ctx.report
         missing = [d.drone_id for d in self.ctx.plan.drops
                    if not any(r["vehicle"] == d.drone_id and r.get("actual")
