@@ -3,7 +3,7 @@
     vehicles-sim --scenario FILE [--speedup N] [--base-port P] [--out URL ...]
                  [--zenoh ENDPOINT | --zenoh-listen ENDPOINT] [--zenoh-config FILE]
                  [--zenoh-identities DIR] [--no-ground] [--gps-delay S] [--gcs-sysid N]
-                 [--signing-key FILE]
+                 [--signing-key FILE] [--procs N]
 
 Drone i listens on tcp:127.0.0.1:(P + 10*i) (P = 5760 by default); every drone also talks
 to each `--out udpout:HOST:PORT`. The scenario's ground robots run on Zenoh with the same
@@ -16,7 +16,10 @@ run cleanly (exit 0); a bad scenario or flag is one line on stderr and exit 2. W
 `--zenoh-identities DIR` each robot joins as itself, with DIR/<robot>.json5. With
 `--signing-key FILE` every drone signs MAVLink 2 from boot and refuses unsigned packets
 (but RADIO_STATUS / RADIO), as ArduPilot does on a telemetry radio; without it a GCS may
-still give a drone a key with SETUP_SIGNING.
+still give a drone a key with SETUP_SIGNING. With `--procs N` the drones are served by N
+child processes (contiguous shares in scenario order, the same ports and sysids), the
+ground robots by this one; a child that dies is said and ends the whole run, exit 1
+(vehicles_sim.procs).
 """
 
 from __future__ import annotations
@@ -28,12 +31,13 @@ import signal
 import sys
 import threading
 
-from planner.scenario import ScenarioError, load
+from planner.scenario import Scenario, ScenarioError, load
 from protocol.signing import SigningKeyError, load_key
 from protocol.zenoh_session import LOCAL_ENDPOINT, ZenohConfigError, config_from_args
 from vehicles_sim.drone import DEFAULT_GPS_FIX_DELAY_S, DropReport
 from vehicles_sim.drone_fleet import FleetStartError
 from vehicles_sim.mavlink_server import parse_output
+from vehicles_sim.procs import DroneOptions, ProcessTeam
 from vehicles_sim.team import SimTeam
 
 
@@ -72,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing key (from `gcs keys new FILE`): every drone "
                         "signs from boot and refuses unsigned packets")
+    p.add_argument("--procs", type=int, default=1, metavar="N",
+                   help="serve the drones from N processes (a large team at 1x); drone i "
+                        "keeps its port and sysid, the ground robots stay in this process")
     return p
 
 
@@ -100,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.gcs_sysid is not None and not 1 <= args.gcs_sysid <= 255:
         print(f"vehicles-sim: --gcs-sysid {args.gcs_sysid}: a MAVLink sysid is 1-255",
               file=sys.stderr)
+        return 2
+    if args.procs < 1:
+        print(f"vehicles-sim: --procs {args.procs}: give 1 or more processes", file=sys.stderr)
         return 2
     signing_key = None
     if args.signing_key is not None:
@@ -136,12 +146,19 @@ def main(argv: list[str] | None = None) -> int:
               f"lat={drop.lat:.7f} lon={drop.lon:.7f} enu=({drop.enu[0]:.1f}, "
               f"{drop.enu[1]:.1f})", flush=True)
 
+    procs = None
+    if args.procs > 1 and scenario.drones:
+        procs = ProcessTeam(scenario, DroneOptions(
+            scenario_path=str(args.scenario), speedup=args.speedup, base_port=args.base_port,
+            outputs=tuple(args.out), gps_fix_delay_s=args.gps_delay, gcs_sysid=args.gcs_sysid,
+            signing_key_path=args.signing_key), args.procs, ground=None, on_drop=on_drop)
     try:
         team = SimTeam(scenario, speedup=args.speedup, base_port=args.base_port,
                        outputs=args.out, gps_fix_delay_s=args.gps_delay,
                        zenoh=None if args.no_ground else zenoh_settings,
                        zenoh_identities=None if args.no_ground else args.zenoh_identities,
-                       gcs_sysid=args.gcs_sysid, on_drop=on_drop, signing_key=signing_key)
+                       gcs_sysid=args.gcs_sysid, on_drop=on_drop, signing_key=signing_key,
+                       drone_ids=() if procs is not None else None)
     except ValueError as exc:
         print(f"vehicles-sim: {args.scenario}: {exc}", file=sys.stderr)
         return 2
@@ -159,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if procs is not None:
+        return _serve_in_processes(procs, team, scenario, args, signing_key is not None, stop)
     try:
         print(f"vehicles-sim: {scenario.name} at {args.speedup:g}x", flush=True)
         for agent_id, sysid, url in team.endpoints:
@@ -176,6 +195,42 @@ def main(argv: list[str] | None = None) -> int:
         team.stop()
     print("vehicles-sim: stopped", flush=True)
     return 0
+
+
+def _serve_in_processes(procs: ProcessTeam, team: SimTeam, scenario: Scenario,
+                        args: argparse.Namespace, signed: bool, stop: threading.Event) -> int:
+    """The drones in child processes, the ground robots in `team` here; ends them all."""
+    procs.ground = team if team.ground is not None else None
+    code = 0
+    try:
+        failure = procs.start(team.clock.wall0, stop)
+        if failure is not None:
+            print(f"vehicles-sim: {failure}", file=sys.stderr, flush=True)
+            return 2
+        if stop.is_set():
+            return 0
+        print(f"vehicles-sim: {scenario.name} at {args.speedup:g}x, drones in "
+              f"{len(procs.shares)} process(es)", flush=True)
+        for k in range(len(procs.shares)):
+            print(f"  {procs.describe(k)}", flush=True)
+        for agent_id, sysid, url in procs.endpoints:
+            print(f"  drone {agent_id} sysid {sysid}: {url}", flush=True)
+        for url in args.out:
+            print(f"  every drone also sends to {url}", flush=True)
+        if signed:
+            print("  MAVLink 2 signing on from boot: unsigned packets refused", flush=True)
+        if team.ground is not None:
+            print(f"  ground robots {', '.join(team.ground.robot_ids()) or '(none yet)'} on zenoh "
+                  f"({team.ground.describe_zenoh()}), incident {scenario.incident}", flush=True)
+        failure = procs.watch(stop)
+        if failure is not None:
+            print(f"vehicles-sim: {failure}", file=sys.stderr, flush=True)
+            code = 1
+    finally:
+        procs.stop()
+        team.stop()
+    print("vehicles-sim: stopped", flush=True)
+    return code
 
 
 def entry() -> None:

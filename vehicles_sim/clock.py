@@ -21,16 +21,18 @@ class Clock(Protocol):
 
 
 class SimClock:
-    def __init__(self, speedup: float = 1.0) -> None:
+    def __init__(self, speedup: float = 1.0, wall0: float | None = None) -> None:
+        """`wall0` (a time.monotonic() reading) starts the clock then: CLOCK_MONOTONIC is
+        one clock for the whole machine, so processes given one wall0 share vehicle time."""
         if not speedup > 0:
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.speedup = float(speedup)
-        self._wall0 = time.monotonic()
+        self.wall0 = time.monotonic() if wall0 is None else float(wall0)
         self._lock = threading.Lock()
 
     def now(self) -> float:
         """Simulated seconds since the clock started."""
-        return (time.monotonic() - self._wall0) * self.speedup
+        return (time.monotonic() - self.wall0) * self.speedup
 
     def boot_ms(self) -> int:
         """Simulated milliseconds since boot, as MAVLink's time_boot_ms."""

@@ -5,9 +5,10 @@
             ...  # connect a GCS with pymavlink to url ("tcp:127.0.0.1:PORT")
 
 `DroneFleet(scenario, *, speedup=1.0, base_port=5760, outputs=(), on_drop=None, clock=None,
-gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S, gcs_sysid=None, signing_key=None)` serves drone i
-(scenario order) on tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the OS pick free
-ports (tests).
+gps_fix_delay_s=DEFAULT_GPS_FIX_DELAY_S, gcs_sysid=None, signing_key=None, drone_ids=None)`
+serves drone i (scenario order) on tcp:127.0.0.1:(base_port + 10*i); `base_port=0` lets the
+OS pick free ports (tests). `drone_ids` serves only those drones (a process's share of a
+large team), each still on its own port and sysid from its place in the whole scenario.
 `outputs` are extra "udpout:HOST:PORT" destinations every drone also talks to. A `clock`
 given by the embedder is used as is (its own speedup wins over `speedup`). More drones than
 MAVLink's 254 system ids, or ports past 65535, raise ValueError. `.endpoints`
@@ -58,6 +59,7 @@ class DroneFleet:
         gps_fix_delay_s: float = DEFAULT_GPS_FIX_DELAY_S,
         gcs_sysid: int | None = None,
         signing_key: SigningKey | None = None,
+        drone_ids: Iterable[str] | None = None,
     ) -> None:
         self.scenario = scenario
         self.clock = clock if clock is not None else SimClock(speedup)
@@ -74,10 +76,14 @@ class DroneFleet:
         if base_port != 0 and not 1 <= base_port <= last_port <= 65535:
             raise ValueError(f"base port {base_port}: {len(scenario.drones)} drones need ports "
                              f"{base_port}-{last_port}, outside 1-65535")
+        wanted = None if drone_ids is None else set(drone_ids)
+        if wanted is not None and (unknown := wanted - {a.id for a in scenario.drones}):
+            raise ValueError(f"no drone {sorted(unknown)[0]!r} in the scenario")
+        self._index = {a.id: i for i, a in enumerate(scenario.drones)}
         self.drones = [
             SimDrone(scenario, agent, clock=self.clock, gps_fix_delay_s=gps_fix_delay_s,
                      on_drop=on_drop, gcs_sysid=gcs_sysid, signing_key=signing_key)
-            for agent in scenario.drones
+            for agent in scenario.drones if wanted is None or agent.id in wanted
         ]
         self._tcp: list[TcpServerLink] = []
         self._loop: ServerLoop | None = None
@@ -97,7 +103,8 @@ class DroneFleet:
             return self
         links: list[TcpServerLink | UdpOutputLink] = []
         try:
-            for i, drone in enumerate(self.drones):
+            for drone in self.drones:
+                i = self._index[drone.agent_id]
                 port = 0 if self.base_port == 0 else self.base_port + 10 * i
                 try:
                     tcp = TcpServerLink(drone, port)

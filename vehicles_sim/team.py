@@ -15,7 +15,9 @@ spawn and must be quick.
 
 `start()` raises FleetStartError (a drone port or `--out` URL did not open) or
 ZenohConfigError / ValueError / RuntimeError (the Zenoh session did not open); nothing is
-left running when it raises. `stop()` is idempotent.
+left running when it raises. `stop()` is idempotent. `drone_ids` serves only those drones
+(`drone_ids=()`: the ground robots alone) and `clock` is a clock given by the embedder
+(vehicles_sim.procs shares one across processes).
 """
 
 from __future__ import annotations
@@ -53,9 +55,11 @@ class SimTeam:
         gcs_sysid: int | None = None,
         on_drop: Callable[[DropReport], None] | None = None,
         signing_key: SigningKey | None = None,
+        clock: SimClock | None = None,
+        drone_ids: Iterable[str] | None = None,
     ) -> None:
         self.scenario = scenario
-        self.clock = SimClock(speedup)
+        self.clock = clock if clock is not None else SimClock(speedup)
         self.zenoh = zenoh
         self.zenoh_identities = zenoh_identities  # one Zenoh identity per robot (a folder)
         self.ground: GroundFleet | None = None
@@ -67,9 +71,9 @@ class SimTeam:
         self._started = False
         # Raises ValueError for too many drones, bad ports or --out URLs: before any socket.
         self.fleet = DroneFleet(scenario, base_port=base_port, outputs=outputs,
-                                on_drop=self._drop, clock=self.clock,
+                                on_drop=self.released, clock=self.clock,
                                 gps_fix_delay_s=gps_fix_delay_s, gcs_sysid=gcs_sysid,
-                                signing_key=signing_key)
+                                signing_key=signing_key, drone_ids=drone_ids)
 
     @property
     def simulates_ground(self) -> bool:
@@ -124,8 +128,9 @@ class SimTeam:
         self.stop()
 
     # Drops -----------------------------------------------------------------------------
-    def _drop(self, drop: DropReport) -> None:
-        """On the drones' thread: record, spawn the sensor robot, then tell the embedder."""
+    def released(self, drop: DropReport) -> None:
+        """A drone released its load (on the drones' thread, or relayed from a process of
+        vehicles_sim.procs): record, spawn the sensor robot, then tell the embedder."""
         with self._lock:
             self._drops.append(drop)
             ground = self.ground
