@@ -135,7 +135,8 @@ EVIL_ID = '<img src=x onerror="window.__xss=1">'
 SLOW_PNG_S = 3.0  # the first importance drawing took ~2 s and held the page's state back
 
 
-def tidy_state(with_events: bool = False) -> dict[str, Any]:
+def tidy_state(with_events: bool = False,
+               trails_from: dict[str, int] | None = None) -> dict[str, Any]:
     """The stand-in state with crowds: a held drone and a landed one (still in AUTO, heading
     0) at one spot, a moving one, six robots 3 m apart (one label each once zoomed in), a
     sensor past a level and a robot named with markup."""

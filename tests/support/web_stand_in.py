@@ -61,7 +61,8 @@ ONE_PIXEL_PNG = bytes.fromhex(
     "1f15c4890000000d49444154789c6360000002000001e221bc330000000049454e44ae426082")
 
 
-def stand_in_state(with_events: bool = False) -> dict[str, Any]:
+def stand_in_state(with_events: bool = False,
+                   trails_from: dict[str, int] | None = None) -> dict[str, Any]:
     state = {"t": 1.0, "loss": 0.9, "drops": [], "trails": {}, "launched": True,
              "finished": False, "failures": [], "loss_curve": {"t": [0, 1], "loss": [1, 0.9]},
              "cells": {"type": "FeatureCollection", "features": []},

@@ -51,6 +51,7 @@ class WebMap(RunModule):
         self._feed: deque[tuple[int, Event]] = deque(maxlen=EVENT_FEED_MAX)
         self._seq = 0
         self._trails: dict[str, deque[tuple[float, float]]] = {}
+        self._trail_totals: dict[str, int] = {}  # points ever added (a point's index)
         self._last_sample_wall = 0.0
         self._statustext_from_log = False  # another module logs them: do not twice
         self._types = {a.id: a.type for a in ctx.scenario.agents}
@@ -141,6 +142,7 @@ class WebMap(RunModule):
                 if not trail or max(abs(trail[-1][0] - p[0]),
                                     abs(trail[-1][1] - p[1])) > TRAIL_MIN_MOVE_DEG:
                     trail.append((round(p[0], 7), round(p[1], 7)))
+                    self._trail_totals[vid] = self._trail_totals.get(vid, 0) + 1
 
     # What the server serves -------------------------------------------------------------
     def events_since(self, seq: int) -> tuple[int, list[Event]]:
@@ -158,8 +160,13 @@ class WebMap(RunModule):
                     self._importance = png
         return png
 
-    def state(self, with_events: bool = False) -> dict[str, Any]:
-        """The live snapshot: `t`, `loss`, `vehicles`, `drops` in the report's form, and more."""
+    def state(self, with_events: bool = False,
+              trails_from: dict[str, int] | None = None) -> dict[str, Any]:
+        """The live snapshot: `t`, `loss`, `vehicles`, `drops` in the report's form, and more.
+
+        `trail_counts` is how many points each trail has had; with `trails_from` (the counts
+        a page has) `trails` holds only the points added since, as [index of the first,
+        points] per vehicle that has new ones (gcs.modules.web.delta)."""
         ctx = self.ctx
         loss = self.ctx.ground.final_loss() if self.ctx.ground is not None else None
         out: dict[str, Any] = {
@@ -179,13 +186,27 @@ class WebMap(RunModule):
             "zones": self._zones(),
         }
         with self._lock:
-            out["trails"] = {vid: list(tr) for vid, tr in self._trails.items()}
+            out["trail_counts"] = dict(self._trail_totals)
+            if trails_from is None:
+                out["trails"] = {vid: list(tr) for vid, tr in self._trails.items()}
+            else:
+                out["trails"] = self._trails_since(trails_from)
             out["estimate"] = self._estimate
             out["importance_version"] = self._importance_version
             if with_events:
                 out["events"] = [ev for _, ev in list(self._feed)[-RECENT_EVENTS:]]
                 out["event_seq"] = self._seq
         return json_safe(out)
+
+    def _trails_since(self, counts: dict[str, int]) -> dict[str, list[Any]]:
+        """Under the lock: [first index, new points] per trail with points past `counts`."""
+        out: dict[str, list[Any]] = {}
+        for vid, trail in self._trails.items():
+            total = self._trail_totals.get(vid, 0)
+            new = min(len(trail), total - counts.get(vid, 0))
+            if new > 0:
+                out[vid] = [total - new, [trail[i] for i in range(len(trail) - new, len(trail))]]
+        return out
 
     def _vehicles(self) -> list[dict[str, Any]]:
         ctx = self.ctx
@@ -294,5 +315,6 @@ class WebMap(RunModule):
         self.server.stop()
         web = self.ctx.report.extra.get("web", {})
         web["pushes"] = self.server.pushes
+        web["push_bytes"] = self.server.push_bytes
         if self.server.cpu_s is not None:
             web["server_cpu_s"] = round(self.server.cpu_s, 3)

@@ -6,8 +6,10 @@ Routes (all relative, so the page works behind any prefix):
   GET  /api/static          what does not move (region, fence, importance, planned drops)
   GET  /api/importance.png  the importance field as a translucent image
   GET  /api/state           the live snapshot (t, loss, vehicles, drops, cells, trails, events)
-  GET  /api/ws              WebSocket: {"kind": "state"} snapshots at <= push_hz and
-                            {"kind": "events"} batches, an urgent one (a drop) at once
+  GET  /api/ws              WebSocket: one {"kind": "state"} snapshot, then {"kind": "delta"}
+                            increments at <= push_hz (gcs.modules.web.delta; the page sends
+                            "state" for a snapshot again) and {"kind": "events"} batches, an
+                            urgent one (a drop) at once
   POST /api/command         {"command", "vehicle", "confirm"} -> the operator's results
   GET  /tiles/{z}/{x}/{y}   a local tile folder (--tiles), if one was given
 
@@ -35,6 +37,7 @@ from typing import Any
 
 from aiohttp import WSMsgType, web
 
+from gcs.modules.web.delta import state_delta
 from gcs.modules.web.limits import (
     KEEPALIVE_TIMEOUT_S,
     ConnectionLimits,
@@ -78,6 +81,9 @@ class WebServer:
         self.limits = ConnectionLimits()
         self._listener: asyncio.base_events.Server | None = None
         self.pushes = 0  # state messages sent (to all clients: one count per push)
+        self.push_bytes = 0  # their size, once per push (not per client)
+        self._version = 0  # of the last snapshot the increments are taken against
+        self._base: dict[str, Any] | None = None  # that snapshot, without its trails
         self.cpu_s: float | None = None  # the server thread's CPU time, once it has stopped
 
     # Life ----------------------------------------------------------------------------------
@@ -184,14 +190,39 @@ class WebServer:
             if stopping:
                 return
 
+    def _rebase(self, snapshot: dict[str, Any]) -> None:
+        self._version += 1
+        self._base = {k: v for k, v in snapshot.items() if k != "trails"}
+
+    def _full(self, *, rebase: bool) -> str:
+        """A full snapshot for one page; `rebase`: the next increments are taken from it
+        (no other page is waiting for an increment from the last base)."""
+        snapshot = self._state(with_events=True)
+        if rebase or self._base is None:
+            self._rebase(snapshot)
+        return json.dumps({"kind": "state", "version": self._version, **snapshot},
+                          separators=(",", ":"))
+
+    def _increment(self) -> str:
+        base = self._base
+        assert base is not None
+        new = self._state(trails_from=base.get("trail_counts", {}))
+        delta = state_delta(base, new)
+        self._base = {k: v for k, v in new.items() if k != "trails"}
+        self._version += 1
+        return json.dumps({"kind": "delta", "version": self._version,
+                           "base": self._version - 1, **delta}, separators=(",", ":"))
+
     async def _push(self, last_seq: int) -> int:
         seq, events = self._events_since(last_seq)
         messages = []
         if events:
             messages.append(json.dumps({"kind": "events", "events": events},
                                        separators=(",", ":")))
-        messages.append(json.dumps({"kind": "state", **self._state()}, separators=(",", ":")))
+        messages.append(self._increment() if self._base is not None
+                        else self._full(rebase=True))
         self.pushes += 1
+        self.push_bytes += len(messages[-1])
         for ws in list(self._clients):
             for text in messages:
                 try:
@@ -259,13 +290,15 @@ class WebServer:
     async def _ws(self, request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=20.0)
         await ws.prepare(request)
+        alone = not self._clients
         self._clients.add(ws)
         try:
-            await ws.send_str(json.dumps({"kind": "state", **self._state(with_events=True)},
-                                         separators=(",", ":")))
-            async for msg in ws:  # the page sends nothing; this waits for it to close
+            await ws.send_str(self._full(rebase=alone))
+            async for msg in ws:  # "state": a page that missed an increment
                 if msg.type in (WSMsgType.ERROR, WSMsgType.CLOSE):
                     break
+                if msg.type == WSMsgType.TEXT and msg.data == "state":
+                    await ws.send_str(self._full(rebase=len(self._clients) == 1))
         finally:
             self._clients.discard(ws)
         return ws

@@ -581,17 +581,54 @@ function declutterLabels() {
   }
 }
 map.on("zoomend moveend", declutterLabels);
+// Increments (gcs/modules/web/delta.py) on the last full state: the changed fields, the
+// changed fields of each changed vehicle, the new trail points from their index. null when
+// the increment is not on this state (one was missed): the page asks for a full state.
+const TRAIL_MAX_POINTS = 600;  // as the GCS keeps
+function applyDelta(base, delta) {
+  if (!base || base.version !== delta.base) return null;
+  const next = { ...base, ...delta, kind: "state" };
+  delete next.base;
+  delete next.events;  // those were drawn with the full state
+  delete next.vehicles_gone;
+  const byId = new Map(base.vehicles.map((v) => [v.id, v]));
+  for (const change of delta.vehicles || []) {
+    const v = { ...(byId.get(change.id) || {}), ...change };
+    for (const k of change.unset || []) delete v[k];
+    delete v.unset;
+    byId.set(change.id, v);
+  }
+  for (const id of delta.vehicles_gone || []) byId.delete(id);
+  next.vehicles = [...byId.values()];
+  next.trails = { ...base.trails };
+  next.trail_counts = { ...(base.trail_counts || {}) };
+  for (const [id, [first, pts]] of Object.entries(delta.trails || {})) {
+    const have = next.trail_counts[id] || 0;
+    if (first > have) return null;  // points in between never arrived
+    const trail = (next.trails[id] || []).concat(pts.slice(have - first));
+    next.trails[id] = trail.length > TRAIL_MAX_POINTS ? trail.slice(-TRAIL_MAX_POINTS) : trail;
+    next.trail_counts[id] = Math.max(have, first + pts.length);
+  }
+  return next;
+}
 function connect() {
   const url = new URL(withToken("api/ws"), location.href);
   url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
   const ws = new WebSocket(url);
   const banner = document.getElementById("link-banner");
   ws.onopen = () => { banner.hidden = true; };
+  let asked = false;  // a full state is on its way
   ws.onmessage = (msg) => {
     window.gcsMap.messages += 1;
     const data = JSON.parse(msg.data);
     if (data.kind === "events") addEvents(data.events);
-    else if (data.kind === "state") onState(data);
+    else if (data.kind === "state") { asked = false; onState(data); }
+    else if (data.kind === "delta") {
+      window.gcsMap.deltas = (window.gcsMap.deltas || 0) + 1;
+      const next = applyDelta(lastState, data);
+      if (next) onState(next);
+      else if (!asked) { asked = true; window.gcsMap.fullAsked = (window.gcsMap.fullAsked || 0) + 1; ws.send("state"); }
+    }
   };
   ws.onclose = () => {
     banner.hidden = false;
