@@ -20,59 +20,60 @@ chemical:
   levels_ppm: {AEGL-3: 20, AEGL-2: 2.0, AEGL-1: 0.5}
 control: {gain: 1.0, deadband_m: 0.02, t_final_s: 600, drop_tolerance_m: 0.1}
 staging: [-220, -140]
-flight: {climb_mps: 2.5, descent_mps: 1.5, accel_mps2: 5.0, acceptance_radius_m: 0.5, hold_s: 1.0}
+flight: {climb_mps: 2.5, descent_mps: 1.5, accel_mps2: 5.0, acceptance_radius_m: 0.5, hold_s: 1.0,
+         start_stagger_s: 1.0}
 ground: {pose_rate_hz: 5, replan_period_s: 0.2}
 agents:
-  - {id: drone-1, type: drone, speed_mps: 15, sysid: 1, altitude_m: 30, payload: {id: sensor-1, speed_mps: 1.25}}
-  - {id: drone-2, type: drone, speed_mps: 15, sysid: 2, altitude_m: 30, payload: {id: sensor-2, speed_mps: 1.25}}
-  - {id: drone-3, type: drone, speed_mps: 15, sysid: 3, altitude_m: 30, payload: {id: sensor-3, speed_mps: 1.25}}
-  - {id: drone-4, type: drone, speed_mps: 15, sysid: 4, altitude_m: 30, payload: {id: sensor-4, speed_mps: 1.25}}
-  - {id: drone-5, type: drone, speed_mps: 15, sysid: 5, altitude_m: 30, payload: {id: sensor-5, speed_mps: 1.25}}
-  - {id: drone-6, type: drone, speed_mps: 15, sysid: 6, altitude_m: 30, payload: {id: sensor-6, speed_mps: 1.25}}
-  - {id: drone-7, type: drone, speed_mps: 15, sysid: 7, altitude_m: 30, payload: {id: sensor-7, speed_mps: 1.25}}
-  - {id: drone-8, type: drone, speed_mps: 15, sysid: 8, altitude_m: 30, payload: {id: sensor-8, speed_mps: 1.25}}
-  - {id: drone-9, type: drone, speed_mps: 15, sysid: 9, altitude_m: 30, payload: {id: sensor-9, speed_mps: 1.25}}
-  - {id: drone-10, type: drone, speed_mps: 15, sysid: 10, altitude_m: 30, payload: {id: sensor-10, speed_mps: 1.25}}
-  - {id: drone-11, type: drone, speed_mps: 15, sysid: 11, altitude_m: 30, payload: {id: sensor-11, speed_mps: 1.25}}
-  - {id: drone-12, type: drone, speed_mps: 15, sysid: 12, altitude_m: 30, payload: {id: sensor-12, speed_mps: 1.25}}
-  - {id: drone-13, type: drone, speed_mps: 15, sysid: 13, altitude_m: 30, payload: {id: sensor-13, speed_mps: 1.25}}
-  - {id: drone-14, type: drone, speed_mps: 15, sysid: 14, altitude_m: 30, payload: {id: sensor-14, speed_mps: 1.25}}
-  - {id: drone-15, type: drone, speed_mps: 15, sysid: 15, altitude_m: 30, payload: {id: sensor-15, speed_mps: 1.25}}
-  - {id: drone-16, type: drone, speed_mps: 15, sysid: 16, altitude_m: 30, payload: {id: sensor-16, speed_mps: 1.25}}
-  - {id: drone-17, type: drone, speed_mps: 15, sysid: 17, altitude_m: 30, payload: {id: sensor-17, speed_mps: 1.25}}
-  - {id: drone-18, type: drone, speed_mps: 15, sysid: 18, altitude_m: 30, payload: {id: sensor-18, speed_mps: 1.25}}
-  - {id: drone-19, type: drone, speed_mps: 15, sysid: 19, altitude_m: 30, payload: {id: sensor-19, speed_mps: 1.25}}
-  - {id: drone-20, type: drone, speed_mps: 15, sysid: 20, altitude_m: 30, payload: {id: sensor-20, speed_mps: 1.25}}
-  - {id: drone-21, type: drone, speed_mps: 15, sysid: 21, altitude_m: 30, payload: {id: sensor-21, speed_mps: 1.25}}
-  - {id: drone-22, type: drone, speed_mps: 15, sysid: 22, altitude_m: 30, payload: {id: sensor-22, speed_mps: 1.25}}
-  - {id: drone-23, type: drone, speed_mps: 15, sysid: 23, altitude_m: 30, payload: {id: sensor-23, speed_mps: 1.25}}
-  - {id: drone-24, type: drone, speed_mps: 15, sysid: 24, altitude_m: 30, payload: {id: sensor-24, speed_mps: 1.25}}
-  - {id: drone-25, type: drone, speed_mps: 15, sysid: 25, altitude_m: 30, payload: {id: sensor-25, speed_mps: 1.25}}
-  - {id: drone-26, type: drone, speed_mps: 15, sysid: 26, altitude_m: 30, payload: {id: sensor-26, speed_mps: 1.25}}
-  - {id: drone-27, type: drone, speed_mps: 15, sysid: 27, altitude_m: 30, payload: {id: sensor-27, speed_mps: 1.25}}
-  - {id: drone-28, type: drone, speed_mps: 15, sysid: 28, altitude_m: 30, payload: {id: sensor-28, speed_mps: 1.25}}
-  - {id: drone-29, type: drone, speed_mps: 15, sysid: 29, altitude_m: 30, payload: {id: sensor-29, speed_mps: 1.25}}
-  - {id: drone-30, type: drone, speed_mps: 15, sysid: 30, altitude_m: 30, payload: {id: sensor-30, speed_mps: 1.25}}
-  - {id: drone-31, type: drone, speed_mps: 15, sysid: 31, altitude_m: 30, payload: {id: sensor-31, speed_mps: 1.25}}
-  - {id: drone-32, type: drone, speed_mps: 15, sysid: 32, altitude_m: 30, payload: {id: sensor-32, speed_mps: 1.25}}
-  - {id: drone-33, type: drone, speed_mps: 15, sysid: 33, altitude_m: 30, payload: {id: sensor-33, speed_mps: 1.25}}
-  - {id: drone-34, type: drone, speed_mps: 15, sysid: 34, altitude_m: 30, payload: {id: sensor-34, speed_mps: 1.25}}
-  - {id: drone-35, type: drone, speed_mps: 15, sysid: 35, altitude_m: 30, payload: {id: sensor-35, speed_mps: 1.25}}
-  - {id: drone-36, type: drone, speed_mps: 15, sysid: 36, altitude_m: 30, payload: {id: sensor-36, speed_mps: 1.25}}
-  - {id: drone-37, type: drone, speed_mps: 15, sysid: 37, altitude_m: 30, payload: {id: sensor-37, speed_mps: 1.25}}
-  - {id: drone-38, type: drone, speed_mps: 15, sysid: 38, altitude_m: 30, payload: {id: sensor-38, speed_mps: 1.25}}
-  - {id: drone-39, type: drone, speed_mps: 15, sysid: 39, altitude_m: 30, payload: {id: sensor-39, speed_mps: 1.25}}
-  - {id: drone-40, type: drone, speed_mps: 15, sysid: 40, altitude_m: 30, payload: {id: sensor-40, speed_mps: 1.25}}
-  - {id: drone-41, type: drone, speed_mps: 15, sysid: 41, altitude_m: 30, payload: {id: sensor-41, speed_mps: 1.25}}
-  - {id: drone-42, type: drone, speed_mps: 15, sysid: 42, altitude_m: 30, payload: {id: sensor-42, speed_mps: 1.25}}
-  - {id: drone-43, type: drone, speed_mps: 15, sysid: 43, altitude_m: 30, payload: {id: sensor-43, speed_mps: 1.25}}
-  - {id: drone-44, type: drone, speed_mps: 15, sysid: 44, altitude_m: 30, payload: {id: sensor-44, speed_mps: 1.25}}
-  - {id: drone-45, type: drone, speed_mps: 15, sysid: 45, altitude_m: 30, payload: {id: sensor-45, speed_mps: 1.25}}
-  - {id: drone-46, type: drone, speed_mps: 15, sysid: 46, altitude_m: 30, payload: {id: sensor-46, speed_mps: 1.25}}
-  - {id: drone-47, type: drone, speed_mps: 15, sysid: 47, altitude_m: 30, payload: {id: sensor-47, speed_mps: 1.25}}
-  - {id: drone-48, type: drone, speed_mps: 15, sysid: 48, altitude_m: 30, payload: {id: sensor-48, speed_mps: 1.25}}
-  - {id: drone-49, type: drone, speed_mps: 15, sysid: 49, altitude_m: 30, payload: {id: sensor-49, speed_mps: 1.25}}
-  - {id: drone-50, type: drone, speed_mps: 15, sysid: 50, altitude_m: 30, payload: {id: sensor-50, speed_mps: 1.25}}
+  - {id: drone-1, type: drone, speed_mps: 15, sysid: 1, altitude_m: 30, payload: {id: sensor-1, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-2, type: drone, speed_mps: 15, sysid: 2, altitude_m: 30, payload: {id: sensor-2, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-3, type: drone, speed_mps: 15, sysid: 3, altitude_m: 30, payload: {id: sensor-3, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-4, type: drone, speed_mps: 15, sysid: 4, altitude_m: 30, payload: {id: sensor-4, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-5, type: drone, speed_mps: 15, sysid: 5, altitude_m: 30, payload: {id: sensor-5, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-6, type: drone, speed_mps: 15, sysid: 6, altitude_m: 30, payload: {id: sensor-6, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-7, type: drone, speed_mps: 15, sysid: 7, altitude_m: 30, payload: {id: sensor-7, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-8, type: drone, speed_mps: 15, sysid: 8, altitude_m: 30, payload: {id: sensor-8, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-9, type: drone, speed_mps: 15, sysid: 9, altitude_m: 30, payload: {id: sensor-9, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-10, type: drone, speed_mps: 15, sysid: 10, altitude_m: 30, payload: {id: sensor-10, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-11, type: drone, speed_mps: 15, sysid: 11, altitude_m: 30, payload: {id: sensor-11, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-12, type: drone, speed_mps: 15, sysid: 12, altitude_m: 30, payload: {id: sensor-12, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-13, type: drone, speed_mps: 15, sysid: 13, altitude_m: 30, payload: {id: sensor-13, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-14, type: drone, speed_mps: 15, sysid: 14, altitude_m: 30, payload: {id: sensor-14, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-15, type: drone, speed_mps: 15, sysid: 15, altitude_m: 30, payload: {id: sensor-15, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-16, type: drone, speed_mps: 15, sysid: 16, altitude_m: 30, payload: {id: sensor-16, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-17, type: drone, speed_mps: 15, sysid: 17, altitude_m: 30, payload: {id: sensor-17, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-18, type: drone, speed_mps: 15, sysid: 18, altitude_m: 30, payload: {id: sensor-18, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-19, type: drone, speed_mps: 15, sysid: 19, altitude_m: 30, payload: {id: sensor-19, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-20, type: drone, speed_mps: 15, sysid: 20, altitude_m: 30, payload: {id: sensor-20, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-21, type: drone, speed_mps: 15, sysid: 21, altitude_m: 30, payload: {id: sensor-21, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-22, type: drone, speed_mps: 15, sysid: 22, altitude_m: 30, payload: {id: sensor-22, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-23, type: drone, speed_mps: 15, sysid: 23, altitude_m: 30, payload: {id: sensor-23, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-24, type: drone, speed_mps: 15, sysid: 24, altitude_m: 30, payload: {id: sensor-24, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-25, type: drone, speed_mps: 15, sysid: 25, altitude_m: 30, payload: {id: sensor-25, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-26, type: drone, speed_mps: 15, sysid: 26, altitude_m: 30, payload: {id: sensor-26, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-27, type: drone, speed_mps: 15, sysid: 27, altitude_m: 30, payload: {id: sensor-27, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-28, type: drone, speed_mps: 15, sysid: 28, altitude_m: 30, payload: {id: sensor-28, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-29, type: drone, speed_mps: 15, sysid: 29, altitude_m: 30, payload: {id: sensor-29, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-30, type: drone, speed_mps: 15, sysid: 30, altitude_m: 30, payload: {id: sensor-30, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-31, type: drone, speed_mps: 15, sysid: 31, altitude_m: 30, payload: {id: sensor-31, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-32, type: drone, speed_mps: 15, sysid: 32, altitude_m: 30, payload: {id: sensor-32, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-33, type: drone, speed_mps: 15, sysid: 33, altitude_m: 30, payload: {id: sensor-33, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-34, type: drone, speed_mps: 15, sysid: 34, altitude_m: 30, payload: {id: sensor-34, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-35, type: drone, speed_mps: 15, sysid: 35, altitude_m: 30, payload: {id: sensor-35, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-36, type: drone, speed_mps: 15, sysid: 36, altitude_m: 30, payload: {id: sensor-36, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-37, type: drone, speed_mps: 15, sysid: 37, altitude_m: 30, payload: {id: sensor-37, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-38, type: drone, speed_mps: 15, sysid: 38, altitude_m: 30, payload: {id: sensor-38, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-39, type: drone, speed_mps: 15, sysid: 39, altitude_m: 30, payload: {id: sensor-39, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-40, type: drone, speed_mps: 15, sysid: 40, altitude_m: 30, payload: {id: sensor-40, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-41, type: drone, speed_mps: 15, sysid: 41, altitude_m: 30, payload: {id: sensor-41, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-42, type: drone, speed_mps: 15, sysid: 42, altitude_m: 30, payload: {id: sensor-42, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-43, type: drone, speed_mps: 15, sysid: 43, altitude_m: 30, payload: {id: sensor-43, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-44, type: drone, speed_mps: 15, sysid: 44, altitude_m: 30, payload: {id: sensor-44, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-45, type: drone, speed_mps: 15, sysid: 45, altitude_m: 30, payload: {id: sensor-45, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-46, type: drone, speed_mps: 15, sysid: 46, altitude_m: 30, payload: {id: sensor-46, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-47, type: drone, speed_mps: 15, sysid: 47, altitude_m: 30, payload: {id: sensor-47, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-48, type: drone, speed_mps: 15, sysid: 48, altitude_m: 30, payload: {id: sensor-48, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-49, type: drone, speed_mps: 15, sysid: 49, altitude_m: 30, payload: {id: sensor-49, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
+  - {id: drone-50, type: drone, speed_mps: 15, sysid: 50, altitude_m: 30, payload: {id: sensor-50, speed_mps: 1.25}, delivery: {max_descent_m: 120}}
   - {id: ugv-1, type: ground_robot, speed_mps: 1.25, start: [56.5, 202.7]}
   - {id: ugv-2, type: ground_robot, speed_mps: 1.25, start: [-145.7, 201.9]}
   - {id: ugv-3, type: ground_robot, speed_mps: 1.25, start: [-53.5, -34.5]}
