@@ -10,7 +10,11 @@ machine this difference carries the noise of the planning and the simulators),
 and the map server thread's own CPU time (snapshots, JSON, sockets), from report.json.
 
 Teams: the small test incident, Sarasota (configs/sarasota.yaml), and 10 drones + 100
-robots (bench_gcs_loop's big team) unless BENCH_WEB_BIG=0. BENCH_WEB_T_FINAL caps t_final.
+robots (bench_gcs_loop's big team) unless BENCH_WEB_BIG=0. BENCH_WEB_T_FINAL caps t_final;
+BENCH_WEB_ONLY=big flies the 10 + 100 team alone. Per update (a full state or an increment,
+gcs.modules.web.delta) its mean size. 50 drones + 500 robots are measured by hand with
+`vehicles-sim --procs` and `gcs plan --connect ... --web` (one process cannot fly them at
+20x): report.json's web.server_cpu_s and web.push_bytes.
 """
 
 from __future__ import annotations
@@ -46,8 +50,10 @@ def free_port() -> int:
 @dataclass
 class ClientCount:
     messages: int = 0
-    states: int = 0
+    states: int = 0  # full states and increments: one per push
     bytes: int = 0
+    state_bytes: int = 0  # of those
+    fulls: int = 0
     first: float | None = None
     last: float | None = None
     stop: threading.Event = field(default_factory=threading.Event)
@@ -83,7 +89,10 @@ def read_pushes(port: int, count: ClientCount) -> None:
                         count.last = now
                         count.messages += 1
                         count.bytes += len(msg.data)
-                        count.states += data.get("kind") == "state"
+                        if data.get("kind") in ("state", "delta"):
+                            count.states += 1
+                            count.state_bytes += len(msg.data)
+                            count.fulls += data["kind"] == "state"
                     return  # the run is over: the server closed the socket
             except (aiohttp.ClientError, OSError):
                 await asyncio.sleep(0.2)  # not serving yet (still planning)
@@ -97,6 +106,7 @@ class RunCost:
     cpu_s: float
     returncode: int
     server_cpu_s: float | None = None  # the map server thread's own CPU (report.json)
+    push_bytes: int | None = None  # the pushed states' size (report.json, when it says)
 
     @property
     def cpu_per_wall(self) -> float:
@@ -117,12 +127,13 @@ def fly(scenario: Path, speedup: float, t_final: float, work: Path,
                             stdin=subprocess.DEVNULL, cwd=ROOT, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
-    server_cpu = None
+    server_cpu = push_bytes = None
     with contextlib.suppress(OSError, ValueError):
         report = json.loads((work / "report.json").read_text(encoding="utf-8"))
         server_cpu = report.get("web", {}).get("server_cpu_s")
+        push_bytes = report.get("web", {}).get("push_bytes")
     return RunCost(time.monotonic() - start, usage.ru_utime + usage.ru_stime, proc.returncode,
-                   server_cpu)
+                   server_cpu, push_bytes)
 
 
 def bench(name: str, scenario: Path, speedup: float, t_final: float, tmp: Path) -> None:
@@ -144,6 +155,9 @@ def bench(name: str, scenario: Path, speedup: float, t_final: float, tmp: Path) 
     print(f"  page: {count.rate:4.2f} snapshots/s, {count.message_rate:4.2f} messages/s, "
           f"{size / 1024:5.1f} KiB a message; extra CPU {extra:+.2f} s "
           f"({100 * extra / base.cpu_s:+.0f} % of the run without the map)")
+    if count.states:
+        print(f"  updates: {count.states} ({count.fulls} full), "
+              f"{count.state_bytes / count.states / 1024:7.1f} KiB an update")
     if web.server_cpu_s is not None:
         print(f"  the map server's own thread: {web.server_cpu_s:.2f} s CPU over "
               f"{web.wall_s:.1f} s = {100 * web.server_cpu_s / web.wall_s:.1f} % of a core "
@@ -159,8 +173,9 @@ def main() -> None:
         tmp = Path(tmpdir)
         small = tmp / "small.yaml"
         small.write_text(yaml.safe_dump(WEB_INCIDENT), encoding="utf-8")
-        bench("small test incident", small, 8, min(T_FINAL, 300), tmp)
-        bench("Sarasota", ROOT / "configs" / "sarasota.yaml", 20, min(T_FINAL, 600), tmp)
+        if os.environ.get("BENCH_WEB_ONLY") != "big":
+            bench("small test incident", small, 8, min(T_FINAL, 300), tmp)
+            bench("Sarasota", ROOT / "configs" / "sarasota.yaml", 20, min(T_FINAL, 600), tmp)
         if os.environ.get("BENCH_WEB_BIG", "1") != "0":
             from bench_gcs_loop import big_team
 
