@@ -114,3 +114,18 @@ def test_the_page_applies_increments_and_asks_again_after_a_gap() -> None:
         page.wait_for_function(f"window.gcsMap.deltas > {deltas} + 2", timeout=30_000)
         assert page.evaluate("window.gcsMap.fullAsked") == 1
         assert outside == []
+
+
+def test_a_trails_new_points_carry_the_index_of_the_first_even_past_the_kept_length() -> None:
+    from collections import deque
+    from types import SimpleNamespace
+
+    from gcs.modules.web.module import WebMap
+
+    trail = deque([(0.0, float(i)) for i in range(10)], maxlen=4)  # 10 added, 4 kept
+    held = SimpleNamespace(_trails={"a": trail, "b": deque([(1.0, 1.0)])},
+                           _trail_totals={"a": 10, "b": 1})
+    assert WebMap._trails_since(held, {"a": 8, "b": 1}) == {"a": [8, [(0.0, 8.0), (0.0, 9.0)]]}
+    # A page 7 points behind gets the 4 kept, from index 6: it knows 3 are missing.
+    assert WebMap._trails_since(held, {"a": 3}) == {
+        "a": [6, [(0.0, 6.0), (0.0, 7.0), (0.0, 8.0), (0.0, 9.0)]], "b": [0, [(1.0, 1.0)]]}
