@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 from planner.jit import CACHE_DIR, COMPILING_NOTICE  # keys NUMBA_CACHE_DIR on the compiled sources
 
@@ -34,6 +35,29 @@ def _is_warm() -> bool:
     return any(CACHE_DIR.rglob("dynamics.integrate-*.nbi"))
 
 
+def _estimators(from_dict) -> None:  # type: ignore[no-untyped-def]
+    """The readings and the estimator's likelihoods, on the paper's shape and, from the
+    repository's chlorine scenario, the dispersion model: a live run compiles them otherwise,
+    in each process that first reads a sensor."""
+    import numpy as np
+
+    from planner import estimation, scenario
+
+    data = dict(_SMALL, estimation={"particles": 20, "seed": 1})
+    chlorine = Path(__file__).resolve().parents[1] / "configs" / "sarasota_chlorine.yaml"
+    models = [from_dict(data, "warm-up")]
+    if chlorine.exists():
+        models.append(scenario.from_dict(dict(scenario.read_mapping(chlorine),
+                                              estimation={"particles": 20, "seed": 1})))
+    rng = np.random.default_rng(0)
+    for sc in models:
+        prior = estimation.prior_of(sc)
+        pf = estimation.ParticleFilter(prior, sc.estimation, rng)
+        x, y = np.array([0.0, 20.0]), np.array([0.0, 5.0])
+        pf.update(x, y, estimation.simulate_readings(estimation.truth_of(sc), sc.estimation,
+                                                     x, y, rng))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if args not in ([], ["--if-cold"]):
@@ -55,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         simulate(scenario, strategy)
     importance = from_scenario(scenario)
     partition(np.array([[0.0, 0.0], [10.0, 5.0]]), scenario.region.bounds, importance)
+    _estimators(from_dict)
     elapsed = time.perf_counter() - start
     print(f"planner: numba kernels ready in {elapsed:.1f} s "
           f"(cache {CACHE_DIR})", file=sys.stderr)
