@@ -38,9 +38,10 @@ install_deps() {
   uv=$(command -v uv || echo "$VENV/bin/uv")
   : >"$log"
   if { [ -x "$uv" ] || "$py" -m pip install -q 'uv>=0.4,<1'; } >>"$log" 2>&1 &&
-     { "$uv" pip install -q --python "$py" -e '.[dev]' &&
+     { "$uv" pip install -q --compile-bytecode --python "$py" -e '.[dev]' &&
        # MAVProxy is a test peer only; installed lean (its GUI dependencies are not needed).
-       "$uv" pip install -q --python "$py" --no-deps 'MAVProxy>=1.8,<2'; } >>"$log" 2>&1
+       "$uv" pip install -q --compile-bytecode --python "$py" --no-deps 'MAVProxy>=1.8,<2'
+     } >>"$log" 2>&1
   then
     return 0
   fi
@@ -61,6 +62,10 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$ST
 fi
 
 export MAVLINK20=1
+# Byte-compiled modules are kept (uv compiles the dependencies at install): with
+# PYTHONDONTWRITEBYTECODE set, every process the tests start (hundreds) compiled numpy, scipy,
+# zenoh and the project from source again, ~2 s each.
+unset PYTHONDONTWRITEBYTECODE
 # numba's cache: the user's (~/.cache/hazmat-gcs/numba), the one the console scripts and
 # the tests use too, unless NUMBA_CACHE_DIR says otherwise (planner/jit.py keys it).
 export MPLBACKEND=Agg
