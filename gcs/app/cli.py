@@ -30,6 +30,7 @@ from gcs.errors import (
     UserError,
     exit_code_of,
 )
+from planner.dpi_flag import parse_dpi
 
 MAIN_JOB = "gcs plan --scenario configs/sarasota.yaml --speedup 20 --yes"
 
@@ -52,16 +53,6 @@ def _positive_float(flag: str):
         return value
 
     return parse
-
-
-def _dpi(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--dpi {text!r}: expected a whole number") from None
-    if not 10 <= value <= 2400:
-        raise argparse.ArgumentTypeError(f"--dpi {value}: expected 10 to 2400")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -189,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--yes", action="store_true", help="arm real vehicles without asking")
     plan.add_argument("--format", choices=FIGURE_KINDS, default="png",
                       help="the loss figure's file format: RUN_DIR/loss.png, .pdf or .svg")
-    plan.add_argument("--dpi", type=_dpi, default=FIGURE_DPI, metavar="N",
+    plan.add_argument("--dpi", type=parse_dpi, default=FIGURE_DPI, metavar="N",
                       help=f"the loss figure's resolution in dots per inch (default {FIGURE_DPI})")
     plan.add_argument(
         "--resume",

@@ -7,6 +7,8 @@ import argparse
 from dataclasses import dataclass
 from pathlib import Path
 
+from planner.dpi_flag import parse_dpi
+
 DPI = 130
 FIGURE_KINDS = ("png", "pdf", "svg")
 
@@ -31,20 +33,10 @@ class FigureFormat:
         return Path(path).with_suffix(f".{self.kind}")
 
 
-def _dpi(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--dpi {text!r}: expected a whole number") from None
-    if not 10 <= value <= 2400:
-        raise argparse.ArgumentTypeError(f"--dpi {value}: expected 10 to 2400")
-    return value
-
-
 def add_figure_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", dest="figure_format", choices=FIGURE_KINDS, default="png",
                         help="the figures' file format (default png)")
-    parser.add_argument("--dpi", type=_dpi, default=DPI, metavar="N",
+    parser.add_argument("--dpi", type=parse_dpi, default=DPI, metavar="N",
                         help=f"the figures' resolution in dots per inch (default {DPI})")
 
 
