@@ -90,7 +90,10 @@ case "$cmd" in
            status=$?
          chromium_done
          [ "$status" = 0 ] || exit "$status"
-         exec "$VENV/bin/python" -m pytest -q -p no:xdist -m "($tier) and serial" "$@" ;;
+         status=0
+         "$VENV/bin/python" -m pytest -q -p no:xdist -m "($tier) and serial" "$@" || status=$?
+         [ "$status" = 5 ] && status=0  # 5: this tier has no serial test
+         exit "$status" ;;
   bench) for b in bench/bench_*.py; do echo "== $b"; "$VENV/bin/python" "$b" "$@"; done ;;
   fuzz)  FUZZ_EXAMPLES=${FUZZ_EXAMPLES:-2000} exec "$VENV/bin/python" -m pytest -q -n 2 \
            --timeout 3600 tests/test_fuzz_*.py "$@" ;;

@@ -231,7 +231,10 @@ def _stop(proc: subprocess.Popen) -> None:
 
 # ArduCopter (the simulator): gcs command from another process -------------------------------
 
-# slow: a two-drone sortie at 10x with commands in flight, ~40 s
+# slow: a two-drone sortie at 10x with commands in flight, ~40 s. Extended: its 1 s of
+# vehicle time for an ack is 0.1 s of wall time, and beside two CPU burners one ack came
+# 17.3 s (1.7 s of wall time) after the command.
+@pytest.mark.extended
 @pytest.mark.e2e
 @pytest.mark.slow
 @pytest.mark.serial  # timing of a terminal and of acks: run alone (dev.sh test)
