@@ -152,48 +152,46 @@ def _statustext(text: str):
     return msg
 
 
-def _over_the_drop_point(monkeypatch) -> None:
-    """The drone is where a sensor may appear (gcs.modules.ground_admission's own rule is
-    tested in test_ground_admission_plan)."""
+def _a_sensor_joined_at_5_s(monkeypatch):  # type: ignore[no-untyped-def]
+    """A place's sensor joined at 5 s of run time, with the drone where a sensor may appear
+    (gcs.modules.ground_admission's own rule is tested in test_ground_admission_plan): the
+    watch, its run clock (settable), the track, report and events."""
     import gcs.modules.ground_admission as admission
 
     monkeypatch.setattr(admission, "release_refusal", lambda track, enu: None)
+    clock = {"t": 5.0}
+    ctx, track, report, events, _, _ = _setup("place", 3.0)
+    ctx.now = lambda: clock["t"]
+    watch = DropWatch(ctx)
+    watch.on_robot_joined("sensor-1", (20.3, 10.0), 5.0)
+
+    def at(t: float) -> None:
+        clock["t"] = t
+        watch.on_tick(t)
+
+    return watch, at, track, report, events
 
 
 def test_a_sensor_that_talks_before_its_release_line_waits_for_the_line(monkeypatch):
     """A place spawns the sensor at touch-down: over Zenoh it can beat the release line over
     MAVLink. The line, when it comes within the grace, is the drop (with its release)."""
-    _over_the_drop_point(monkeypatch)
-    clock = {"t": 5.0}
-    ctx, track, report, events, _, _ = _setup("place", 3.0)
-    ctx.now = lambda: clock["t"]
-    watch = DropWatch(ctx)
-    watch.on_robot_joined("sensor-1", (20.3, 10.0), 5.0)
-    clock["t"] = 6.0
-    watch.on_tick(6.0)
+    watch, at, track, report, events = _a_sensor_joined_at_5_s(monkeypatch)
+    at(6.0)
     assert not report.drops[0].get("actual")  # waiting for the MAVLink evidence
-    lat, lon = enu2_to_latlon((20.2, 10.0), ctx.scenario.origin)
+    lat, lon = enu2_to_latlon((20.2, 10.0), watch.ctx.scenario.origin)
     watch.record(track, lat, lon, 0.4, "statustext")
     entry = report.drops[0]
     assert entry["evidence"] == "statustext" and entry["release"]["height_m"] == 0.4
     assert entry["landing"]["source"] == "sensor_first_pose"
-    clock["t"] = 20.0
-    watch.on_tick(20.0)
+    at(20.0)
     assert [t for t, _ in events].count("drop") == 1
 
 
 def test_a_sensor_with_no_release_line_is_the_drop_after_the_grace(monkeypatch):
-    _over_the_drop_point(monkeypatch)
-    clock = {"t": 5.0}
-    ctx, track, report, events, _, _ = _setup("place", 3.0)
-    ctx.now = lambda: clock["t"]
-    watch = DropWatch(ctx)
-    watch.on_robot_joined("sensor-1", (20.3, 10.0), 5.0)
-    clock["t"] = 7.9
-    watch.on_tick(7.9)
+    _, at, _, report, events = _a_sensor_joined_at_5_s(monkeypatch)
+    at(7.9)
     assert not report.drops[0].get("actual")
-    clock["t"] = 8.1
-    watch.on_tick(8.1)
+    at(8.1)
     entry = report.drops[0]
     assert entry["evidence"] == "sensor_appeared" and "release" not in entry
     assert [t for t, _ in events].count("drop") == 1
