@@ -88,6 +88,16 @@ def _clock_offset(url: str, sysid: int) -> float:
         gcs.close()
 
 
+def _end_all(proc: subprocess.Popen[str], pids: list[int]) -> None:
+    """The parent and every child it started, killed by PID if still there."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(10)
+    for pid in pids:
+        if not _gone(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
 def test_drones_in_two_processes_share_one_vehicle_time_and_sigterm_ends_all(tmp_path):
     proc, urls, pids = _start(_scenario_file(tmp_path, 3))
     try:
@@ -100,12 +110,7 @@ def test_drones_in_two_processes_share_one_vehicle_time_and_sigterm_ends_all(tmp
         assert "vehicles-sim: stopped" in out
         assert all(_gone(pid) for pid in pids)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-        for pid in pids:
-            if not _gone(pid):
-                os.kill(pid, signal.SIGKILL)
+        _end_all(proc, pids)
 
 
 def test_a_child_that_dies_is_said_and_ends_the_run(tmp_path):
@@ -118,9 +123,4 @@ def test_a_child_that_dies_is_said_and_ends_the_run(tmp_path):
         assert f"drones drone-2..drone-3, pid {pids[1]}) exited with code -9; ending all" in err
         assert all(_gone(pid) for pid in pids)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-        for pid in pids:
-            if not _gone(pid):
-                os.kill(pid, signal.SIGKILL)
+        _end_all(proc, pids)
